@@ -17,6 +17,15 @@ from sims.channel import trace_paths, wrap_deg
 from sims.scenario import Scenario
 
 
+def in_sector(bearing_deg: float, lo_deg: float, hi_deg: float) -> bool:
+    """Whether a bearing lies in the sector from ``lo_deg`` counterclockwise to ``hi_deg``.
+
+    Wrap-aware: the bearing is taken modulo 360 deg into [lo, lo + 360) before the test, so
+    (-180, 180) is the whole circle (+180 and -180 both inside) and (-50, 50) excludes -60.
+    """
+    return lo_deg + (bearing_deg - lo_deg) % 360.0 <= hi_deg
+
+
 def monostatic_targets(
     scenario: Scenario,
     tx_xy_m: Sequence[float],
@@ -60,7 +69,7 @@ def monostatic_targets(
         d = point - centre
         bearing = float(wrap_deg(math.degrees(math.atan2(d[1], d[0])) - heading_deg))
         rng = float(paths.length_m[p]) / 2
-        if not (lo <= bearing <= hi) or rng > max_range_m:
+        if not in_sector(bearing, lo, hi) or rng > max_range_m:
             continue
         if min_power_db is not None and float(paths.power_db[p]) < min_power_db:
             continue
