@@ -502,6 +502,11 @@ class MonostaticProcessing(StrictModel):
     min_separation_deg: PositiveFloat = 20.0
     max_targets: PositiveInt = 10
     dynamic_range_db: Annotated[float, Field(lt=0.0)] = -60.0
+    min_range_m: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] = Field(
+        1.5,
+        description="blind zone: no detection nearer than this (the TX-RX direct coupling's "
+        "range main lobe ends 0.79 m out at 400 MHz, Hamming)",
+    )
     grid_cell_m: PositiveFloat = 0.2
     # measurement selection, eqs. (18)-(19) [VI-B]
     measurement_selection: bool = Field(
@@ -569,6 +574,11 @@ class SimulationConfig(StrictModel):
 
     noise_figure_db: Annotated[float, Field(ge=0.0, le=30.0)] = 8.0
     seed: Annotated[int, Field(ge=0)] = 0
+    max_reflection_order: Annotated[int, Field(ge=0, le=4)] = Field(
+        2,
+        description="specular bounces the image method traces (the paper's ray tracer: up to 6; "
+        "higher orders put multi-bounce ghosts beyond the walls, V-C)",
+    )
     inject_faults: list[FaultInjection] = Field(default_factory=list)
 
 

@@ -114,7 +114,12 @@ class SimulatedLab:
         self.scenario = scenario
         self.scenario_path = scenario_path
         self.time_scale = time_scale
-        self.world = World(scenario, carrier_hz=campaign.carrier_hz, seed=campaign.simulation.seed)
+        self.world = World(
+            scenario,
+            carrier_hz=campaign.carrier_hz,
+            seed=campaign.simulation.seed,
+            max_reflection_order=campaign.simulation.max_reflection_order,
+        )
         self.backends = Backends(visa_library="@py", rotator_poll_interval_s=0.02)
         self.servers: dict[str, ScpiServer] = {}
         self.signal_generators: dict[str, SimulatedMXG] = {}
@@ -377,6 +382,10 @@ class SimulatedLab:
         c = self.campaign
         scan = c.plan.scan
         min_power_db = detectable_path_gain_db(c)
+        sector = (scan.start_deg, scan.stop_deg)
+        if scan.stop_deg - scan.start_deg + scan.step_deg >= 360.0 - 1e-9:
+            # a full-circle scan (-180..170 step 10): every bearing is seen by some beam
+            sector = (scan.start_deg, scan.start_deg + 360.0)
         with open(path, "w", encoding="utf-8") as f:
             for step in build_plan(c).steps:
                 if not isinstance(step, MoveCart):
@@ -389,7 +398,7 @@ class SimulatedLab:
                     tx_xy,
                     rx_xy,
                     step.heading_deg,
-                    sector_deg=(scan.start_deg, scan.stop_deg),
+                    sector_deg=sector,
                     max_range_m=c.processing.max_range_m,
                     carrier_hz=c.carrier_hz,
                     min_separation_m=c.processing.min_separation_m,

@@ -100,6 +100,7 @@ class LocationJob:
     min_separation_deg: float
     max_targets: int
     dynamic_range_db: float
+    min_range_m: float
 
 
 @dataclass
@@ -166,6 +167,7 @@ def process_location(job: LocationJob) -> LocationResult:
         min_separation_deg=job.min_separation_deg,
         max_targets=job.max_targets,
         dynamic_range_db=job.dynamic_range_db,
+        min_range_m=job.min_range_m,
     )
     tx_xy, rx_xy = cart_antenna_positions(job.position_m, job.heading_deg, job.antenna_separation_m)
     scan = LocationScan(
@@ -233,6 +235,7 @@ def location_jobs(run_dir: RunDirectory, campaign: MonostaticCampaign) -> list[L
                 min_separation_deg=p.min_separation_deg,
                 max_targets=p.max_targets,
                 dynamic_range_db=p.dynamic_range_db,
+                min_range_m=p.min_range_m,
             )
         )
     return jobs
