@@ -12,20 +12,25 @@ from typing import Any
 import numpy as np
 
 
-def finite(name: str, value: Any) -> float:
-    """A finite real number (bools are refused: ``True`` is not an angle)."""
+def _in(unit: str | None) -> str:
+    return f" (in {unit})" if unit else ""
+
+
+def finite(name: str, value: Any, unit: str | None = None) -> float:
+    """A finite real number (bools are refused: ``True`` is not an angle); ``unit``, if
+    given, is named in the error message."""
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise TypeError(f"{name} must be a number, got {value!r}")
+        raise TypeError(f"{name} must be a number{_in(unit)}, got {value!r}")
     if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value!r}")
+        raise ValueError(f"{name} must be finite{_in(unit)}, got {value!r}")
     return float(value)
 
 
-def positive(name: str, value: Any) -> float:
+def positive(name: str, value: Any, unit: str | None = None) -> float:
     """A finite number > 0."""
-    v = finite(name, value)
+    v = finite(name, value, unit)
     if v <= 0:
-        raise ValueError(f"{name} must be positive, got {value!r}")
+        raise ValueError(f"{name} must be positive{_in(unit)}, got {value!r}")
     return v
 
 

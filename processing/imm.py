@@ -95,6 +95,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.optimize import linear_sum_assignment
 
+from instruments.checks import finite, positive
 from processing.detection import Detection, LocationScan
 
 __all__ = [
@@ -148,19 +149,11 @@ _MIN_DISTANCE_M = 1e-9
 
 
 def _real(value: object, name: str, unit: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise TypeError(f"{name} must be a real number in {unit}, got {value!r}")
-    out = float(value)
-    if not math.isfinite(out):
-        raise ValueError(f"{name} must be finite (in {unit}), got {value!r}")
-    return out
+    return finite(name, value, unit)
 
 
 def _positive(value: object, name: str, unit: str) -> float:
-    out = _real(value, name, unit)
-    if out <= 0.0:
-        raise ValueError(f"{name} must be > 0 (in {unit}), got {out}")
-    return out
+    return positive(name, value, unit)
 
 
 def _vector(value: ArrayLike, name: str, size: int | None = None) -> np.ndarray:

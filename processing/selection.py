@@ -80,6 +80,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.special import expit
 
+from instruments.checks import finite, positive
 from processing.detection import LocationScan
 
 __all__ = [
@@ -108,19 +109,11 @@ _MIN_LOG_SPREAD = 1e-3  # weighted std of log10 d (decades) below which alpha' i
 
 
 def _real(value: object, name: str, unit: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise TypeError(f"{name} must be a real number ({unit}), got {value!r}")
-    out = float(value)
-    if not math.isfinite(out):
-        raise ValueError(f"{name} must be finite ({unit}), got {value!r}")
-    return out
+    return finite(name, value, unit)
 
 
 def _positive(value: object, name: str, unit: str) -> float:
-    out = _real(value, name, unit)
-    if out <= 0.0:
-        raise ValueError(f"{name} must be > 0 ({unit}), got {out}")
-    return out
+    return positive(name, value, unit)
 
 
 def _probability(value: object, name: str, *, open_interval: bool) -> float:
