@@ -34,34 +34,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from acquisition.disk_rate import plain_write_seconds
 from acquisition.recorder import CounterPatternSource, Recorder
 
 RATES_HZ = (122.88e6, 245.76e6)
 BUFFER_SAMPLES = 1 << 18  # 1 MiB of sc16
 N_BUFFERS = 128
 SAMPLE_BYTES = 4
-
-
-def plain_write_loop(path: Path, n_samples: int) -> float:
-    """Seconds to os.write n_samples sc16 samples from a reused pool of buffers, fsync included."""
-    pool = np.arange(N_BUFFERS * BUFFER_SAMPLES, dtype="<u4").reshape(N_BUFFERS, -1)
-    views = [memoryview(pool[i].view(np.uint8)) for i in range(N_BUFFERS)]
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-    try:
-        t0 = time.perf_counter()
-        remaining = n_samples * SAMPLE_BYTES
-        i = 0
-        while remaining:
-            view = views[i % N_BUFFERS][: min(remaining, BUFFER_SAMPLES * SAMPLE_BYTES)]
-            remaining -= len(view)
-            while len(view):
-                view = view[os.write(fd, view) :]
-            i += 1
-        os.fsync(fd)
-        return time.perf_counter() - t0
-    finally:
-        os.close(fd)
-        path.unlink()
 
 
 def recorder_run(directory: Path, rate_hz: float, n_samples: int, *, real_time: bool):
@@ -105,7 +84,7 @@ def main() -> None:
             # alternate the two, keep the best of each: the disk is shared and noisy
             t_plain, fast = math.inf, None
             for _ in range(args.repeats):
-                t_plain = min(t_plain, plain_write_loop(directory / "plain.bin", n))
+                t_plain = min(t_plain, plain_write_seconds(directory / "plain.bin", n_bytes))
                 run = recorder_run(directory, rate_hz, n, real_time=False)
                 if fast is None or run.write_s < fast.write_s:
                     fast = run

@@ -27,6 +27,7 @@ import pytest
 import sigmf
 from sigmf.utils import parse_iso8601_datetime
 
+from acquisition.disk_rate import write_rate_bytes_per_s
 from acquisition.recorder import (
     Annotation,
     CaptureExistsError,
@@ -571,21 +572,42 @@ def test_reference_saved_once_and_read_back_exactly(tmp_path: Path) -> None:
 # --------------------------------------------------------------------------- sustained rate
 
 
-@pytest.mark.slow
-def test_20_s_at_245_76_msps_real_time_no_drop_byte_exact(tmp_path: Path) -> None:
-    """20 s of sc16 at 245.76 MS/s (983 MB/s) from a source paced to real time.
+# Standard sample rates (MS/s of the X310 / VST masters), highest first. The absolute
+# 245.76 MS/s figure lives in bench/recorder.py: a test asserts only what this disk sustains.
+STANDARD_RATES_HZ = (245.76e6, 122.88e6, 61.44e6, 30.72e6)
+DISK_MARGIN = 1.5  # the recorder must keep up at <= 1/1.5 of the disk's plain write rate
+RATE_TEST_S = 20.0
 
-    The source is rate-limited to the hardware rate with a 50 ms FIFO (falling further behind
-    is an overflow), since an unpaced source would only measure how fast Python can fill
-    buffers. The recorder must lose nothing for 20 s; the file (19.7 GB) is then streamed
-    back, compared with the pattern chunk by chunk and hashed, and deleted.
+
+@pytest.mark.slow
+def test_sustained_rate_the_disk_allows_real_time_no_drop_byte_exact(tmp_path: Path) -> None:
+    """20 s of sc16 at the highest standard rate this disk sustains with margin, no drop.
+
+    The plain write rate of the same directory is measured first (``acquisition.disk_rate``,
+    2 GiB, fsync included); the test then records at the highest of 245.76/122.88/61.44/30.72
+    MS/s whose byte rate is at most 1/1.5 of it, or skips naming the measured rate. The source
+    is rate-limited to the hardware rate with a 50 ms FIFO (falling further behind is an
+    overflow), since an unpaced source would only measure how fast Python can fill buffers.
+    The file is then streamed back, compared with the pattern chunk by chunk and hashed.
     """
-    fs = 245.76e6
-    n = int(20 * fs)
+    probe_bytes = 1 << 31
+    if shutil.disk_usage(tmp_path).free < 2 * probe_bytes:
+        pytest.skip(f"needs {2 * probe_bytes / 1e9:.1f} GB free in {tmp_path} to measure the disk")
+    disk_bps = write_rate_bytes_per_s(tmp_path, probe_bytes)
+    fitting = [r for r in STANDARD_RATES_HZ if r * 4 * DISK_MARGIN <= disk_bps]
+    if not fitting:
+        pytest.skip(
+            f"{tmp_path} writes {disk_bps / 1e6:.0f} MB/s (plain loop, fsync); even "
+            f"{STANDARD_RATES_HZ[-1] / 1e6:.2f} MS/s sc16 needs "
+            f"{STANDARD_RATES_HZ[-1] * 4 * DISK_MARGIN / 1e6:.0f} MB/s with a {DISK_MARGIN}x margin"
+        )
+    fs = fitting[0]
+    n = int(RATE_TEST_S * fs)
     need = n * 4 + (2 << 30)
     free = shutil.disk_usage(tmp_path).free
     if free < need:
         pytest.skip(f"needs {need / 1e9:.1f} GB free in {tmp_path}, has {free / 1e9:.1f} GB")
+    print(f"\ndisk {disk_bps / 1e6:.0f} MB/s: recording at {fs / 1e6:.2f} MS/s")
     source = CounterPatternSource(fs, real_time=True)
     rec = Recorder(source, tmp_path, buffer_samples=1 << 18, n_buffers=256)
     data = tmp_path / "rate.sigmf-data"
@@ -615,7 +637,7 @@ def test_20_s_at_245_76_msps_real_time_no_drop_byte_exact(tmp_path: Path) -> Non
         meta = json.loads((tmp_path / "rate.sigmf-meta").read_text())
         assert meta["global"]["core:sha512"] == result.sha512
         print(
-            f"\n245.76 MS/s x 20 s: write {result.write_s:.1f} s, finalised after "
+            f"{fs / 1e6:.2f} MS/s x {RATE_TEST_S:g} s: write {result.write_s:.1f} s, finalised after "
             f"{result.elapsed_s:.1f} s (sha512 catch-up)"
         )
     finally:
