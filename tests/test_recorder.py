@@ -637,7 +637,8 @@ def test_sustained_rate_the_disk_allows_real_time_no_drop_byte_exact(tmp_path: P
         meta = json.loads((tmp_path / "rate.sigmf-meta").read_text())
         assert meta["global"]["core:sha512"] == result.sha512
         print(
-            f"{fs / 1e6:.2f} MS/s x {RATE_TEST_S:g} s: write {result.write_s:.1f} s, finalised after "
+            f"{fs / 1e6:.2f} MS/s x {RATE_TEST_S:g} s: write {result.write_s:.1f} s, "
+            f"finalised after "
             f"{result.elapsed_s:.1f} s (sha512 catch-up)"
         )
     finally:
