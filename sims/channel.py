@@ -179,6 +179,18 @@ class Paths:
     wall_index : P tuples — the wall of each bounce (reflections) or the scattering wall
         (diffuse); empty for LOS and point scatterers.
     scatterer : (P,) str — point-scatterer name, "" for other kinds.
+    zod_deg : (P,) float — elevation of the departure direction at TX (deg, 0 horizontal,
+        positive up). Zero for the 2-D image method, whose paths all lie in the antenna plane.
+    zoa_deg : (P,) float — elevation of the direction from RX toward the arriving wave.
+    interaction_z_m : P arrays of shape (k,) — height above the floor of each interaction
+        point; NaN where the backend does not model height (the 2-D image method: the
+        antenna plane).
+    surfaces : P tuples of str — what each bounce hit: ``"wall:<i>"`` (wall index i of the
+        scenario), ``"floor"``, ``"ceiling"``, ``"object:<name>"`` (a 3-D object of the
+        scenario) or ``"scatterer:<name>"`` (a point scatterer). Derived from ``kind``,
+        ``wall_index`` and ``scatterer`` when not given.
+
+    The optional fields default as stated, so 2-D code that builds ``Paths`` is unchanged.
     """
 
     kind: np.ndarray
@@ -191,9 +203,34 @@ class Paths:
     interactions: tuple[np.ndarray, ...]
     wall_index: tuple[tuple[int, ...], ...]
     scatterer: np.ndarray
+    zod_deg: np.ndarray | None = None
+    zoa_deg: np.ndarray | None = None
+    interaction_z_m: tuple[np.ndarray, ...] | None = None
+    surfaces: tuple[tuple[str, ...], ...] | None = None
 
     def __post_init__(self) -> None:
         n = len(self.delay_s)
+        for name in ("zod_deg", "zoa_deg"):
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, np.zeros(n))
+            else:
+                object.__setattr__(self, name, np.asarray(getattr(self, name), dtype=float))
+        if self.interaction_z_m is None:
+            z = tuple(np.full(len(x), np.nan) for x in self.interactions)
+            object.__setattr__(self, "interaction_z_m", z)
+        if self.surfaces is None:
+            object.__setattr__(
+                self,
+                "surfaces",
+                tuple(
+                    _default_surfaces(str(k), w, str(sc))
+                    for k, w, sc in zip(self.kind, self.wall_index, self.scatterer, strict=True)
+                ),
+            )
+        if len(self.zod_deg) != n or len(self.zoa_deg) != n:
+            raise ValueError(f"Paths.zod_deg and Paths.zoa_deg need {n} entries")
+        if len(self.interaction_z_m) != n or len(self.surfaces) != n:
+            raise ValueError("Paths.interaction_z_m and Paths.surfaces need one entry per path")
         for name in ("kind", "order", "aod_deg", "aoa_deg", "gain", "length_m", "scatterer"):
             if len(getattr(self, name)) != n:
                 raise ValueError(f"Paths.{name} has {len(getattr(self, name))} entries, not {n}")
@@ -241,6 +278,10 @@ class Paths:
             interactions=tuple(x for p in parts for x in p.interactions),
             wall_index=tuple(w for p in parts for w in p.wall_index),
             scatterer=np.concatenate([p.scatterer for p in parts]).astype(str),
+            zod_deg=np.concatenate([p.zod_deg for p in parts]),
+            zoa_deg=np.concatenate([p.zoa_deg for p in parts]),
+            interaction_z_m=tuple(z for p in parts for z in p.interaction_z_m),
+            surfaces=tuple(s for p in parts for s in p.surfaces),
         )
 
     def select(self, which: Any) -> Paths:
@@ -264,6 +305,10 @@ class Paths:
             interactions=tuple(self.interactions[i] for i in idx),
             wall_index=tuple(self.wall_index[i] for i in idx),
             scatterer=self.scatterer[idx],
+            zod_deg=self.zod_deg[idx],
+            zoa_deg=self.zoa_deg[idx],
+            interaction_z_m=tuple(self.interaction_z_m[i] for i in idx),
+            surfaces=tuple(self.surfaces[i] for i in idx),
         )
 
     def of_kind(self, *kinds: str) -> Paths:
@@ -302,9 +347,22 @@ class Paths:
                     "walls": [int(w) for w in self.wall_index[i]],
                     "scatterer": str(self.scatterer[i]) or None,
                     "interactions": np.asarray(self.interactions[i]).tolist(),
+                    "zod_deg": float(self.zod_deg[i]),
+                    "zoa_deg": float(self.zoa_deg[i]),
+                    "interaction_z_m": [
+                        None if np.isnan(z) else float(z) for z in self.interaction_z_m[i]
+                    ],
+                    "surfaces": list(self.surfaces[i]),
                 }
             )
         return records
+
+
+def _default_surfaces(kind: str, walls: tuple[int, ...], scatterer: str) -> tuple[str, ...]:
+    """Surface labels of a 2-D path's bounces, from its kind, walls and scatterer name."""
+    if kind == "scatterer":
+        return (f"scatterer:{scatterer}",)
+    return tuple(f"wall:{int(w)}" for w in walls)
 
 
 def _make_paths(
