@@ -351,7 +351,8 @@ def cmd_status(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="run_campaign.py",
+        # the console script is "mmsense"; every other way in is this file
+        prog="mmsense" if sys.argv and Path(sys.argv[0]).name == "mmsense" else "run_campaign.py",
         description="mmsense: 28 GHz radio-sensing campaigns, real or simulated.",
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="log every command")
