@@ -29,6 +29,31 @@ Material parameters:
   √(1 − S²). The monostatic paper's ray tracer used a Lambertian model with S = 0.2 on all
   materials except glass (mmwave-mobile-sensing-and-mapping, sec. V-C).
 
+3-D fields (optional; used by the ray-traced backend, :mod:`sims.raytrace`). A file without
+them runs unchanged under both backends with these defaults::
+
+    ceiling_height_m: 3.0          # floor at z = 0; a typical office ceiling (no paper value)
+    wall_height_m: null            # walls extruded from the floor to this height; null = ceiling
+    antenna_height_m: 1.0          # every antenna, above the floor (mapping paper, sec. V-D)
+    floor_material: concrete       # the floor slab (ITU "floorboard" is not defined at 28 GHz)
+    ceiling_material: ceiling_board  # "floor or ceiling board" of the paper's ray tracer (V-C)
+    objects:                       # boxes and vertical cylinders standing on the floor
+      - {name: locker-D, shape: box, center: [42.0, 0.25], size_m: [0.9, 0.5], height_m: 1.8,
+         material: metal}
+      - {name: pillar-1, shape: cylinder, center: [10.0, 1.0], radius_m: 0.2, height_m: 3.0,
+         material: concrete}
+
+A box has footprint ``size_m`` = (length along ``yaw_deg``, width) centred on ``center``; a
+cylinder has ``radius_m``. The image method is a 2-D floor-plan model: it does not see
+``objects`` nor floor and ceiling (model a small object there as a point scatterer).
+
+* ``itu_type`` (material, optional) — the ITU-R P.2040 material the ray tracer uses for it
+  (permittivity and conductivity at the carrier). Defaults by name: drywall → plasterboard
+  (the paper's "ITU layered drywall", V-C), concrete, glass, metal, wood, ceiling_board. A
+  material of another name needs it for the ray-traced backend.
+* ``thickness_m`` (material, default 0.1 m, Sionna's default slab) — slab thickness of the
+  ray tracer's reflection model (multiple internal reflections of a slab).
+
 Every problem with a file is reported at once by :func:`load_scenario` as a
 :class:`~instruments.validation.ConfigError` naming the file, the key path (e.g.
 ``walls[3].material``) and the offending value.
@@ -47,10 +72,13 @@ from pydantic_core import InitErrorDetails, PydanticCustomError
 from instruments.validation import ConfigError, Problem, StrictModel, load_yaml_model
 
 __all__ = [
+    "DEFAULT_ITU_TYPES",
     "DEFAULT_MATERIALS",
+    "ITU_TYPES",
     "SCENARIO_DIR",
     "Anchor",
     "Material",
+    "Object3D",
     "Scatterer",
     "Scenario",
     "ScenarioNotFoundError",
@@ -65,7 +93,34 @@ SCENARIO_DIR: Path = Path(__file__).resolve().parent / "scenarios"
 #: Wall segments shorter than this are rejected as degenerate.
 MIN_WALL_LENGTH_M = 1e-6
 
+#: ITU-R P.2040 materials defined at 28 GHz (Sionna RT's ``ITURadioMaterial`` names).
+ITU_TYPES: tuple[str, ...] = (
+    "concrete",
+    "plasterboard",
+    "wood",
+    "glass",
+    "ceiling_board",
+    "chipboard",
+    "plywood",
+    "marble",
+    "metal",
+    "vinyl_tile",
+    "carpet_tile",
+)
+ITU_TYPES_LITERAL = Literal[ITU_TYPES]  # type: ignore[valid-type]
+
+#: ITU type of a material that does not name one, by material name.
+DEFAULT_ITU_TYPES: dict[str, str] = {
+    "drywall": "plasterboard",
+    "concrete": "concrete",
+    "metal": "metal",
+    "glass": "glass",
+    "wood": "wood",
+    "ceiling_board": "ceiling_board",
+}
+
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+PositiveFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 PointXY = tuple[FiniteFloat, FiniteFloat]
 NonEmptyName = Annotated[str, Field(min_length=1)]
 
@@ -75,6 +130,8 @@ class Material(StrictModel):
 
     reflection_loss_db: Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
     scattering: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
+    itu_type: ITU_TYPES_LITERAL | None = None  # type: ignore[valid-type]
+    thickness_m: Annotated[float, Field(gt=0.0, allow_inf_nan=False)] = 0.1
 
     @property
     def reflection_amplitude(self) -> float:
@@ -90,6 +147,9 @@ DEFAULT_MATERIALS: dict[str, Material] = {
     "metal": Material(reflection_loss_db=0.5, scattering=0.05),
     "glass": Material(reflection_loss_db=3.0, scattering=0.0),
     "wood": Material(reflection_loss_db=5.0, scattering=0.3),
+    # normal-incidence Fresnel loss of ITU-R P.2040 ceiling board at 28 GHz (eps_r = 1.48):
+    # |(1 - sqrt(1.48)) / (1 + sqrt(1.48))| = 0.098, i.e. 20.2 dB
+    "ceiling_board": Material(reflection_loss_db=20.2, scattering=0.2),
 }
 
 
@@ -133,7 +193,31 @@ class Anchor(StrictModel):
     position: PointXY
 
 
-def _duplicate_name_errors(items: list[Anchor] | list[Scatterer], key: str) -> list:
+class Object3D(StrictModel):
+    """A 3-D object standing on the floor: a box (lockers, cabinets) or a vertical cylinder
+    (pillars), of a named material. Seen only by the ray-traced backend."""
+
+    name: NonEmptyName
+    shape: Literal["box", "cylinder"]
+    center: PointXY
+    height_m: PositiveFloat
+    material: NonEmptyName
+    size_m: tuple[PositiveFloat, PositiveFloat] | None = None
+    yaw_deg: FiniteFloat = 0.0
+    radius_m: PositiveFloat | None = None
+
+    @model_validator(mode="after")
+    def _shape_parameters(self) -> Object3D:
+        if self.shape == "box" and (self.size_m is None or self.radius_m is not None):
+            raise ValueError("a box needs size_m: [length_m, width_m] and no radius_m")
+        if self.shape == "cylinder" and (self.radius_m is None or self.size_m is not None):
+            raise ValueError("a cylinder needs radius_m and no size_m")
+        return self
+
+
+def _duplicate_name_errors(
+    items: list[Anchor] | list[Scatterer] | list[Object3D], key: str
+) -> list:
     seen: set[str] = set()
     errors = []
     for i, item in enumerate(items):
@@ -153,14 +237,17 @@ def _duplicate_name_errors(items: list[Anchor] | list[Scatterer], key: str) -> l
     return errors
 
 
-def _unknown_material_error(index: int, material: Any, known: Iterable[str]) -> Any:
+def _unknown_material_error(
+    index: int | None, material: Any, known: Iterable[str], key: str = "walls"
+) -> Any:
+    loc = (key, index, "material") if index is not None else (key,)
     return InitErrorDetails(
         type=PydanticCustomError(
             "unknown_material",
             "unknown material; expected one defined under 'materials' or a default: {known}",
             {"known": ", ".join(sorted(known))},
         ),
-        loc=("walls", index, "material"),
+        loc=loc,
         input=material,
     )
 
@@ -199,6 +286,13 @@ class Scenario(StrictModel):
     walls: list[Wall] = Field(default_factory=list)
     scatterers: list[Scatterer] = Field(default_factory=list)
     anchors: list[Anchor] = Field(default_factory=list)
+    # 3-D fields (module docstring): defaults make every 2-D file a valid 3-D scene
+    ceiling_height_m: PositiveFloat = 3.0
+    wall_height_m: PositiveFloat | None = None
+    antenna_height_m: PositiveFloat = 1.0
+    floor_material: NonEmptyName = "concrete"
+    ceiling_material: NonEmptyName = "ceiling_board"
+    objects: list[Object3D] = Field(default_factory=list)
 
     @field_validator("materials", mode="after")
     @classmethod
@@ -234,14 +328,78 @@ class Scenario(StrictModel):
             for i, wall in enumerate(self.walls)
             if wall.material not in self.materials
         ]
+        errors += [
+            _unknown_material_error(i, obj.material, self.materials, "objects")
+            for i, obj in enumerate(self.objects)
+            if obj.material not in self.materials
+        ]
+        errors += [
+            _unknown_material_error(None, getattr(self, key), self.materials, key)
+            for key in ("floor_material", "ceiling_material")
+            if getattr(self, key) not in self.materials
+        ]
         errors += _duplicate_name_errors(self.scatterers, "scatterers")
         errors += _duplicate_name_errors(self.anchors, "anchors")
+        errors += _duplicate_name_errors(self.objects, "objects")
+        errors += self._height_errors()
         if errors:
             # Raised as a ValidationError so each problem keeps its own key path.
             raise ValidationError.from_exception_data(type(self).__name__, errors)
         return self
 
+    def _height_errors(self) -> list:
+        def error(loc: tuple, value: float, what: str) -> Any:
+            return InitErrorDetails(
+                type=PydanticCustomError("height", "{what}", {"what": what}),
+                loc=loc,
+                input=value,
+            )
+
+        h = self.ceiling_height_m
+        errors = []
+        if self.antenna_height_m >= h:
+            errors.append(
+                error(
+                    ("antenna_height_m",),
+                    self.antenna_height_m,
+                    f"expected below the {h} m ceiling",
+                )
+            )
+        if self.wall_height_m is not None and self.wall_height_m > h:
+            errors.append(
+                error(("wall_height_m",), self.wall_height_m, f"expected at most the {h} m ceiling")
+            )
+        for i, obj in enumerate(self.objects):
+            if obj.height_m > h:
+                errors.append(
+                    error(
+                        ("objects", i, "height_m"),
+                        obj.height_m,
+                        f"expected at most the {h} m ceiling",
+                    )
+                )
+        return errors
+
     # -- convenience -------------------------------------------------------------------
+
+    @property
+    def wall_top_m(self) -> float:
+        """Height of the walls' top edge: ``wall_height_m``, or the ceiling when not given."""
+        return self.ceiling_height_m if self.wall_height_m is None else self.wall_height_m
+
+    def itu_type_of(self, material: str) -> str:
+        """The ITU-R P.2040 type of material ``material`` (its ``itu_type`` or the default).
+
+        Raises ValueError naming the material when it has none (a custom material name
+        without ``itu_type``): the ray-traced backend cannot model it.
+        """
+        itu = self.materials[material].itu_type or DEFAULT_ITU_TYPES.get(material)
+        if itu is None:
+            raise ValueError(
+                f"scenario {self.name!r}: material {material!r} has no itu_type and no default "
+                f"one; add materials.{material}.itu_type (one of {', '.join(ITU_TYPES)})"
+            )
+        return itu
 
     def material_of(self, wall_index: int) -> Material:
         """The material of wall ``wall_index``."""
@@ -270,6 +428,8 @@ class Scenario(StrictModel):
     def bounds(self) -> tuple[float, float, float, float]:
         """(x_min_m, y_min_m, x_max_m, y_max_m) over walls, scatterers and anchors."""
         pts = [self.walls_array().reshape(-1, 2), self.scatterer_positions()]
+        if self.objects:
+            pts.append(np.array([o.center for o in self.objects], dtype=float))
         if self.anchors:
             pts.append(np.array([a.position for a in self.anchors], dtype=float))
         allpts = np.concatenate(pts, axis=0)
