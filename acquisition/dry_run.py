@@ -368,24 +368,34 @@ class SimulatedLab:
         if isinstance(self.campaign, MonostaticCampaign):
             self._write_monostatic_targets(truth_dir / "targets.jsonl")
         if isinstance(self.campaign, BistaticCampaign):
-            features = anchor_features(self.scenario, self.campaign.plan.bs_position_m)
+            features = self._bistatic_features()
             (truth_dir / "features.json").write_text(json.dumps(features, indent=2))
         world = self.world.truth()
         world["antenna_separation_m"] = getattr(self.campaign, "antenna_separation_m", None)
         (truth_dir / "world.json").write_text(json.dumps(world, indent=2, default=_jsonable))
 
+    def _paths_at(self, tx: str, rx: str, tx_xy_m: Any, rx_xy_m: Any) -> Any:
+        """The paths the world's channel gives between nodes ``tx`` and ``rx`` placed at the
+        given points: :meth:`World.paths` itself (the config's backend, its cache), with the
+        nodes put back where they were afterwards."""
+        with self.world._lock:
+            a, b = self.world.node(tx), self.world.node(rx)
+            saved = a.position_m.copy(), b.position_m.copy()
+            try:
+                self.world.set_pose(tx, tx_xy_m)
+                self.world.set_pose(rx, rx_xy_m)
+                return self.world.paths(tx, rx)
+            finally:
+                a.position_m, b.position_m = saved
+
     def _write_monostatic_targets(self, path: Path) -> None:
-        """Per planned location, the true targets GOSPA scores against (sims.truth), computed
-        from the plan so a resumed run's truth is the whole campaign's."""
-        from sims.truth import monostatic_targets
+        """Per planned location, what the channel lets the cart see (sims.truth): the GOSPA
+        targets and the diffuse wall cells, computed from the plan so a resumed run's truth is
+        the whole campaign's. No processing parameter enters except the chart's range."""
+        from sims.truth import monostatic_truth
 
         c = self.campaign
-        scan = c.plan.scan
-        min_power_db = detectable_path_gain_db(c)
-        sector = (scan.start_deg, scan.stop_deg)
-        if scan.stop_deg - scan.start_deg + scan.step_deg >= 360.0 - 1e-9:
-            # a full-circle scan (-180..170 step 10): every bearing is seen by some beam
-            sector = (scan.start_deg, scan.start_deg + 360.0)
+        link = monostatic_link(c)
         with open(path, "w", encoding="utf-8") as f:
             for step in build_plan(c).steps:
                 if not isinstance(step, MoveCart):
@@ -393,21 +403,21 @@ class SimulatedLab:
                 tx_xy, rx_xy = cart_antenna_positions(
                     step.position_m, step.heading_deg, c.antenna_separation_m
                 )
-                targets = monostatic_targets(
-                    self.scenario,
-                    tx_xy,
-                    rx_xy,
-                    step.heading_deg,
-                    sector_deg=sector,
-                    max_range_m=c.processing.max_range_m,
-                    carrier_hz=c.carrier_hz,
-                    min_separation_m=c.processing.min_separation_m,
-                    min_separation_deg=c.processing.min_separation_deg,
-                    max_targets=c.processing.max_targets,
-                    dynamic_range_db=c.processing.dynamic_range_db,
-                    min_power_db=min_power_db,
-                )
-                f.write(json.dumps({"location": step.location_index, "targets": targets}) + "\n")
+                paths = self._paths_at("tx", "rx", tx_xy, rx_xy)
+                seen = monostatic_truth(self.scenario, paths, tx_xy, rx_xy, step.heading_deg, link)
+                record = {"location": step.location_index, "heading_deg": step.heading_deg}
+                f.write(json.dumps({**record, **seen}) + "\n")
+
+    def _bistatic_features(self) -> dict[str, Any]:
+        """The PA and the VAs of the paths the channel produced between the BS and every UE
+        point of the plan (sims.truth.bistatic_features)."""
+        from sims.truth import bistatic_features
+
+        c = self.campaign
+        bs = c.plan.bs_position_m
+        points = {tuple(p) for tr in c.plan.ue_tracks for p in tr.points_m}
+        observations = [(p, self._paths_at("bs", "ue", bs, p)) for p in sorted(points)]
+        return bistatic_features(self.scenario, bs, observations, bistatic_link(c))
 
     def instrument_states(self) -> dict[str, dict[str, Any]]:
         """What the simulated instruments are doing now, read from the simulators themselves."""
@@ -565,30 +575,19 @@ def bridge_serial(url: str, where: str) -> str:
     return parts[2]
 
 
-def mirror_points(points_m: np.ndarray, walls_m: np.ndarray) -> np.ndarray:
-    """Mirror images of points (N, 2) in the lines of walls (W, 2, 2): shape (W, N, 2).
-
-    The image of p in the line through a with unit direction u is 2 (a + ((p - a).u) u) - p:
-    the virtual anchor of a first-order specular reflection (SLAM paper sec. II-A).
-    """
-    p = np.asarray(points_m, dtype=float).reshape(-1, 2)
-    a, b = walls_m[:, 0, :], walls_m[:, 1, :]
-    u = (b - a) / np.linalg.norm(b - a, axis=1, keepdims=True)
-    d = p[None, :, :] - a[:, None, :]
-    foot = a[:, None, :] + np.sum(d * u[:, None, :], axis=2, keepdims=True) * u[:, None, :]
-    return 2.0 * foot - p[None, :, :]
-
-
-def detectable_path_gain_db(c: MonostaticCampaign, min_snr_db: float = 13.0) -> float:
-    """The weakest path gain (antennas excluded) a monostatic capture can still detect.
+def monostatic_link(c: MonostaticCampaign) -> Any:
+    """The physical quantities that decide what a monostatic location sees (sims.truth).
 
     Link budget of one location's chart: mean TX power at the antenna port (the VST's peak
-    power minus the waveform's PAPR), both horns' boresight gain, thermal noise kT·fs·F, and
-    the coherent gain of M symbols x N subcarriers, less the Hamming window's 1.3 dB; the
-    result must clear the detector's SNR floor (13 dB).
+    power minus the waveform's PAPR) spread over the N active subcarriers, thermal noise
+    kT·Δf·F per subcarrier, and the coherent gain of N subcarriers x M symbols, so
+    SNR = |a|² + G_tx + G_rx + P_mean - 10 log10 N - kTΔfF + 10 log10(N M). The horns'
+    pattern (gain, 3 dB beamwidth) applies at each path's elevation; the scan sector (the full
+    circle for a -180..170 deg scan) and the chart's ``max_range_m`` bound what is seen.
     """
     from acquisition.nr import UplinkRadarWaveform
     from sims.channel import thermal_noise_dbm
+    from sims.truth import MonostaticLink, range_resolution_m
 
     w = c.waveform
     x = UplinkRadarWaveform(
@@ -601,24 +600,45 @@ def detectable_path_gain_db(c: MonostaticCampaign, min_snr_db: float = 13.0) -> 
     ).time_samples()
     papr_db = 10 * math.log10(float(np.max(np.abs(x) ** 2) / np.mean(np.abs(x) ** 2)))
     tx_mean_dbm = c.instruments.vst.tx_power_dbm - papr_db
-    noise_dbm = thermal_noise_dbm(w.fft_size * w.scs_khz * 1e3, c.simulation.noise_figure_db)
-    gain_db = 10 * math.log10(w.n_symbols * w.n_active) - 1.3
-    return min_snr_db + noise_dbm - gain_db - tx_mean_dbm - 2 * c.horn_gain_dbi
+    noise_dbm = thermal_noise_dbm(w.scs_khz * 1e3, c.simulation.noise_figure_db)
+    link_db = tx_mean_dbm - noise_dbm + 10 * math.log10(w.n_symbols)
+    scan = c.plan.scan
+    sector = (scan.start_deg, scan.stop_deg)
+    if scan.stop_deg - scan.start_deg + scan.step_deg >= 360.0 - 1e-9:
+        # a full-circle scan (-180..170 step 10): every bearing is seen by some beam
+        sector = (scan.start_deg, scan.start_deg + 360.0)
+    horn = HornAntenna(c.horn_gain_dbi, c.horn_beamwidth_deg)
+    return MonostaticLink(
+        sector_deg=sector,
+        max_range_m=c.processing.max_range_m,
+        beamwidth_deg=c.horn_beamwidth_deg,
+        horn_gain_dbi=horn.gain_dbi,
+        link_db=link_db,
+        range_resolution_m=range_resolution_m(w.bandwidth_hz),
+    )
 
 
-def anchor_features(scenario: Scenario, pa_position_m: Any) -> dict[str, Any]:
-    """The map a bistatic SLAM run estimates: the PA and its first-order VAs (one per wall)."""
-    pa = np.asarray(pa_position_m, dtype=float).reshape(2)
-    walls = scenario.walls_array()
-    features = [{"id": "pa", "kind": "pa", "x": float(pa[0]), "y": float(pa[1])}]
-    if walls.size:
-        images = mirror_points(pa, walls)[:, 0, :]
-        for i, (x, y) in enumerate(images):
-            name = scenario.walls[i].name or f"wall{i}"
-            features.append(
-                {"id": f"va-{name}", "kind": "va", "x": float(x), "y": float(y), "wall": name}
-            )
-    return {"pa_position_m": pa.tolist(), "reflection_order": 1, "features": features}
+#: Resource elements of one SSB: 240 subcarriers x 4 OFDM symbols (TS 38.211 sec. 7.4.3).
+SSB_SUBCARRIERS, SSB_SYMBOLS = 240, 4
+
+
+def bistatic_link(c: BistaticCampaign) -> Any:
+    """What decides whether a BS-UE path is seen (sims.truth.BistaticLink): the SSB's mean
+    power (``waveform.tx_power_dbm``) over its 240 subcarriers, noise kT·Δf·F per subcarrier,
+    the coherent gain of the SSB's 240 x 4 resource elements, and both arrays' peak beam gain
+    (some beam pair of the exhaustive sweep points at the path)."""
+    from sims.channel import thermal_noise_dbm
+    from sims.truth import BistaticLink
+
+    w = c.waveform
+    gains = 0.0
+    for cfg in (c.instruments.bs_array, c.instruments.ue_array):
+        book = codebook_for(cfg)
+        peaks = book.main_lobe_peaks_deg()
+        gains += max(float(book.gain_dbi(b, peaks[b])) for b in range(book.n_beams))
+    noise_dbm = thermal_noise_dbm(w.scs_khz * 1e3, c.simulation.noise_figure_db)
+    link_db = w.tx_power_dbm - noise_dbm + 10 * math.log10(SSB_SYMBOLS)
+    return BistaticLink(gains_dbi=gains, link_db=link_db)
 
 
 def _jsonable(value: Any) -> Any:
