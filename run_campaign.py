@@ -262,7 +262,20 @@ def cmd_process(args: argparse.Namespace) -> int:
 def _process(run_dir, campaign, workers) -> int:
     import json
 
+    from acquisition.integrity import describe, verify_run
+
     console = _console()
+    report = verify_run(run_dir)  # sha512 of every capture; processing reads the intact ones
+    damaged = report.damaged
+    for line in describe(damaged):
+        print(f"process: {line}", file=sys.stderr)
+    if not report.intact:
+        hint = f"; measure them again with: python run_campaign.py resume {run_dir.path}"
+        print(
+            f"process: {run_dir.path} has no intact capture to process{hint if damaged else ''}",
+            file=sys.stderr,
+        )
+        return EXIT_FAILED
     console.print(f"processing {run_dir.path} ...")
     if campaign.kind == "monostatic":
         from processing.monostatic import ProcessingError, process_run
@@ -283,6 +296,14 @@ def _process(run_dir, campaign, workers) -> int:
             summary[f"mean GOSPA {method} (m)"] = round(metrics[f"gospa_{method}"]["mean_m"], 3)
     console.print(json.dumps(summary, indent=1))
     console.print(f"outputs in {run_dir.processed}")
+    if damaged:
+        print(
+            f"process: {len(damaged)} damaged capture(s) left out (listed in metrics.json "
+            f"under damaged_captures); measure them again with: "
+            f"python run_campaign.py resume {run_dir.path}",
+            file=sys.stderr,
+        )
+        return EXIT_FAILED
     return EXIT_OK
 
 
@@ -312,10 +333,15 @@ def cmd_status(args: argparse.Namespace) -> int:
     table = Table(title=f"{run_dir.path} ({campaign.name}, {campaign.kind})", show_header=False)
     table.add_column(style="bold")
     table.add_column()
+    bad = [state.verdicts[c] for c in state.missing]
+    by_status = {s: [v for v in bad if v.status == s] for s in ("corrupt", "truncated", "missing")}
     rows = [
         ("planned captures", str(len(plan.captures()))),
         ("complete and verified", str(len(state.verified))),
-        ("missing", str(len(state.missing))),
+        ("corrupt (sha512 or metadata)", str(len(by_status["corrupt"]))),
+        ("truncated", str(len(by_status["truncated"]))),
+        ("missing", str(len(by_status["missing"]))),
+        ("set aside and measured again", str(len(reading.damaged()))),
         ("faults recorded", str(len(faults))),
         ("last event", f"{events[-1]['event']} ({events[-1].get('mode', '')})" if events else "-"),
     ]
@@ -324,9 +350,16 @@ def cmd_status(args: argparse.Namespace) -> int:
     for k, v in rows:
         table.add_row(Text(k), Text(v))
     console.print(table)
-    if state.missing:
-        head = ", ".join(state.missing[:8]) + (" ..." if len(state.missing) > 8 else "")
-        console.print(Text(f"missing: {head}"))
+    for status, verdicts in by_status.items():
+        shown = verdicts if status != "missing" else verdicts[:8]
+        for v in shown:
+            console.print(Text(f"{status}: {v.capture_id} ({v.reason})"))
+        if len(shown) < len(verdicts):
+            console.print(Text(f"{status}: ... and {len(verdicts) - len(shown)} more"))
+    if bad:
+        console.print(
+            Text(f"resume measures these again: python run_campaign.py resume {run_dir.path}")
+        )
     if faults:
         ft = Table(title="faults")
         for col in ("step", "capture", "attempt", "error", "action"):

@@ -14,10 +14,16 @@ The manifest is append-only. Every line is one JSON object with a ``type``:
 
 * ``run``: the campaign started, resumed, was interrupted or finished (``event``);
 * ``capture``: a capture completed and verified (its id, sample count, sha512, attempts);
-* ``fault``: an instrument fault (the typed error, the step, the attempt, what the runner did).
+* ``fault``: an instrument fault (the typed error, the step, the attempt, what the runner did);
+* ``skip``: a capture given up under ``faults.on_exhausted: skip`` (resume measures it);
+* ``damaged``: a capture found corrupt, truncated or missing by ``resume``, its files set aside
+  under ``captures/damaged/`` (``moved_to``) and its old capture record kept in ``record``.
 
 Lines are written whole, flushed and fsynced, so after a crash (even SIGKILL) every line but
-possibly a torn last one is intact; readers skip a torn last line and say so.
+possibly a torn last one is intact; readers skip a torn last line and say so. The manifest holds
+at most one ``capture`` record per capture: the one rewrite (:meth:`Manifest.retire_captures`,
+atomic, at resume) turns the record of a damaged capture into its ``damaged`` record before the
+capture is measured again.
 """
 
 from __future__ import annotations
@@ -79,6 +85,10 @@ class ManifestReading:
     def faults(self) -> list[dict[str, Any]]:
         return list(self.of_type("fault"))
 
+    def damaged(self) -> list[dict[str, Any]]:
+        """Captures resume found damaged and set aside (each was then measured again)."""
+        return list(self.of_type("damaged"))
+
 
 class Manifest:
     """Append-only, fsynced JSON-lines log of a run."""
@@ -118,6 +128,24 @@ class Manifest:
                         "somewhere other than its last line)"
                     ) from None
         return reading
+
+    def retire_captures(self, damaged: dict[str, dict[str, Any]]) -> None:
+        """Turn the ``capture`` record of every capture in ``damaged`` (id -> what was found:
+        status, reason, moved_to) into a ``damaged`` record holding the old one, atomically; a
+        damaged capture without a capture record gets its ``damaged`` record appended."""
+        if not damaged:
+            return
+        records, seen = [], set()
+        for r in self.read().records:
+            cid = r.get("capture_id")
+            if r.get("type") == "capture" and cid in damaged:
+                seen.add(cid)
+                r = {"time": time.time(), "type": "damaged", **damaged[cid], "record": r}
+            records.append(r)
+        for cid in damaged.keys() - seen:
+            records.append({"time": time.time(), "type": "damaged", **damaged[cid]})
+        text = "".join(json.dumps(r, sort_keys=True, default=_json_default) + "\n" for r in records)
+        write_atomic(self.path, text.encode())
 
     def repair(self) -> str | None:
         """Drop a torn last line so that appends start on a fresh line. Returns what was cut."""

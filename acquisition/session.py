@@ -11,7 +11,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -23,9 +23,10 @@ from acquisition.campaign import (
     executor_for,
 )
 from acquisition.config import BistaticCampaign, Campaign, load_config, parse_config
+from acquisition.integrity import CaptureVerdict, capture_record_from_disk, set_aside, verify_run
 from acquisition.lab import Backends, open_lab, open_role
 from acquisition.plan import Plan, build_plan
-from acquisition.recorder import discard_incomplete, verify_capture
+from acquisition.recorder import discard_incomplete
 from acquisition.run_dir import RunDirectory, RunDirectoryError
 from instruments.validation import read_yaml
 
@@ -37,9 +38,11 @@ class CaptureState:
     """Which planned captures are complete and verified on disk, and which are missing."""
 
     verified: list[str]
-    missing: list[str]
+    missing: list[str]  # everything resume must measure (the damaged ones included)
     unrecorded: list[str]  # verified on disk but absent from the manifest (crash in between)
     discarded: list[str]  # partial data files removed
+    damaged: list[CaptureVerdict] = field(default_factory=list)  # complete once, not intact now
+    verdicts: dict[str, CaptureVerdict] = field(default_factory=dict)  # acquisition.integrity
 
 
 def resolve_scenario_path(campaign: Campaign, config_path: Path) -> Path:
@@ -55,20 +58,40 @@ def default_out_dir(campaign: Campaign) -> Path:
 
 
 def capture_state(run_dir: RunDirectory, plan: Plan, *, repair: bool = True) -> CaptureState:
-    """Verify every planned capture (metadata present, sha512 and length right)."""
-    recorded = run_dir.manifest.read().completed_captures()
-    verified, missing, unrecorded, discarded = [], [], [], []
-    for capture in plan.captures():
-        cid = capture.capture_id
-        if verify_capture(run_dir.captures, cid):
+    """Verify every planned capture (:func:`acquisition.integrity.verify_run`: metadata, length,
+    sha512 against the metadata and the manifest). With ``repair``, partial files of captures
+    that never completed are removed; damaged captures are left for :func:`resume`."""
+    planned = [c.capture_id for c in plan.captures()]
+    report = verify_run(run_dir, planned)
+    verified, missing, unrecorded, discarded, damaged = [], [], [], [], []
+    for cid in planned:
+        verdict = report.verdicts[cid]
+        if verdict.intact:
             verified.append(cid)
-            if cid not in recorded:
+            if not verdict.recorded:
                 unrecorded.append(cid)
-        else:
-            missing.append(cid)
-            if repair and discard_incomplete(run_dir.captures, cid):
-                discarded.append(cid)
-    return CaptureState(verified, missing, unrecorded, discarded)
+            continue
+        missing.append(cid)
+        if verdict.damaged:
+            damaged.append(verdict)
+        elif repair and discard_incomplete(run_dir.captures, cid):
+            discarded.append(cid)
+    return CaptureState(verified, missing, unrecorded, discarded, damaged, report.verdicts)
+
+
+def set_aside_damaged(run_dir: RunDirectory, state: CaptureState) -> dict[str, dict[str, Any]]:
+    """Move the damaged captures' files under ``captures/damaged/`` and turn their manifest
+    records into ``damaged`` records, so they are measured again and the evidence is kept."""
+    retired: dict[str, dict[str, Any]] = {}
+    for v in state.damaged:
+        moved = set_aside(run_dir, v.capture_id)
+        retired[v.capture_id] = {
+            **v.to_record(),
+            "moved_to": [str(p.relative_to(run_dir.path)) for p in moved],
+        }
+        log.warning("%s is %s (%s): set aside, measured again", v.capture_id, v.status, v.reason)
+    run_dir.manifest.retire_captures(retired)
+    return retired
 
 
 def _execute(
@@ -186,15 +209,20 @@ def resume(run_path: str | Path, *, live: bool | None = None) -> tuple[RunDirect
     if not starts:
         raise RunDirectoryError(f"{run_dir.path}: the manifest has no start record")
     dry = starts[0].get("mode") == "dry-run"
-    state = capture_state(run_dir, build_plan(campaign))
+    plan = build_plan(campaign)
+    state = capture_state(run_dir, plan)
+    retired = set_aside_damaged(run_dir, state)
+    steps = {c.capture_id: c for c in plan.captures()}
     for cid in state.unrecorded:  # complete on disk, but the crash came before its line
-        run_dir.manifest.append({"type": "capture", "capture_id": cid, "recovered": True})
+        record = capture_record_from_disk(run_dir.captures, steps[cid])
+        run_dir.manifest.append({"type": "capture", **record, "recovered": True})
     run_dir.log_run_event(
         "resume",
         mode="dry-run" if dry else "run",
         verified=len(state.verified),
         missing=len(state.missing),
         discarded=state.discarded,
+        damaged={cid: r["status"] for cid, r in retired.items()},
     )
     scenario_path = Path(campaign.scenario) if dry else None
     return run_dir, _finish(

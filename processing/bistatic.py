@@ -46,6 +46,7 @@ from matplotlib.figure import Figure
 from scipy.optimize import linear_sum_assignment
 
 from acquisition.config import BistaticCampaign, parse_config
+from acquisition.integrity import damaged_captures, intact_meta_paths
 from acquisition.lab import codebook_for
 from acquisition.recorder import read_capture
 from acquisition.run_dir import RunDirectory
@@ -221,7 +222,7 @@ def capture_jobs(run_dir: RunDirectory, campaign: BistaticCampaign) -> list[Capt
     ue_cb = codebook_for(campaign.instruments.ue_array)
     track_order = {t.name: i for i, t in enumerate(campaign.plan.ue_tracks)}
     keyed = []
-    for meta_path in sorted(run_dir.captures.glob("*.sigmf-meta")):
+    for meta_path in intact_meta_paths(run_dir):  # sha512 verified (acquisition.integrity)
         meta = json.loads(meta_path.read_text())
         cap = meta["captures"][0]
         cid = meta_path.name.removesuffix(".sigmf-meta")
@@ -514,6 +515,7 @@ def process_bistatic_run(
         _figures(out / "figures", run_dir, campaign, results, points, tracks, slam_results, truth)
         _figures_errors(out / "figures", errors_of, steps_of)
         metrics["seconds"]["figures_s"] = time.perf_counter() - t
+    metrics["damaged_captures"] = damaged_captures(run_dir)  # left out: not intact
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return metrics
 

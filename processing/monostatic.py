@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from acquisition.config import MonostaticCampaign, parse_config
+from acquisition.integrity import damaged_captures, intact_meta_paths
 from acquisition.nr import Numerology, ofdm_demodulate
 from acquisition.recorder import read_capture, read_reference
 from acquisition.run_dir import RunDirectory
@@ -193,7 +194,7 @@ def process_location(job: LocationJob) -> LocationResult:
 def location_jobs(run_dir: RunDirectory, campaign: MonostaticCampaign) -> list[LocationJob]:
     """One job per location from the run's captures (their metadata says where they were)."""
     by_location: dict[int, list[tuple[int, str, dict[str, Any]]]] = defaultdict(list)
-    for meta_path in sorted(run_dir.captures.glob("*.sigmf-meta")):
+    for meta_path in intact_meta_paths(run_dir):  # sha512 verified (acquisition.integrity)
         meta = json.loads(meta_path.read_text())
         cap = meta["captures"][0]
         cid = meta_path.name.removesuffix(".sigmf-meta")
@@ -438,6 +439,7 @@ def process_run(
             "median": float(np.median(d)),
             "fraction_within_0_3_m": float(np.mean(d <= 0.3)),
         }
+    metrics["damaged_captures"] = damaged_captures(run_dir)  # left out: not intact
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
 
     if figures:
