@@ -171,13 +171,14 @@ def cmd_agent(args: argparse.Namespace) -> int:
 
 
 def _session_errors():
-    from acquisition.campaign import CampaignAborted
+    from acquisition.campaign import CampaignAborted, DiskFullError
     from acquisition.run_dir import RunDirectoryError
     from instruments.base import InstrumentError
     from instruments.validation import ConfigError
     from sims.scenario import ScenarioNotFoundError
 
-    return CampaignAborted, (ConfigError, RunDirectoryError, ScenarioNotFoundError), InstrumentError
+    failed = (InstrumentError, DiskFullError)
+    return CampaignAborted, (ConfigError, RunDirectoryError, ScenarioNotFoundError), failed
 
 
 def _report(run_dir, outcome) -> int:
@@ -208,7 +209,7 @@ def cmd_start(args: argparse.Namespace) -> int:
     except bad_input as exc:
         print(exc, file=sys.stderr)
         return EXIT_BAD_INPUT
-    except (aborted, instrument_error) as exc:
+    except (aborted, *instrument_error) as exc:
         print(f"campaign failed: {exc}", file=sys.stderr)
         return EXIT_FAILED
     code = _report(run_dir, outcome)
@@ -230,7 +231,7 @@ def cmd_resume(args: argparse.Namespace) -> int:
     except bad_input as exc:
         print(exc, file=sys.stderr)
         return EXIT_BAD_INPUT
-    except (aborted, instrument_error) as exc:
+    except (aborted, *instrument_error) as exc:
         print(f"campaign failed: {exc}", file=sys.stderr)
         return EXIT_FAILED
     code = _report(run_dir, outcome)

@@ -21,7 +21,9 @@ how to carry out one step on one kind of lab (:class:`MonostaticExecutor`); the
 from __future__ import annotations
 
 import contextlib
+import errno
 import logging
+import shutil
 import signal
 import threading
 import time
@@ -68,6 +70,29 @@ class CampaignAborted(RuntimeError):
 
 
 @contextlib.contextmanager
+class DiskFullError(RuntimeError):
+    """The run directory's disk filled up (ENOSPC, EDQUOT). What is on disk stays consistent
+    (a capture being written is discarded), so ``resume`` finishes the run once there is room;
+    the message says how much the rest of the plan needs."""
+
+    def __init__(
+        self, where: str, error: OSError, *, free_bytes: int, needed_bytes: int, left: int
+    ):
+        self.free_bytes, self.needed_bytes, self.left = free_bytes, needed_bytes, left
+        super().__init__(
+            f"disk full while {where} ({error.strerror or error}): {_gb(free_bytes)} free, "
+            f"the {left} capture(s) left need about {_gb(needed_bytes)}; make room (or move "
+            "the run directory to a larger disk), then finish with 'resume'"
+        )
+
+
+def _gb(n: int) -> str:
+    return f"{n / 1e9:.3f} GB" if n >= 1e7 else f"{n / 1e6:.3f} MB"
+
+
+DISK_FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
+
+
 def stop_on_signals() -> Iterator[None]:
     """Turn SIGINT and SIGTERM into :class:`CampaignInterrupted` for the duration."""
     if threading.current_thread() is not threading.main_thread():
@@ -363,6 +388,11 @@ class CampaignRunner:
             except CampaignInterrupted as exc:
                 view.note(f"interrupted by {exc.signal_name}: RF off, partial capture discarded")
                 return RunOutcome(completed, skipped, progress.faults, exc.signal_name)
+            except OSError as exc:
+                if exc.errno not in DISK_FULL_ERRNOS:
+                    raise
+                left = [c for c in captures if c.capture_id not in done | set(completed)]
+                raise self._disk_full(exc, progress.current, left) from exc
         return RunOutcome(completed, skipped, progress.faults)
 
 
@@ -418,6 +448,16 @@ class MonostaticExecutor:
             lo.frequency_hz = cfg.frequency_hz
             lo.power_dbm = cfg.power_dbm
             lo.rf_enabled = True
+
+    def _disk_full(self, exc: OSError, current: str, left: Sequence[Any]) -> DiskFullError:
+        """How much the captures ``left`` need: their samples at 4 bytes (ci16), plus metadata
+        the size of that already written."""
+        metas = list(self.run_dir.captures.glob("*.sigmf-meta"))
+        meta_bytes = sum(p.stat().st_size for p in metas) // len(metas) if metas else 0
+        needed = sum(int(c.n_samples) * 4 + meta_bytes for c in left)
+        free = shutil.disk_usage(self.run_dir.path).free
+        where = f"writing {current}" if current else "writing the run directory"
+        return DiskFullError(where, exc, free_bytes=free, needed_bytes=needed, left=len(left))
 
     def prepare(self) -> None:
         inst, lab = self.c.instruments, self.lab

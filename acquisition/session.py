@@ -18,6 +18,7 @@ from typing import Any
 from acquisition.campaign import (
     CampaignAborted,
     CampaignRunner,
+    DiskFullError,
     PromptPerson,
     RunOutcome,
     executor_for,
@@ -140,7 +141,10 @@ def _execute(
             for p in problems:
                 log.error("could not confirm safe state: %s", p)
             if sim is not None:
-                sim.write_truth(run_dir.truth)
+                try:
+                    sim.write_truth(run_dir.truth)
+                except OSError as exc:  # a full disk: the run's own error says so
+                    log.error("could not write the dry run's truth/: %s", exc)
     raise AssertionError("unreachable")
 
 
@@ -236,8 +240,13 @@ def _finish(run_dir: RunDirectory, campaign: Campaign, **kw: Any) -> RunOutcome:
     except CampaignAborted as exc:
         run_dir.log_run_event("aborted", error=exc.error.to_record())
         raise
+    except DiskFullError as exc:
+        with contextlib.suppress(OSError):  # the manifest is on the full disk too
+            run_dir.log_run_event("disk_full", error=str(exc), needed_bytes=exc.needed_bytes)
+        raise
     except BaseException as exc:
-        run_dir.log_run_event("crashed", error=f"{type(exc).__name__}: {exc}")
+        with contextlib.suppress(OSError):
+            run_dir.log_run_event("crashed", error=f"{type(exc).__name__}: {exc}")
         raise
     if outcome.interrupted:
         run_dir.log_run_event("interrupted", signal=outcome.interrupted)

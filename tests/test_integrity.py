@@ -8,10 +8,14 @@ aside (byte for byte) and measures exactly those again, the new files equal to a
 
 from __future__ import annotations
 
+import errno
 import importlib.util
 import json
+import os
 import shutil
+import stat
 from pathlib import Path
+from typing import Any
 
 import pytest
 import yaml
@@ -169,3 +173,56 @@ def test_recovered_record_after_a_crash_is_complete(reference: Path, tmp_path: P
     record = Manifest(manifest).read().completed_captures()[original["capture_id"]]
     assert record["recovered"] is True
     assert {k: record[k] for k in rebuilt} == rebuilt
+
+
+class FullDisk:
+    """``os.write`` as on a disk with ``budget`` bytes left for files under ``root``: once the
+    budget is spent every write there fails with ENOSPC (pipes, sockets and ptys are untouched,
+    so the simulators keep working)."""
+
+    def __init__(self, root: Path, budget: int):
+        self.root, self.budget, self.refused = str(root), budget, 0
+        self._write = os.write
+
+    def __call__(self, fd: int, data: Any) -> int:
+        try:
+            target = os.readlink(f"/proc/self/fd/{fd}")
+        except OSError:
+            target = ""
+        if target.startswith(self.root) and stat.S_ISREG(os.fstat(fd).st_mode):
+            n = len(memoryview(data).cast("B"))
+            if n > self.budget:
+                self.refused += 1
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+            self.budget -= n
+        return self._write(fd, data)
+
+
+def test_disk_full_is_a_clear_message_and_resume_finishes(
+    reference: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: Any
+) -> None:
+    config = tmp_path / "small.yaml"
+    shutil.copyfile(next(reference.parent.glob("*.yaml")), config)
+    per_capture = next((reference / "captures").glob("*.sigmf-data")).stat().st_size
+    run = tmp_path / "run"
+    tx_bytes = sum(p.stat().st_size for p in (reference / "tx").iterdir())
+    disk = FullDisk(run, budget=tx_bytes + int(3.5 * per_capture))  # room for 3 captures and a half
+    monkeypatch.setattr(os, "write", disk)
+    code = run_campaign.main(["dry-run", str(config), "--out", str(run), "--no-process"])
+    monkeypatch.undo()
+    err = capsys.readouterr().err
+    assert code == run_campaign.EXIT_FAILED and disk.refused >= 1
+    assert "Traceback" not in err and "disk full while writing" in err, err
+    report = verify_run(RunDirectory(run))
+    done = report.intact
+    left = 9 - len(done)
+    assert 1 <= len(done) <= 3 and f"the {left} capture(s) left need about" in err, err
+    needed_mb = float(err.split("need about ")[1].split(" MB")[0])
+    assert needed_mb * 1e6 == pytest.approx(left * per_capture, rel=0.05)
+    # what is on disk is consistent: complete captures intact, no partial file left
+    assert not report.with_status(CORRUPT, TRUNCATED)
+    on_disk = {p.name.split(".")[0] for p in (run / "captures").iterdir() if p.is_file()}
+    assert on_disk == set(done)
+    _, outcome = session.resume(run, live=False)
+    assert not outcome.skipped and verify_run(RunDirectory(run)).counts()[INTACT] == 9
+    assert data_bytes(run) == data_bytes(reference)
