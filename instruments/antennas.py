@@ -9,12 +9,16 @@ the boresight), wrapped to (-180, 180]. The simulator converts a global azimuth 
 by subtracting the node heading (the global azimuth of the boresight):
 ``theta_local = wrap(azimuth_global - heading)``.
 
-Patterns are azimuth cuts (the papers treat the 2-D, equal-height case). Each antenna gives
+Patterns are azimuth cuts (the papers treat the 2-D, equal-height case), with an optional
+elevation ``elevation_deg`` (0 = the horizontal plane of a horizontal boresight, positive
+up) for the 3-D ray-traced world; omitted or None, it is the azimuth cut, unchanged. Each
+antenna gives
 
-* ``gain_dbi(theta_deg)``: the power gain over an isotropic radiator, in dBi;
-* ``field(theta_deg)``: the complex far-field amplitude pattern normalised so that
-  ``|field|**2`` is the linear power gain. For a horn it is real and non-negative; for a
-  phased-array beam (``instruments.codebook``) it carries the array factor's phase.
+* ``gain_dbi(theta_deg, elevation_deg=None)``: the power gain over isotropic, in dBi;
+* ``field(theta_deg, elevation_deg=None)``: the complex far-field amplitude pattern
+  normalised so that ``|field|**2`` is the linear power gain. For a horn it is real and
+  non-negative; for a phased-array beam (``instruments.codebook``) it carries the array
+  factor's phase.
 
 Horn model
 ----------
@@ -27,6 +31,15 @@ the ITU-R style parabolic (Gaussian-in-dB) law
 which is exactly 3 dB down at theta = +/- theta_3dB / 2, clipped below at the side-lobe floor
 ``G0 + sidelobe_floor_db``. A measured pattern can be loaded from CSV instead
 (:meth:`HornAntenna.from_csv`).
+
+In elevation the same law applies separably (ITU-R F.1336-style elliptical main lobe),
+
+    G(theta, e) = G0 - 12 (theta / theta_3dB)**2 - 12 (e / e_3dB)**2   [dBi],
+
+clipped at the same floor, with e_3dB the elevation (E-plane) beamwidth, by default equal
+to the azimuth one: the paper gives one 17 deg beamwidth, and 20 dBi is the gain of a
+pencil beam of 17 deg x 17 deg (41253 / 17**2 = 21.5 dBi at 70 % efficiency). A measured
+(azimuth) table gets the elevation term subtracted from its azimuth cut.
 
 Two-way pattern
 ---------------
@@ -64,11 +77,11 @@ _RELATIVE_PEAK_TOLERANCE_DB = 1.0
 class Antenna(Protocol):
     """Anything with an azimuth pattern in the local-angle convention of this module."""
 
-    def field(self, theta_deg: ArrayLike) -> np.ndarray:
+    def field(self, theta_deg: ArrayLike, elevation_deg: ArrayLike | None = None) -> np.ndarray:
         """Complex amplitude pattern; ``|field|**2`` is the linear power gain over isotropic."""
         ...
 
-    def gain_dbi(self, theta_deg: ArrayLike) -> np.ndarray:
+    def gain_dbi(self, theta_deg: ArrayLike, elevation_deg: ArrayLike | None = None) -> np.ndarray:
         """Power gain over isotropic in dBi."""
         ...
 
@@ -124,6 +137,8 @@ class HornAntenna:
     sidelobe_floor_db:
         Floor of the pattern relative to the peak (negative): the gain never drops below
         ``gain_dbi + sidelobe_floor_db``. Default -30 dB.
+    elevation_beamwidth_3db_deg:
+        Full 3 dB beamwidth in elevation, in (0, 360); None (default) = ``beamwidth_3db_deg``.
     """
 
     def __init__(
@@ -131,6 +146,7 @@ class HornAntenna:
         gain_dbi: float = 20.0,
         beamwidth_3db_deg: float = 17.0,
         sidelobe_floor_db: float = -30.0,
+        elevation_beamwidth_3db_deg: float | None = None,
     ) -> None:
         self.peak_gain_dbi = _finite_float(gain_dbi, "gain_dbi", "dBi")
         bw = _finite_float(beamwidth_3db_deg, "beamwidth_3db_deg", "degrees")
@@ -143,6 +159,17 @@ class HornAntenna:
             )
         self._beamwidth_3db_deg = bw
         self.sidelobe_floor_db = floor
+        ebw = bw
+        if elevation_beamwidth_3db_deg is not None:
+            ebw = _finite_float(
+                elevation_beamwidth_3db_deg, "elevation_beamwidth_3db_deg", "degrees"
+            )
+            if not 0.0 < ebw < 360.0:
+                raise ValueError(
+                    f"elevation_beamwidth_3db_deg must be in (0, 360) degrees, got {ebw}"
+                )
+        #: Full 3 dB beamwidth in elevation, degrees.
+        self.elevation_beamwidth_3db_deg = ebw
         #: Measured table (angles wrapped to (-180, 180], gains in dBi), or None for the model.
         self._table: tuple[np.ndarray, np.ndarray] | None = None
         #: The CSV file a measured pattern came from, or None.
@@ -150,25 +177,41 @@ class HornAntenna:
 
     # -- pattern -----------------------------------------------------------------------------
 
-    def gain_dbi(self, theta_deg: ArrayLike) -> np.ndarray:
-        """Power gain in dBi at local angles ``theta_deg`` (any shape; wrapped to (-180, 180])."""
+    def gain_dbi(self, theta_deg: ArrayLike, elevation_deg: ArrayLike | None = None) -> np.ndarray:
+        """Power gain in dBi at local angles ``theta_deg`` (any shape; wrapped to (-180, 180]).
+
+        ``elevation_deg`` (broadcast against ``theta_deg``) adds the elevation taper of the
+        module docstring; None is the azimuth cut.
+        """
         theta = wrap_angle_deg(theta_deg)
         if self._table is not None:
             angles, gains = self._table
             # Linear interpolation in dB on the circle: np.interp's period wraps the table.
-            return np.interp(theta, angles, gains, period=360.0)
-        main_lobe = (
-            self.peak_gain_dbi - _PARABOLIC_MAIN_LOBE_DB * (theta / self._beamwidth_3db_deg) ** 2
-        )
-        return np.maximum(main_lobe, self.peak_gain_dbi + self.sidelobe_floor_db)
+            azimuth_cut = np.interp(theta, angles, gains, period=360.0)
+            if elevation_deg is None:
+                return azimuth_cut
+            floor = gains.min()
+        else:
+            azimuth_cut = (
+                self.peak_gain_dbi
+                - _PARABOLIC_MAIN_LOBE_DB * (theta / self._beamwidth_3db_deg) ** 2
+            )
+            floor = self.peak_gain_dbi + self.sidelobe_floor_db
+            if elevation_deg is None:
+                return np.maximum(azimuth_cut, floor)
+        el = as_angles_deg(elevation_deg, "elevation_deg")
+        taper = _PARABOLIC_MAIN_LOBE_DB * (el / self.elevation_beamwidth_3db_deg) ** 2
+        return np.maximum(azimuth_cut - taper, floor)
 
-    def gain_linear(self, theta_deg: ArrayLike) -> np.ndarray:
+    def gain_linear(
+        self, theta_deg: ArrayLike, elevation_deg: ArrayLike | None = None
+    ) -> np.ndarray:
         """Linear power gain over isotropic."""
-        return 10.0 ** (self.gain_dbi(theta_deg) / 10.0)
+        return 10.0 ** (self.gain_dbi(theta_deg, elevation_deg) / 10.0)
 
-    def field(self, theta_deg: ArrayLike) -> np.ndarray:
-        """Real, non-negative amplitude pattern sqrt(G(theta)) (a horn has no phase steering)."""
-        return np.sqrt(self.gain_linear(theta_deg))
+    def field(self, theta_deg: ArrayLike, elevation_deg: ArrayLike | None = None) -> np.ndarray:
+        """Real, non-negative amplitude pattern sqrt(G(theta, e)) (a horn has no phase steering)."""
+        return np.sqrt(self.gain_linear(theta_deg, elevation_deg))
 
     @property
     def beamwidth_3db_deg(self) -> float:

@@ -42,6 +42,14 @@ positive, and ``theta_array = 90 + theta_local``. So the axis direction (theta =
 higher-numbered elements are) is at local -90 deg, to the right of an observer looking out
 along the boresight; beam 5 (50.4 deg) points to local -39.6 deg.
 
+Elevation
+---------
+The array axis and the broadside normal are horizontal. A direction at array angle theta and
+elevation e (deg, positive up; ``elevation_deg``, optional everywhere, None = the azimuth
+cut) has direction cosine ``u = cos(e) cos(theta)`` on the axis, which replaces
+``cos(theta)`` in the array factor and the phase centre, and ``cos(alpha) = cos(e) sin(theta)``
+on the broadside normal, the angle the rotationally symmetric element pattern depends on.
+
 Gain normalisation
 ------------------
 Weights carry unit total power (sum |c_n|^2 = 1). Each element has the embedded pattern of
@@ -164,6 +172,7 @@ def element_peak_gain_dbi(
 def element_pattern(
     theta_deg: ArrayLike,
     *,
+    elevation_deg: ArrayLike | None = None,
     exponent_q: float = DEFAULT_ELEMENT_EXPONENT_Q,
     backlobe_floor_db: float = DEFAULT_ELEMENT_BACKLOBE_FLOOR_DB,
 ) -> np.ndarray:
@@ -178,8 +187,11 @@ def element_pattern(
     """
     q, floor_db = _check_element_params(exponent_q, backlobe_floor_db)
     alpha_rad = np.deg2rad(wrap_angle_deg(as_angles_deg(theta_deg) - 90.0))
+    cos_alpha = np.cos(alpha_rad)
+    if elevation_deg is not None:
+        cos_alpha = cos_alpha * np.cos(np.deg2rad(as_angles_deg(elevation_deg, "elevation_deg")))
     floor = 10.0 ** (floor_db / 10.0)
-    shape = np.maximum(np.clip(np.cos(alpha_rad), 0.0, None) ** q, floor)
+    shape = np.maximum(np.clip(cos_alpha, 0.0, None) ** q, floor)
     peak = 10.0 ** (element_peak_gain_dbi(q, floor_db) / 10.0)
     return np.sqrt(peak * shape)
 
@@ -363,9 +375,10 @@ class DftCodebook:
         af = np.einsum("bmn,bn->bm", steering, self._weight_matrix())
         return self._element(theta_deg) * af * self._phase_centre(theta_deg)
 
-    def _element(self, theta_deg: ArrayLike) -> np.ndarray:
+    def _element(self, theta_deg: ArrayLike, elevation_deg: ArrayLike | None = None) -> np.ndarray:
         return element_pattern(
             theta_deg,
+            elevation_deg=elevation_deg,
             exponent_q=self.element_exponent_q,
             backlobe_floor_db=self.element_backlobe_floor_db,
         )
@@ -374,20 +387,34 @@ class DftCodebook:
         """Array factor of beam ``b`` (unit-power weights, phase reference element 0)."""
         return ula_array_factor(self.weights(b), self.spacing_wl, theta_deg)
 
-    def pattern(self, b: int, theta_deg: ArrayLike) -> np.ndarray:
+    def pattern(
+        self, b: int, theta_deg: ArrayLike, elevation_deg: ArrayLike | None = None
+    ) -> np.ndarray:
         """Complex far-field pattern of beam ``b``; ``|pattern|**2`` is the power gain.
 
         ``pattern = sqrt(G_e(theta)) * F_b(theta) * exp(-j 2 pi d n_c cos theta)``: element
         pattern times array factor, with the phase referred to the centroid ``n_c`` of the
         enabled elements (so a node's position is the beam's phase centre). ``theta_deg`` is
-        the array angle (from the axis, 90 = broadside, any real value, any shape).
+        the array angle (from the axis, 90 = broadside, any real value, any shape);
+        ``elevation_deg`` the elevation (module docstring), None for the azimuth cut.
         """
         theta = as_angles_deg(theta_deg)
-        return self._element(theta) * self.array_factor(b, theta) * self._phase_centre(theta)
+        if elevation_deg is None:
+            return self._element(theta) * self.array_factor(b, theta) * self._phase_centre(theta)
+        el = as_angles_deg(elevation_deg, "elevation_deg")
+        theta, el = np.broadcast_arrays(theta, el)
+        u = np.cos(np.deg2rad(el)) * np.cos(np.deg2rad(theta))  # direction cosine on the axis
+        centroid = float(np.mean(np.flatnonzero(self.enabled_mask())))
+        n = np.arange(self.n_elements)
+        af = np.exp(1j * 2.0 * np.pi * self.spacing_wl * u[..., np.newaxis] * n) @ self.weights(b)
+        centre = np.exp(-1j * 2.0 * np.pi * self.spacing_wl * centroid * u)
+        return self._element(theta, el) * af * centre
 
-    def gain_dbi(self, b: int, theta_deg: ArrayLike) -> np.ndarray:
-        """Power gain of beam ``b`` in dBi at array angles ``theta_deg``."""
-        power = np.abs(self.pattern(b, theta_deg)) ** 2
+    def gain_dbi(
+        self, b: int, theta_deg: ArrayLike, elevation_deg: ArrayLike | None = None
+    ) -> np.ndarray:
+        """Power gain of beam ``b`` in dBi at array angles ``theta_deg`` (and elevations)."""
+        power = np.abs(self.pattern(b, theta_deg, elevation_deg)) ** 2
         with np.errstate(divide="ignore"):
             return 10.0 * np.log10(power)
 
@@ -419,14 +446,16 @@ class ArrayBeam:
         """Dictionary (eq. (7)) direction of this beam as a local angle."""
         return float(array_to_local_deg(self.codebook.directions_deg()[self.index]))
 
-    def field(self, theta_deg: ArrayLike) -> np.ndarray:
+    def field(self, theta_deg: ArrayLike, elevation_deg: ArrayLike | None = None) -> np.ndarray:
         """Complex field at local angles ``theta_deg``; ``|field|**2`` is the power gain."""
-        return self.codebook.pattern(self.index, local_to_array_deg(theta_deg))
+        return self.codebook.pattern(self.index, local_to_array_deg(theta_deg), elevation_deg)
 
-    def gain_linear(self, theta_deg: ArrayLike) -> np.ndarray:
+    def gain_linear(
+        self, theta_deg: ArrayLike, elevation_deg: ArrayLike | None = None
+    ) -> np.ndarray:
         """Linear power gain over isotropic at local angles ``theta_deg``."""
-        return np.abs(self.field(theta_deg)) ** 2
+        return np.abs(self.field(theta_deg, elevation_deg)) ** 2
 
-    def gain_dbi(self, theta_deg: ArrayLike) -> np.ndarray:
+    def gain_dbi(self, theta_deg: ArrayLike, elevation_deg: ArrayLike | None = None) -> np.ndarray:
         """Power gain in dBi at local angles ``theta_deg``."""
-        return self.codebook.gain_dbi(self.index, local_to_array_deg(theta_deg))
+        return self.codebook.gain_dbi(self.index, local_to_array_deg(theta_deg), elevation_deg)

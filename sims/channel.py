@@ -55,6 +55,7 @@ no diffraction, no transmission through walls.
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -95,8 +96,11 @@ GEOMETRY_TOL_M = 1e-9
 _MAX_BLOCK_ELEMENTS = 1 << 20
 
 #: A complex amplitude pattern: local azimuth (deg, boresight 0, counterclockwise, in
-#: (−180, 180]) → complex field, |field|² = linear power gain.
-FieldPattern = Callable[[np.ndarray], Any]
+#: (−180, 180]) → complex field, |field|² = linear power gain. A pattern that also takes a
+#: second argument, the elevation (deg, 0 horizontal, positive up), is evaluated in 3-D
+#: when paths leave the horizontal plane; an azimuth-only pattern is taken as constant in
+#: elevation (an isotropic node, a test pattern).
+FieldPattern = Callable[..., Any]
 
 
 # ---------------------------------------------------------------------------------------
@@ -769,11 +773,26 @@ def _headings(tx_heading_deg: Any, rx_heading_deg: Any) -> tuple[np.ndarray, np.
     return tx_h, rx_h, scalar
 
 
-def _evaluate_field(name: str, field: FieldPattern, local_deg: np.ndarray) -> np.ndarray:
+def _takes_elevation(field: FieldPattern) -> bool:
+    """Whether ``field`` accepts a second (elevation) argument."""
+    try:
+        inspect.signature(field).bind(0.0, 0.0)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
+def _evaluate_field(
+    name: str, field: FieldPattern, local_deg: np.ndarray, elevation_deg: np.ndarray | None = None
+) -> np.ndarray:
     if not callable(field):
         raise TypeError(f"{name} must be a callable pattern(theta_deg) -> complex field")
     flat = local_deg.ravel()
-    out = np.asarray(field(flat), dtype=complex)
+    if elevation_deg is not None and _takes_elevation(field):
+        el = np.broadcast_to(elevation_deg, local_deg.shape).ravel()
+        out = np.asarray(field(flat, el), dtype=complex)
+    else:
+        out = np.asarray(field(flat), dtype=complex)
     if out.shape != flat.shape:
         try:
             out = np.broadcast_to(out, flat.shape)
@@ -795,7 +814,12 @@ def path_amplitudes(
     tx_heading_deg: Any,
     rx_heading_deg: Any,
 ) -> np.ndarray:
-    """a_p g_tx(φ^D_p − ψ_tx) g_rx(φ^A_p − ψ_rx): shape (P,), or (D, P) for D headings."""
+    """a_p g_tx(φ^D_p − ψ_tx, θ^D_p) g_rx(φ^A_p − ψ_rx, θ^A_p): (P,), or (D, P) for D headings.
+
+    θ^D, θ^A are the paths' elevations (``zod_deg``, ``zoa_deg``; antennas have horizontal
+    boresights). When every path is horizontal (the 2-D image method) the patterns are
+    called with the azimuth only, exactly as in 2-D.
+    """
     if not isinstance(paths, Paths):
         raise TypeError(f"paths must be Paths, got {type(paths).__name__}")
     tx_h, rx_h, scalar = _headings(tx_heading_deg, rx_heading_deg)
@@ -803,10 +827,13 @@ def path_amplitudes(
     local_rx = wrap_deg(paths.aoa_deg[None, :] - rx_h[:, None])
     local_tx = np.asarray(local_tx).reshape(len(tx_h), len(paths))
     local_rx = np.asarray(local_rx).reshape(len(rx_h), len(paths))
+    three_d = bool(np.any(paths.zod_deg != 0.0) or np.any(paths.zoa_deg != 0.0))
+    el_tx = paths.zod_deg[None, :] if three_d else None
+    el_rx = paths.zoa_deg[None, :] if three_d else None
     w = (
         paths.gain[None, :]
-        * _evaluate_field("tx_field", tx_field, local_tx)
-        * _evaluate_field("rx_field", rx_field, local_rx)
+        * _evaluate_field("tx_field", tx_field, local_tx, el_tx)
+        * _evaluate_field("rx_field", rx_field, local_rx, el_rx)
     )
     return w[0] if scalar else w
 
