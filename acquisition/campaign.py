@@ -493,6 +493,19 @@ class MonostaticExecutor:
         )
 
     def recover(self, step: Step | None, error: InstrumentError) -> None:
+        """Re-open a lost instrument (and set the LOs and the VST up again after one of them
+        was lost); drop a partial capture. A recovery that fails (the link drops again while
+        re-opening) is logged, not raised: the runner's next attempt meets the fault again and
+        counts it against ``faults.max_retries``, so ``on_exhausted`` decides, as for any
+        other fault (the bistatic executor does the same)."""
+        try:
+            self._recover(error)
+        except InstrumentError as exc:
+            log.warning("recovery after %s failed: %s", error, exc)
+        if isinstance(step, Capture):
+            discard_incomplete(self.run_dir.captures, step.capture_id)
+
+    def _recover(self, error: InstrumentError) -> None:
         if isinstance(error, InstrumentDisconnected) and self.reopen is not None:
             role = error.instrument
             if role in self.lab.instruments:
@@ -502,10 +515,6 @@ class MonostaticExecutor:
                 self.lab.add(role, self.reopen(role))
                 if role in ("lo_tx", "lo_rx", "vst"):
                     self.prepare()
-        if step is None:
-            return
-        if isinstance(step, Capture):
-            discard_incomplete(self.run_dir.captures, step.capture_id)
 
     def execute(self, step: Step) -> dict[str, Any] | None:
         if isinstance(step, MoveCart):

@@ -31,7 +31,7 @@ import math
 import re
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, ClassVar
 
 import numpy as np
@@ -292,6 +292,15 @@ class Rotator(Instrument, abc.ABC):
         """How far soft limits may poke past ``device_range_deg`` (its quantisation)."""
         return _EPS_DEG
 
+    def _link(self, call: Callable[..., Any], *args: Any, **kw: Any) -> Any:
+        """A transport call outside ``write``/``query``, its errors naming the rotator by its
+        name (the role, e.g. ``bs_rotator``) as those do, not by the port: the runner re-opens
+        a lost instrument by that name."""
+        try:
+            return call(*args, **kw)
+        except InstrumentError as exc:
+            raise exc.relabel(self.name) from exc.__cause__
+
     def _open_failed(self) -> None:
         """Release the transport when the constructor's handshake fails."""
         self._closed = True
@@ -469,17 +478,19 @@ class PTURotator(Rotator):
 
     def reset(self) -> None:
         """Run the PTU's reset calibration (``R``) and wait until it reports completion."""
-        self.transport.flush_input()
+        self._link(self.transport.flush_input)
         self.write("R")
-        lines = self.transport.read_until(
-            lambda line: line.rstrip().endswith("*"), timeout_s=self.reset_timeout_s
+        lines = self._link(
+            self.transport.read_until,
+            lambda line: line.rstrip().endswith("*"),
+            timeout_s=self.reset_timeout_s,
         )
         log.info("%s: reset done (%s)", self.name, lines[-1])
 
     def _handshake(self, reset: bool) -> None:
         self.write("")  # a bare delimiter ends any partial command left in the unit
         time.sleep(0.05)
-        self.transport.flush_input()
+        self._link(self.transport.flush_input)
         deadline = time.monotonic() + self.startup_timeout_s
         while True:  # the unit is silent until its power-up reset has finished
             try:
@@ -515,9 +526,9 @@ class PTURotator(Rotator):
         The reply line is located by its first ``*`` or ``!``, so an echo of the command
         (echo still on, or a CR echoed on its own line) is skipped.
         """
-        self.transport.flush_input()
+        self._link(self.transport.flush_input)
         self.write(command)
-        lines = self.transport.read_until(lambda line: "*" in line or "!" in line)
+        lines = self._link(self.transport.read_until, lambda line: "*" in line or "!" in line)
         line = lines[-1]
         start = min(i for i in (line.find("*"), line.find("!")) if i >= 0)
         reply = line[start:].strip()
@@ -649,9 +660,9 @@ class RotctldRotator(Rotator):
 
     def dump_state(self) -> dict[str, str]:
         """The daemon's ``\\dump_state`` block as ``{key: value}`` (protocol version 1)."""
-        self.transport.flush_input()
+        self._link(self.transport.flush_input)
         self.write("\\dump_state")
-        first = self._checked(self.transport.read(), "\\dump_state")
+        first = self._checked(self._link(self.transport.read), "\\dump_state")
         if first.strip() != "1":
             raise BadReply(
                 "only dump_state protocol version 1 is understood",
@@ -659,7 +670,7 @@ class RotctldRotator(Rotator):
                 command="\\dump_state",
                 reply=first,
             )
-        lines = self.transport.read_until(lambda line: line.strip() == "done")
+        lines = self._link(self.transport.read_until, lambda line: line.strip() == "done")
         return dict(line.split("=", 1) for line in lines[1:-1] if "=" in line)
 
     def _checked(self, line: str, command: str) -> str:
@@ -688,10 +699,10 @@ class RotctldRotator(Rotator):
             raise BadReply("expected 'RPRT 0'", instrument=self.name, command=command, reply=reply)
 
     def _read_azimuth_deg(self) -> float:
-        self.transport.flush_input()
+        self._link(self.transport.flush_input)
         self.write("p")
-        first = self._checked(self.transport.read(), "p")
-        second = self.transport.read()
+        first = self._checked(self._link(self.transport.read), "p")
+        second = self._link(self.transport.read)
         try:
             return float(first)
         except ValueError:
@@ -728,7 +739,10 @@ def open_rotator(driver: str, port: str, **kw: Any) -> Rotator:
         raise ValueError(
             f"unknown rotator driver {driver!r}; expected one of {', '.join(ROTATOR_DRIVERS)}"
         ) from None
-    return cls(port, **kw)
+    try:
+        return cls(port, **kw)
+    except InstrumentError as exc:  # the port could not be opened: name the role, not the port
+        raise exc.relabel(kw.get("name") or port) from exc.__cause__
 
 
 # =========================================================================== helpers

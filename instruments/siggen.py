@@ -12,8 +12,18 @@ driver treats power as a hard safety limit, not as a validator:
 * ``power_dbm = x`` with ``x > max_power_dbm`` raises :class:`SafetyLimitError` before anything
   is sent; the limit is programmed rounded *down* to the 0.01 dB resolution used on the wire;
 * RF is off (``OUTP:STAT OFF``, read back with ``OUTP:STAT?``) after :meth:`close`, after any
-  exception inside a ``with`` block (KeyboardInterrupt included), and at interpreter exit (an
-  :mod:`atexit` hook closes every generator still open).
+  exception inside a ``with`` block (KeyboardInterrupt included), at interpreter exit (an
+  :mod:`atexit` hook closes every generator still open), on SIGTERM in a program that has no
+  SIGTERM handler of its own (the driver installs one that turns RF off and then dies of
+  SIGTERM as before; a program with its own handler, like the campaign runner, keeps it and
+  must close its generators, as the runner does), and when the driver opens a generator: one
+  left ON is switched off before anything else is set (logged as a warning).
+* Not covered, because no code runs: SIGKILL, ``os._exit``, a crash of the interpreter, power
+  loss of the controlling computer. The generator then stays as it was, RF possibly ON, until
+  the next driver opens it (which switches it off) or someone presses RF On/Off.
+* Before anything else the driver identifies the instrument (``*IDN?``): something that is not
+  an MXG/EXG (another instrument, a web server at that address) is refused with a
+  :class:`BadReply` naming what answered, and is sent nothing more (no ``*CLS``, no RF-off).
 
 If RF-off cannot be confirmed -- the link is dead and a fresh connection fails too, or the
 instrument still reports ON -- the transport is released anyway and :class:`RfOffNotConfirmed`
@@ -52,7 +62,9 @@ import atexit
 import logging
 import math
 import numbers
+import os
 import re
+import signal
 import threading
 from collections.abc import Iterable
 from typing import Any
@@ -218,19 +230,25 @@ class RfOffNotConfirmed(InstrumentError):
 
 
 _OPEN_GENERATORS: set[KeysightMXG] = set()  # strong refs: an unclosed LO must stay reachable
-_REGISTRY_LOCK = threading.Lock()
+_REGISTRY_LOCK = threading.RLock()  # re-entrant: the SIGTERM handler may take it
 
 
 def turn_off_all_open_generators() -> list[str]:
     """Close every KeysightMXG not yet closed (RF off) and retry unconfirmed RF-offs.
 
-    Registered with :mod:`atexit`. Never raises; returns the names whose RF state could not be
-    confirmed off (each also logged as an error).
+    Registered with :mod:`atexit` (and run on SIGTERM, see :func:`_install_sigterm_handler`).
+    Never raises; returns the names whose RF state could not be confirmed off (each also logged
+    as an error). A driver object whose RF-off was not confirmed is not reported once another
+    connection to the same instrument has confirmed RF off since (a driver re-opened after a
+    lost link, or this loop's own retry): that instrument is off.
     """
     with _REGISTRY_LOCK:
         generators = list(_OPEN_GENERATORS)
     unconfirmed = []
     for gen in generators:
+        with _REGISTRY_LOCK:
+            if gen not in _OPEN_GENERATORS:  # covered by another connection meanwhile
+                continue
         try:
             if gen.closed:
                 gen._retry_rf_off()
@@ -243,6 +261,39 @@ def turn_off_all_open_generators() -> list[str]:
 
 
 atexit.register(turn_off_all_open_generators)
+
+
+def _rf_confirmed_off_at(resource: str, by: KeysightMXG) -> None:
+    """``by`` confirmed RF off at ``resource``: earlier, closed driver objects of the same
+    instrument whose own RF-off failed (a lost link) no longer stand for a live output."""
+    with _REGISTRY_LOCK:
+        for gen in list(_OPEN_GENERATORS):
+            if gen is not by and gen.closed and gen.transport.resource == resource:
+                gen.rf_state_unknown = False
+                _OPEN_GENERATORS.discard(gen)
+
+
+_SIGTERM_INSTALLED = False
+
+
+def _on_sigterm(signum: int, frame: Any) -> None:
+    """SIGTERM with no handler of the program's own: RF off on every open generator, then die
+    of SIGTERM as the default action would (same exit status)."""
+    turn_off_all_open_generators()
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    os.kill(os.getpid(), signal.SIGTERM)
+
+
+def _install_sigterm_handler() -> None:
+    """Turn RF off on SIGTERM in a program that left SIGTERM at its default (which kills the
+    process without running :mod:`atexit`). A program with its own SIGTERM handler (the
+    campaign runner's turns it into an exception that closes every instrument) keeps it."""
+    global _SIGTERM_INSTALLED
+    if _SIGTERM_INSTALLED or threading.current_thread() is not threading.main_thread():
+        return
+    if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, _on_sigterm)
+        _SIGTERM_INSTALLED = True
 
 
 # --------------------------------------------------------------------------- the driver
@@ -339,9 +390,11 @@ class KeysightMXG(Instrument):
         self._programmed_limit_dbm = math.floor(limit / POWER_STEP_DB + 1e-6) * POWER_STEP_DB
         self._options: frozenset[str] = frozenset()
         self._idn = ""
+        self._foreign = False  # something answered *IDN? that is not an MXG: never touched
         self.rf_state_unknown = False
         with _REGISTRY_LOCK:
             _OPEN_GENERATORS.add(self)
+        _install_sigterm_handler()
         try:
             self._open_sequence()
         except BaseException as exc:
@@ -354,18 +407,37 @@ class KeysightMXG(Instrument):
     # ------------------------------------------------------------------ open
 
     def _open_sequence(self) -> None:
-        self.write("*CLS")
-        self.errors()
-        idn = self.identify()
-        fields = [f.strip() for f in idn.split(",")]
-        if len(fields) < 2 or not _MODEL.match(fields[1].upper()):
+        # identify first: anything else sent to what may not be an MXG (a web server, another
+        # instrument) would only bury the real problem under its consequences
+        try:
+            idn = self.identify()
+        except BadReply as exc:  # an answer, but not text: not a SCPI instrument
+            self._foreign = True
             raise BadReply(
-                "not a Keysight MXG/EXG signal generator (expected a model like N5183B)",
+                "not a Keysight MXG/EXG signal generator: *IDN? was answered with something "
+                "that is not text",
                 instrument=self.name,
                 command="*IDN?",
-                reply=idn,
+                reply=exc.reply,
+            ) from None
+        fields = [f.strip() for f in idn.split(",")]
+        if len(fields) < 2 or not _MODEL.match(fields[1].upper()):
+            self._foreign = True
+            raise BadReply(
+                "not a Keysight MXG/EXG signal generator (expected a model like N5183B); "
+                "is the resource string the LO's?",
+                instrument=self.name,
+                command="*IDN?",
+                reply=idn[:200],
             )
         self._idn = idn
+        self.write("*CLS")
+        self.errors()
+        # a generator left ON (a program killed with SIGKILL, a front-panel user) goes off now
+        was_on = self.query("OUTP:STAT?").strip().upper() in ("1", "ON")
+        self._rf_off_confirmed()
+        if was_on:
+            log.warning("%s: RF was ON when the driver opened it: switched off", self.name)
         options = self.options()
         try:
             frequency_ceiling_hz(options)
@@ -543,9 +615,13 @@ class KeysightMXG(Instrument):
                 command="OUTP:STAT?",
                 reply=reply,
             )
+        _rf_confirmed_off_at(self.transport.resource, self)
 
     def _make_safe(self) -> None:
-        """RF off and confirmed; over a fresh connection if the link is dead. Else raise."""
+        """RF off and confirmed; over a fresh connection if the link is dead. Else raise.
+        Nothing for an instrument that identified as something else: it was never touched."""
+        if self._foreign:
+            return
         failure: InstrumentError | None = None
         for _ in range(2):
             try:

@@ -463,3 +463,28 @@ def test_serial_transport_timeout_names_the_command_and_decodes_strictly():
         SerialTransport("/dev/nonexistent-rotator-port")
     with pytest.raises(ValueError, match="timeout_s"):
         SerialTransport("loop://", timeout_s=0)
+
+
+@pytest.mark.parametrize("driver", DRIVERS)
+def test_every_link_error_names_the_role_not_the_port(driver):
+    """The runner re-opens a lost instrument by the name in its error: a rotctld that hung
+    up used to be reported as 'socket://127.0.0.1:...' and was never re-opened."""
+    for fault, error in (("disconnect", InstrumentDisconnected), ("no_reply", InstrumentTimeout)):
+        with make_sim(driver).start() as sim:
+            port = sim.port
+            rot = open_rotator(
+                driver,
+                sim.port,
+                name="bs_rotator",
+                timeout_s=LINK_TIMEOUT_S,
+                poll_interval_s=POLL_S,
+            )
+            sim.inject(fault)
+            with pytest.raises(error) as info:
+                _ = rot.azimuth_deg
+            assert info.value.instrument == "bs_rotator"
+            assert sim.port in str(info.value)  # the address stays in the message
+            rot.close()
+        with pytest.raises(InstrumentDisconnected) as info:  # the port is gone now
+            open_rotator(driver, port, name="bs_rotator", timeout_s=LINK_TIMEOUT_S)
+        assert info.value.instrument == "bs_rotator"

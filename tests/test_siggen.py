@@ -9,10 +9,12 @@ are the standard ones (SCPI-1999 Vol. 2, chapter 21).
 from __future__ import annotations
 
 import math
+import signal
 import socket
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -473,3 +475,113 @@ def test_a_different_instrument_is_refused():
         with pytest.raises(BadReply, match="N5183B"):
             KeysightMXG(srv.resource, max_power_dbm=0.0, timeout_s=TIMEOUT_S)
     assert not sim.state.rf_on
+
+
+# --------------------------------------------------------------------------- RF off: issue 13
+
+
+def test_sigterm_in_a_script_turns_rf_off(sim, server):
+    """A script that uses the driver and is stopped with SIGTERM (default action: die without
+    atexit) still leaves RF off, and still dies of SIGTERM."""
+    script = textwrap.dedent(
+        f"""
+        import sys, time
+        from instruments.siggen import KeysightMXG
+        gen = KeysightMXG({server.resource!r}, max_power_dbm=5.0, timeout_s=0.3)
+        gen.rf_enabled = True
+        print("on", flush=True)
+        time.sleep(60)
+        """
+    )
+    root = Path(__file__).resolve().parents[1]
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script], cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
+    try:
+        assert proc.stdout.readline().strip() == b"on", proc.stderr.read()
+        assert sim.state.rf_on
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=20)
+    finally:
+        proc.kill()
+    assert proc.returncode == -signal.SIGTERM
+    assert not sim.state.rf_on
+    assert sim.command_log[-2:] == ["OUTP:STAT OFF", "OUTP:STAT?"]
+
+
+def test_opening_a_generator_left_on_switches_it_off(sim, server, caplog):
+    sim.handle("OUTP:STAT ON")  # as a killed program (or a front-panel user) left it
+    assert sim.state.rf_on
+    with caplog.at_level("WARNING", logger="mmsense.instruments.siggen"):
+        gen = KeysightMXG(server.resource, max_power_dbm=MAX_POWER_DBM, timeout_s=TIMEOUT_S)
+    try:
+        assert not sim.state.rf_on
+        assert "RF was ON when the driver opened it" in caplog.text
+        # switched off before any setting was made
+        off = index_of_first(sim, ":OUTPut[:STATe]", arg_is_true=False)
+        assert off < index_of_first(sim, "[:SOURce]:POWer:USER:MAX")
+    finally:
+        gen.close()
+
+
+class _WebServer:
+    """Something at the LO's address that is not an MXG: answers every line with HTML."""
+
+    def __init__(self) -> None:
+        self.sock = socket.create_server(("127.0.0.1", 0))
+        self.port = self.sock.getsockname()[1]
+        self.received: list[bytes] = []
+        self._thread = threading.Thread(target=self._serve, daemon=True)
+        self._thread.start()
+
+    def _serve(self) -> None:
+        conn, _ = self.sock.accept()
+        with conn:
+            buffer = b""
+            while chunk := conn.recv(4096):
+                buffer += chunk
+                while b"\n" in buffer:
+                    line, buffer = buffer.split(b"\n", 1)
+                    self.received.append(line)
+                    conn.sendall(b"<!DOCTYPE HTML><html><body>Router login</body></html>\n")
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def test_something_that_is_not_an_mxg_is_identified_first_and_left_alone(caplog):
+    web = _WebServer()
+    try:
+        with caplog.at_level("WARNING", logger="mmsense.instruments.siggen"):
+            with pytest.raises(BadReply, match="not a Keysight MXG") as info:
+                KeysightMXG(
+                    f"TCPIP::127.0.0.1::{web.port}::SOCKET",
+                    max_power_dbm=MAX_POWER_DBM,
+                    timeout_s=TIMEOUT_S,
+                )
+        assert "DOCTYPE" in str(info.value)
+        assert web.received == [b"*IDN?"]  # nothing else was sent: no *CLS, no SYST:ERR?
+        assert "may still be ON" not in caplog.text and "may still be ON" not in str(info.value)
+        assert turn_off_all_open_generators() == []
+    finally:
+        web.close()
+
+
+def test_a_generator_re_opened_after_a_lost_link_covers_the_lost_driver(sim, caplog):
+    """The lost driver could not confirm RF off; the re-opened one did: the exit hook has
+    nothing left to warn about (it used to say 'RF may still be ON' for every lost driver)."""
+    port = free_port()
+    srv = ScpiServer(sim, port=port).start()
+    lost = KeysightMXG(srv.resource, max_power_dbm=MAX_POWER_DBM, timeout_s=TIMEOUT_S)
+    lost.rf_enabled = True
+    srv.stop()
+    with pytest.raises(RfOffNotConfirmed):
+        lost.close()
+    with ScpiServer(sim, port=port) as again:
+        fresh = KeysightMXG(again.resource, max_power_dbm=MAX_POWER_DBM, timeout_s=TIMEOUT_S)
+        fresh.rf_enabled = True
+        fresh.close()
+    assert not sim.state.rf_on and not lost.rf_state_unknown
+    with caplog.at_level("ERROR", logger="mmsense.instruments.siggen"):
+        assert turn_off_all_open_generators() == []  # the servers are gone: nothing to retry
+    assert "RF may still be ON at exit" not in caplog.text
