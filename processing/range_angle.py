@@ -102,8 +102,9 @@ from functools import cached_property
 from typing import Literal
 
 import numpy as np
+import scipy.fft as sp_fft
 from numpy.typing import ArrayLike
-from scipy.signal import czt
+from scipy.signal import CZT
 
 from instruments.antennas import Antenna, HornAntenna, combined_pattern, wrap_angle_deg
 
@@ -182,7 +183,9 @@ def _positive_int(value: object, name: str, minimum: int = 1) -> int:
     return int(value)
 
 
-def _complex_array(value: ArrayLike, name: str, ndim: Sequence[int]) -> np.ndarray:
+def _complex_array(
+    value: ArrayLike, name: str, ndim: Sequence[int], *, check_finite: bool = True
+) -> np.ndarray:
     arr = np.asarray(value)
     if not np.issubdtype(arr.dtype, np.number) or arr.dtype == np.bool_:
         raise TypeError(f"{name} must be a numeric (complex) array, got dtype {arr.dtype}")
@@ -190,7 +193,7 @@ def _complex_array(value: ArrayLike, name: str, ndim: Sequence[int]) -> np.ndarr
         dims = " or ".join(f"{d}-D" for d in ndim)
         raise ValueError(f"{name} must be {dims}, got shape {arr.shape}")
     arr = arr.astype(complex, copy=False)
-    if not np.all(np.isfinite(arr)):
+    if check_finite and not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite")
     return arr
 
@@ -440,6 +443,43 @@ def pattern_matrix(
     return np.asarray(combined_pattern(tx, rx, local), dtype=complex)
 
 
+#: Above this fraction of occupied chart rows the range Gram product is done by FFT (Toeplitz)
+#: rather than on the occupied columns of C^H C: the FFT costs about half a dense product at the
+#: paper's 391 rows (measured with bench/range_angle.py), whatever the number of rows occupied.
+_TOEPLITZ_ROW_FRACTION = 0.5
+
+
+def _toeplitz_spectrum(gram: np.ndarray) -> np.ndarray | None:
+    """FFT of the circulant embedding of a Hermitian Toeplitz matrix, or None if not Toeplitz.
+
+    T[p, p'] = r[p - p'] with r[k] = T[k, 0] and r[-k] = conj(r[k]); embedded in a circulant
+    of length L >= 2 C_R - 1 (an FFT-friendly length), T x is the first C_R entries of the
+    circular convolution of the embedding with x zero-padded to L.
+    """
+    n = gram.shape[0]
+    if n < 2:
+        return None
+    col = gram[:, 0]
+    idx = np.arange(n)
+    diff = idx[:, None] - idx[None, :]
+    rebuilt = np.where(diff >= 0, col[np.abs(diff)], np.conj(col[np.abs(diff)]))
+    if np.max(np.abs(rebuilt - gram)) > 1e-10 * np.max(np.abs(gram)):
+        return None
+    length = sp_fft.next_fast_len(2 * n - 1)
+    circ = np.zeros(length, dtype=complex)
+    circ[:n] = col
+    circ[length - n + 1 :] = np.conj(col[1:][::-1])
+    return sp_fft.fft(circ)
+
+
+def _toeplitz_apply(spectrum: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """T x for every column of x (n, k), T the Toeplitz matrix whose embedding has ``spectrum``."""
+    n = x.shape[0]
+    f = sp_fft.fft(x, n=spectrum.size, axis=0)
+    f *= spectrum[:, None]
+    return sp_fft.ifft(f, axis=0, overwrite_x=True)[:n]
+
+
 @dataclass(frozen=True, eq=False)
 class RangeAngleModel:
     """C, G and their Gram matrices for one grid, subcarrier set and scan (reuse per location).
@@ -459,6 +499,8 @@ class RangeAngleModel:
     gram_pattern: np.ndarray = field(init=False, repr=False)  # G G^H (C_phi, C_phi)
     lmax_range: float = field(init=False)
     lmax_pattern: float = field(init=False)
+    # FFT of the circulant embedding of the Toeplitz C^H C, or None when it is not Toeplitz
+    _range_spectrum: np.ndarray | None = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.grid, RangeAngleGrid):
@@ -491,6 +533,7 @@ class RangeAngleModel:
         object.__setattr__(self, "gram_pattern", gram_pattern)
         object.__setattr__(self, "lmax_range", float(np.linalg.eigvalsh(gram_range)[-1]))
         object.__setattr__(self, "lmax_pattern", float(np.linalg.eigvalsh(gram_pattern)[-1]))
+        object.__setattr__(self, "_range_spectrum", _toeplitz_spectrum(gram_range))
 
     @classmethod
     def build(
@@ -530,12 +573,46 @@ class RangeAngleModel:
         return beta / (self.lmax_range * self.lmax_pattern)
 
     def normal_operator(self, chart: np.ndarray) -> np.ndarray:
-        """C^H C B G G^H: the Kronecker-structured normal operator, O(C_R^2 C_phi + C_R C_phi^2)."""
-        return self.gram_range @ chart @ self.gram_pattern
+        """C^H C B G G^H: the Kronecker-structured normal operator, computed from its structure.
+
+        Only the rows P and columns Q where B has a non-zero take part: H(B) = (C^H C)[:, P]
+        (B[P, Q] (G G^H)[Q, :]), O(|P| |Q| C_phi + C_R |P| C_phi) instead of the dense
+        O(C_R^2 C_phi + C_R C_phi^2) (a sparse chart has a few rows and columns). When most
+        rows are occupied (the LS chart, the first iterations) the range product is done as the
+        Toeplitz product it is (C^H C [p, p'] depends on p - p' only on a uniform delay grid,
+        whatever the subcarriers): an FFT of length >= 2 C_R - 1 per column. Exact up to
+        rounding (float64); equal to ``gram_range @ chart @ gram_pattern``.
+        """
+        rows = np.flatnonzero(np.any(chart != 0, axis=1))
+        cols = np.flatnonzero(np.any(chart != 0, axis=0))
+        out_shape = (self.gram_range.shape[0], self.gram_pattern.shape[1])
+        if rows.size == 0:
+            return np.zeros(out_shape, dtype=complex)
+        if cols.size == chart.shape[1]:
+            right = chart[rows] @ self.gram_pattern
+        else:
+            right = chart[np.ix_(rows, cols)] @ self.gram_pattern[cols]  # B[P, Q] (G G^H)[Q, :]
+        if self._range_spectrum is not None and rows.size > _TOEPLITZ_ROW_FRACTION * out_shape[0]:
+            full = np.zeros((out_shape[0], out_shape[1]), dtype=complex)
+            full[rows] = right
+            return _toeplitz_apply(self._range_spectrum, full)
+        return self.gram_range[:, rows] @ right
+
+    @cached_property
+    def _range_czt(self) -> tuple[CZT, np.ndarray] | None:
+        """The chirp-z plan of :func:`_range_adjoint` (its chirp spectrum computed once)."""
+        f = self.subcarrier_offsets_hz
+        tau = self.grid.delays_s
+        df, dtau = _uniform_step(f), _uniform_step(tau)
+        if df is None or dtau is None:
+            return None
+        a = np.exp(-2j * np.pi * df * tau[0])
+        ww = np.exp(2j * np.pi * df * dtau)
+        return CZT(f.size, tau.size, w=ww, a=a), np.exp(2j * np.pi * f[0] * tau)
 
     def back_projection(self, z: np.ndarray) -> np.ndarray:
-        """C^H Z G^H, shape (C_R, C_phi)."""
-        return self.steering.conj().T @ z @ self.pattern.conj().T
+        """C^H Z G^H, shape (C_R, C_phi); C^H Z by a chirp-z transform (:func:`_range_adjoint`)."""
+        return _range_adjoint(z, self) @ self.pattern.conj().T
 
     def synthesize(self, chart: np.ndarray) -> np.ndarray:
         """C B G, shape (N, I): the noise-free coherent integration a chart predicts."""
@@ -567,7 +644,9 @@ class RangeAngleModel:
 
 
 def _capture_arrays(y: ArrayLike, x: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
-    ya = _complex_array(y, "y", (3,))
+    """y (D, M, N) and x (1 or D, M, N) as complex arrays; y is checked for finiteness by the
+    caller on its (small) result: a non-finite sample makes the sums over it non-finite."""
+    ya = _complex_array(y, "y", (3,), check_finite=False)
     xa = _complex_array(x, "x", (2, 3))
     d, m, n = ya.shape
     if xa.ndim == 2:
@@ -580,13 +659,26 @@ def _capture_arrays(y: ArrayLike, x: ArrayLike) -> tuple[np.ndarray, np.ndarray]
     return ya, xa
 
 
+def _check_finite_result(value: np.ndarray) -> None:
+    if not np.all(np.isfinite(value)):
+        raise ValueError("y must be finite (a sample of the capture is NaN or infinite)")
+
+
 def coherent_integration(y: ArrayLike, x: ArrayLike) -> np.ndarray:
     """Z = (1/M) sum_m X_m^* ⊙ Y_m (eq. (16), (34)), returned with the paper's shape (N, I).
 
     ``y``: demodulated symbols (D, M, N); ``x``: transmitted symbols (M, N) or (D, M, N).
+    One direction at a time (an M x N product that stays in cache, no D x M x N temporary).
     """
     ya, xa = _capture_arrays(y, x)
-    return np.mean(np.conj(xa) * ya, axis=1).T
+    d, m, n = ya.shape
+    xc = np.conj(xa)
+    z = np.empty((d, n), dtype=complex)
+    for i in range(d):
+        np.einsum("mn,mn->n", xc[i % xc.shape[0]], ya[i], out=z[i])
+    z /= m
+    _check_finite_result(z)
+    return z.T
 
 
 def estimate_noise_variance(y: ArrayLike, x: ArrayLike) -> float:
@@ -605,9 +697,15 @@ def estimate_noise_variance(y: ArrayLike, x: ArrayLike) -> float:
     power = np.sum(np.abs(xa) ** 2, axis=1)
     if np.any(power == 0.0):
         raise ValueError("x has a subcarrier that is zero in every symbol; cannot estimate noise")
-    h = np.sum(np.conj(xa) * ya, axis=1) / power
-    residual = ya - xa * h[:, None, :]
-    return float(np.sum(np.abs(residual) ** 2) / (d * n * (m - 1)))
+    xc = np.conj(xa)
+    total = 0.0
+    for i in range(d):  # one direction at a time: no D x M x N temporaries
+        k = i % xa.shape[0]
+        h = np.einsum("mn,mn->n", xc[k], ya[i]) / power[k]
+        residual = ya[i] - xa[k] * h[None, :]
+        total += float(np.vdot(residual, residual).real)
+    _check_finite_result(np.array(total))
+    return total / (d * n * (m - 1))
 
 
 # ---------------------------------------------------------------------------------------
@@ -634,26 +732,27 @@ def range_window(window: Window, n: int) -> np.ndarray:
     return w
 
 
-def _matched_range_compression(z: np.ndarray, model: RangeAngleModel, w: np.ndarray) -> np.ndarray:
-    """(sum w)^{-1} C^H diag(w) Z: exactly the matrix product, by a chirp-z transform when the
+def _range_adjoint(u: np.ndarray, model: RangeAngleModel) -> np.ndarray:
+    """C^H u, (C_R, k) from (N, k): exactly the matrix product, by a chirp-z transform when the
     subcarriers and the delays are uniformly spaced (they are for NR and RangeAngleGrid).
 
     (C^H u)_p = sum_n u_n exp(j 2 pi f_n tau_p); with f_n = f_0 + n df, tau_p = tau_0 + p dtau
     this is exp(j 2 pi f_0 tau_p) sum_n u_n a^{-n} w^{np}, a = exp(-j 2 pi df tau_0),
-    w = exp(j 2 pi df dtau): the z-transform on the spiral z_p = a w^{-p} (scipy's czt).
+    w = exp(j 2 pi df dtau): the z-transform on the spiral z_p = a w^{-p} (scipy's czt), in
+    O((N + C_R) log) per column instead of N C_R.
     """
-    u = z * w[:, None]
-    f = model.subcarrier_offsets_hz
-    tau = model.grid.delays_s
-    df, dtau = _uniform_step(f), _uniform_step(tau)
-    if df is None or dtau is None:
-        out = model.steering.conj().T @ u
-    else:
-        a = np.exp(-2j * np.pi * df * tau[0])
-        ww = np.exp(2j * np.pi * df * dtau)
-        out = czt(u, m=tau.size, w=ww, a=a, axis=0)
-        out *= np.exp(2j * np.pi * f[0] * tau)[:, None]
-    return out / np.sum(w)
+    plan = model._range_czt
+    if plan is None:
+        return model.steering.conj().T @ u
+    transform, phase = plan
+    out = transform(u, axis=0)
+    out *= phase[:, None]
+    return out
+
+
+def _matched_range_compression(z: np.ndarray, model: RangeAngleModel, w: np.ndarray) -> np.ndarray:
+    """(sum w)^{-1} C^H diag(w) Z, the windowed IDFT at the cell delays (:func:`_range_adjoint`)."""
+    return _range_adjoint(z * w[:, None], model) / np.sum(w)
 
 
 def _range_operator(
@@ -763,8 +862,8 @@ def ls_noise_std(
 def soft_threshold(chart: np.ndarray, alpha: float) -> np.ndarray:
     """T_alpha of eq. (17) for complex values: (|B| - alpha)_+ sgn(B), sgn(z) = z / |z|."""
     magnitude = np.abs(chart)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        shrink = np.where(magnitude > alpha, 1.0 - alpha / magnitude, 0.0)
+    shrink = np.maximum(magnitude - alpha, 0.0)
+    np.divide(shrink, magnitude, out=shrink, where=shrink > 0.0)
     return chart * shrink
 
 
@@ -882,6 +981,7 @@ class _Problem:
             self.lam = lam_value
         else:
             raise ValueError(f"lam_scale must be 'relative' or 'absolute', got {lam_scale!r}")
+        self.beta = beta
         self.eta = model.step_size(beta)
         self.z_energy = float(np.sum(np.abs(self.z) ** 2))
         self.init = ls_chart(self.z, model) if init is None else model.check_chart(init, "init")
@@ -897,9 +997,10 @@ class _Problem:
 
 
 def _relative_change(new: np.ndarray, old: np.ndarray) -> float:
-    scale = np.linalg.norm(old)
-    diff = np.linalg.norm(new - old)
-    return float(diff / scale) if scale > 0.0 else (0.0 if diff == 0.0 else math.inf)
+    delta = new - old
+    scale = math.sqrt(np.vdot(old, old).real)
+    diff = math.sqrt(np.vdot(delta, delta).real)
+    return diff / scale if scale > 0.0 else (0.0 if diff == 0.0 else math.inf)
 
 
 def ista_chart(
@@ -956,6 +1057,7 @@ def fista_chart(
     init: ArrayLike | None = None,
     restart: bool = True,
     target_objective: float | None = None,
+    working_set: bool = True,
 ) -> SparseChart:
     """FISTA (Beck & Teboulle 2009) for the same objective (*), same step and threshold.
 
@@ -966,21 +1068,90 @@ def fista_chart(
     convergence on locally strongly convex problems. The normal operator is linear, so
     H(y_{k+1}) = (1 + mu) H(x_{k+1}) - mu H(x_k): one product per iteration gives both the
     gradient at y and F at x. Needs beta <= 1/2 (step <= 1/L). Stopping rules as ISTA's.
+
+    ``working_set`` (default) runs the same iteration on a working set W of cells, the rest
+    held at zero, and grows W with the cells that violate the optimality condition of (*)
+    off it (|grad_j| <= lambda where b_j = 0). A sparse chart lives on a few hundred of the
+    86 411 cells, so the iteration uses the explicit |W| x |W| normal matrix
+    H_W[k, l] = (C^H C)[p_k, p_l] (G G^H)[q_l, q_k] and each full-grid gradient (one per growth
+    of W) is a structured product of a sparse chart (:meth:`RangeAngleModel.normal_operator`).
+    Every iterate is a chart of the full grid (zero off W), so ``objective_history`` is F
+    itself and ``target_objective`` means the same. It stops when the iteration on W meets
+    the relative-change rule and no cell off W violates the optimality condition, or on the
+    target, or after ``max_iter`` iterations in all. It starts from B = 0 unless ``init`` is
+    given (F(0) = ||Z||^2 is far below F(B_LS) when the grid oversamples the resolution, as
+    the paper's does: 0.30 against 1.9e4 in ``bench/range_angle.py``); an ``init`` with more
+    than 2048 non-zero cells, or a W that grows past that, continues on the full grid.
+    ``working_set=False`` iterates on the full grid from the LS chart (the reference path).
     """
+    if not isinstance(model, RangeAngleModel):
+        raise TypeError(f"model must be a RangeAngleModel, got {type(model).__name__}")
+    if init is None and working_set:
+        init = np.zeros(model.grid.shape, dtype=complex)
     prob = _Problem(z, model, lam, lam_scale, beta, 0.5, tol, max_iter, init)
     x = prob.init.copy()
     hx = model.normal_operator(x)
-    y, hy = x, hx
     history = [prob.value(x, hx)]
+    if working_set:
+        return _fista_working_set(prob, x, hx, history, restart, target_objective)
+    state = _fista_loop(
+        model.normal_operator, prob.q, x, hx, prob, history, prob.max_iter, restart,
+        target_objective, prob.tol, prob.eta,
+    )  # fmt: skip
+    return SparseChart(
+        state.x, state.iterations, state.stopped, np.asarray(history), prob.lam, prob.eta
+    )
+
+
+#: The working set starts with this many cells and at least doubles whenever it grows
+#: (a solver setting: it changes how fast the minimum is reached, not which minimum).
+_WORKING_SET_START = 64
+#: Past this many cells the explicit |W|^2 normal matrix (64 MB at 2048) stops paying off.
+_WORKING_SET_MAX = 2048
+#: The first solves on a working set stop at this relative change (or ``tol`` if larger); it
+#: tightens tenfold each time W holds every violator, down to ``tol``.
+_WORKING_SET_FIRST_TOL = 1e-2
+
+
+@dataclass
+class _LoopState:
+    x: np.ndarray
+    hx: np.ndarray
+    iterations: int
+    stopped: bool  # by the relative-change rule or the target
+    hit_target: bool
+
+
+def _fista_loop(
+    apply_h,
+    q: np.ndarray,
+    x: np.ndarray,
+    hx: np.ndarray,
+    prob: _Problem,
+    history: list[float],
+    budget: int,
+    restart: bool,
+    target_objective: float | None,
+    tol: float,
+    eta: float,
+) -> _LoopState:
+    """FISTA iterations x -> T(y - 2 eta (H y - q)) from x (momentum reset), appending F.
+
+    Stops when the proximal-gradient step ||x_{k+1} - y_k|| / ||y_k|| drops below ``tol``:
+    Algorithm 1's test of the step T(B - 2 eta grad) - B, taken at the point the gradient is
+    evaluated (y_k, which is x_k for ISTA). Testing x_{k+1} - x_k instead would measure the
+    momentum, which keeps it above 1e-3 for hundreds of iterations on the paper's grid.
+    """
+    y, hy = x, hx
     t = 1.0
-    converged = False
     iterations = 0
-    while iterations < prob.max_iter:
+    while iterations < budget:
         iterations += 1
-        x_new = prob.prox_grad(y, hy)
-        hx_new = model.normal_operator(x_new)
-        value = prob.value(x_new, hx_new)
-        change = _relative_change(x_new, x)
+        x_new = soft_threshold(y - 2.0 * eta * (hy - q), prob.lam * eta)
+        hx_new = apply_h(x_new)
+        quad = prob.z_energy - 2.0 * np.real(np.vdot(q, x_new)) + np.real(np.vdot(x_new, hx_new))
+        value = float(quad + prob.lam * np.sum(np.abs(x_new)))
+        change = _relative_change(x_new, y)
         if restart and value > history[-1]:
             t_new, mu = 1.0, 0.0
         else:
@@ -990,7 +1161,69 @@ def fista_chart(
         hy = (1.0 + mu) * hx_new - mu * hx
         x, hx, t = x_new, hx_new, t_new
         history.append(value)
-        if change < prob.tol or (target_objective is not None and value <= target_objective):
+        hit = target_objective is not None and value <= target_objective
+        if change < tol or hit:
+            return _LoopState(x, hx, iterations, True, hit)
+    return _LoopState(x, hx, iterations, False, False)
+
+
+def _fista_working_set(
+    prob: _Problem,
+    b: np.ndarray,
+    hb: np.ndarray,
+    history: list[float],
+    restart: bool,
+    target_objective: float | None,
+) -> SparseChart:
+    """FISTA on a growing working set of cells (see :func:`fista_chart`)."""
+    model = prob.model
+    n_angle = model.grid.n_angle
+    q_flat = prob.q.ravel()
+    members = np.flatnonzero(b.ravel())
+    tol_w = max(prob.tol, _WORKING_SET_FIRST_TOL)
+    iterations = 0
+    solved = False  # the last iteration on W met its stopping rule at tol_w
+    converged = False
+    while True:
+        if target_objective is not None and history[-1] <= target_objective:
             converged = True
             break
-    return SparseChart(x, iterations, converged, np.asarray(history), prob.lam, prob.eta)
+        grad = np.abs(2.0 * (hb - prob.q)).ravel()
+        grad[members] = 0.0
+        violators = np.flatnonzero(grad > prob.lam)  # off W, 0 not in the subdifferential
+        if violators.size == 0 and solved:
+            if tol_w <= prob.tol:
+                converged = True
+                break
+            tol_w = max(prob.tol, 0.1 * tol_w)
+        if iterations >= prob.max_iter:
+            break
+        if violators.size:
+            grow = max(_WORKING_SET_START, members.size)
+            worst = violators[np.argsort(grad[violators])[::-1][:grow]]
+            members = np.union1d(members, worst)
+        if members.size > _WORKING_SET_MAX:
+            state = _fista_loop(
+                model.normal_operator, prob.q, b, hb, prob, history,
+                prob.max_iter - iterations, restart, target_objective, prob.tol, prob.eta,
+            )  # fmt: skip
+            iterations += state.iterations
+            b, converged = state.x, state.stopped
+            break
+        rows, cols = np.divmod(members, n_angle)
+        h_w = model.gram_range[np.ix_(rows, rows)] * model.gram_pattern[np.ix_(cols, cols)].T
+        # step from the Lipschitz constant of the gradient on W: 2 lambda_max(H_W), bounded by
+        # the largest absolute row sum (Gershgorin; within 7-25 % of it on the paper's grid)
+        # and by Algorithm 1's bound, so never longer than 1/L on W
+        eta_w = max(prob.eta, prob.beta / float(np.max(np.sum(np.abs(h_w), axis=1))))
+        x = b.ravel()[members]
+        state = _fista_loop(
+            h_w.__matmul__, q_flat[members], x, h_w @ x, prob, history,
+            prob.max_iter - iterations, restart, target_objective, tol_w, eta_w,
+        )  # fmt: skip
+        iterations += state.iterations
+        solved = state.stopped
+        b = np.zeros(model.grid.shape, dtype=complex)
+        b.ravel()[members] = state.x
+        hb = model.normal_operator(b)
+    return SparseChart(b, iterations, converged, np.asarray(history), prob.lam, prob.eta)

@@ -385,6 +385,96 @@ def test_ista_and_fista_reach_the_same_lasso_minimum() -> None:
     assert peak_cell(fista.chart) == (16, 4)
 
 
+def test_structured_normal_operator_equals_the_dense_gram_product() -> None:
+    # Toeplitz FFT (most rows occupied) and the occupied-rows/columns product (sparse chart)
+    # against the dense C^H C B G G^H; a non-Toeplitz C (random delays) falls back to dense
+    model = RangeAngleModel.build(TEST_GRID, UplinkRadarWaveform().subcarrier_offsets_hz, SCAN_DEG)
+    rng = np.random.default_rng(3)
+    dense = rng.standard_normal(model.grid.shape) + 1j * rng.standard_normal(model.grid.shape)
+    sparse = dense * (rng.random(model.grid.shape) < 0.002)
+    assert model._range_spectrum is not None
+    for chart in (dense, sparse, np.zeros(model.grid.shape, dtype=complex)):
+        ref = model.gram_range @ chart @ model.gram_pattern
+        np.testing.assert_allclose(
+            model.normal_operator(chart), ref, rtol=0, atol=1e-12 * max(np.max(np.abs(ref)), 1)
+        )
+    f = (np.arange(64) - 32) * SCS_HZ
+    steering = np.exp(
+        -2j * np.pi * f[:, None] * np.sort(rng.random(TEST_GRID.n_range))[None] * 1e-7
+    )
+    pattern = RangeAngleModel.build(TEST_GRID, f, SCAN_DEG).pattern
+    odd = RangeAngleModel(TEST_GRID, f, SCAN_DEG, steering, pattern, 100.0)
+    assert odd._range_spectrum is None
+    ref = odd.gram_range @ dense @ odd.gram_pattern
+    np.testing.assert_allclose(odd.normal_operator(dense), ref, rtol=1e-12)
+    # the chirp-z back-projection is the matrix product C^H Z G^H
+    z = rng.standard_normal((f.size, SCAN_DEG.size)) + 0j
+    uniform = RangeAngleModel.build(TEST_GRID, f, SCAN_DEG)
+    ref = uniform.steering.conj().T @ z @ uniform.pattern.conj().T
+    np.testing.assert_allclose(uniform.back_projection(z), ref, atol=1e-9 * np.max(np.abs(ref)))
+
+
+def test_coherent_integration_and_noise_estimate_equal_their_formulas() -> None:
+    rng = np.random.default_rng(4)
+    y = rng.standard_normal((5, 6, 32)) + 1j * rng.standard_normal((5, 6, 32))
+    for x in (np.exp(2j * np.pi * rng.random((6, 32))), rng.standard_normal((5, 6, 32)) + 1j):
+        xa = np.broadcast_to(x, y.shape)
+        np.testing.assert_allclose(
+            coherent_integration(y, x), np.mean(np.conj(xa) * y, axis=1).T, rtol=1e-14
+        )
+        h = np.sum(np.conj(xa) * y, axis=1) / np.sum(np.abs(xa) ** 2, axis=1)
+        expected = np.sum(np.abs(y - xa * h[:, None, :]) ** 2) / (5 * 32 * 5)
+        assert estimate_noise_variance(y, x) == pytest.approx(expected, rel=1e-12)
+    y[2, 3, 7] = np.nan
+    for fn in (coherent_integration, estimate_noise_variance):
+        with pytest.raises(ValueError, match="y must be finite"):
+            fn(y, x)
+
+
+def test_working_set_fista_reaches_the_full_grid_minimum() -> None:
+    # the same LASSO as above on the paper's oversampling (cells a fifth of the resolution)
+    n, scan = 256, np.arange(-30.0, 30.1, 5.0)
+    model = small_model(n, 60, scan.size, scan, 0.2 / (n * SCS_HZ))
+    rng = np.random.default_rng(9)
+    b = np.zeros(model.grid.shape, dtype=complex)
+    b[20, 4], b[41, 9], b[44, 2] = 1e-3, 5e-4 * np.exp(1j), 2e-4j
+    z = model.synthesize(b) + 1e-4 * (
+        rng.standard_normal((n, scan.size)) + 1j * rng.standard_normal((n, scan.size))
+    )
+    ref = fista_chart(z, model, tol=1e-12, max_iter=20000, working_set=False)
+    fast = fista_chart(z, model, tol=1e-12, max_iter=20000)
+    ista = ista_chart(z, model, tol=1e-12, max_iter=100000)
+    assert ref.converged and fast.converged and ista.converged
+    for result in (fast, ista):
+        assert result.final_objective == pytest.approx(ref.final_objective, rel=1e-6)
+        assert result.final_objective == pytest.approx(
+            objective(result.chart, z, model, result.lam), rel=1e-10
+        )
+    # stopped on the objective of Algorithm 1 (as bench/range_angle.py compares them)
+    loose = ista_chart(z, model, tol=1e-3, max_iter=5000)
+    to_target = fista_chart(z, model, tol=0.0, target_objective=loose.final_objective)
+    assert to_target.converged and to_target.final_objective <= loose.final_objective
+    assert to_target.iterations < loose.iterations
+    # and the rule of Algorithm 1 (tol 1e-3) stops FISTA below ISTA's objective
+    rule = fista_chart(z, model, tol=1e-3, max_iter=5000)
+    assert rule.converged and rule.final_objective <= loose.final_objective
+
+
+def test_fast_and_reference_solvers_detect_the_same_targets(one_scatterer: Processed) -> None:
+    # the pipeline's settings (tol 1e-3, at most 150 iterations): the working-set FISTA stops
+    # by its rule, below Algorithm 1's objective, and reports what Algorithm 1 and the
+    # full-grid FISTA report
+    kw = {"tol": 1e-3, "max_iter": 150}
+    fast = fista_chart(one_scatterer.z, one_scatterer.model, **kw)
+    full = fista_chart(one_scatterer.z, one_scatterer.model, working_set=False, **kw)
+    assert fast.converged and fast.final_objective <= one_scatterer.ista.final_objective
+    found = [
+        [(d.range_m, d.angle_deg) for d in one_scatterer.detections(c.chart)]
+        for c in (fast, full, one_scatterer.ista)
+    ]
+    assert len(found[0]) == 1 and found[0] == found[1] == found[2]
+
+
 # ------------------------------------------------------------------ world captures
 
 
