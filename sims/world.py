@@ -60,6 +60,8 @@ from sims.scenario import Scenario
 SINC_HALF_TAPS = 24  # one-sided length of the windowed-sinc fractional delay, in samples
 SINC_KAISER_BETA = 8.0
 NOISE_TEMPERATURE_K = 290.0
+#: Channel backends of :class:`World` (``simulation.channel`` of a config).
+CHANNELS = ("image", "raytrace")
 DEFAULT_RETENTION_S = 5.0  # transmissions that ended this long before a new one are dropped
 BEAM_TIME_TOLERANCE_SAMPLES = 1e-3  # a beam change counts from the sample it is within
 
@@ -182,9 +184,18 @@ class World:
         include_diffuse: bool = True,
         diffuse_patch_m: float = 0.5,
         retention_s: float = DEFAULT_RETENTION_S,
+        channel: str = "image",
     ):
         if clock not in ("virtual", "wall"):
             raise ValueError(f"clock must be 'virtual' or 'wall', got {clock!r}")
+        if channel not in CHANNELS:
+            raise ValueError(f"channel must be one of {CHANNELS}, got {channel!r}")
+        #: The channel backend: "image" (sims.channel.trace_paths, 2-D image method) or
+        #: "raytrace" (sims.raytrace, Sionna RT; max_reflection_order bounds the bounces of
+        #: any kind, include_diffuse enables diffuse reflection, diffuse_patch_m is unused).
+        self.channel = channel
+        self._raytracer: Any = None
+        self._tap_kernel: tuple[Paths, tuple[float, int, int], np.ndarray] | None = None
         self.scenario = scenario
         self.carrier_hz = float(carrier_hz)
         self.seed = int(seed)
@@ -334,7 +345,19 @@ class World:
             tx, rx = self.node(tx_name), self.node(rx_name)
             key = (tuple(np.round(tx.position_m, 9)), tuple(np.round(rx.position_m, 9)))
             paths = self._paths_cache.get(key)
-            if paths is None:
+            if paths is None and self.channel == "raytrace":
+                if self._raytracer is None:
+                    from sims.raytrace import RayTracer  # imports Sionna RT only when used
+
+                    self._raytracer = RayTracer(
+                        self.scenario,
+                        carrier_hz=self.carrier_hz,
+                        max_depth=self.trace_options["max_reflection_order"],
+                        diffuse=self.trace_options["include_diffuse"],
+                        seed=self.seed,
+                    )
+                paths = self._raytracer.trace(tx.position_m, rx.position_m)
+            elif paths is None:
                 paths = trace_paths(
                     self.scenario,
                     tx.position_m,
@@ -368,13 +391,21 @@ class World:
             tx_heading_deg=tx.heading_deg(),
             rx_heading_deg=rx.heading_deg(),
         ) * np.exp(-2j * np.pi * f_tx * paths.delay_s)
+        # The (P, T) tap kernel does not depend on the beams: kept for the last paths, so a
+        # scan over many beam pairs at one pose (10^4 ray-traced paths) computes it once.
+        key = (fs, k_lo, k_hi)
+        cached = self._tap_kernel
+        if cached is not None and cached[0] is paths and cached[1] == key:
+            return w @ cached[2]
         k = np.arange(k_lo, k_hi + 1, dtype=float)
         offset = k[None, :] - paths.delay_s[:, None] * fs  # (P, T)
         # Kaiser window evaluated at the exact fractional offset of each tap
         arg = np.clip(1.0 - (offset / (SINC_HALF_TAPS + 1)) ** 2, 0.0, None)
         window = np.where(arg > 0, np.i0(SINC_KAISER_BETA * np.sqrt(arg)), 0.0)
         window /= np.i0(SINC_KAISER_BETA)
-        return w @ (np.sinc(offset) * window)
+        kernel = np.sinc(offset) * window
+        self._tap_kernel = (paths, key, kernel)
+        return w @ kernel
 
     def noise_power_mw(self, name: str, sample_rate_hz: float) -> float:
         """Thermal noise power kT·fs·F at node ``name``'s receiver, in mW."""
@@ -483,6 +514,7 @@ class World:
                 "scenario": self.scenario.name,
                 "carrier_hz": self.carrier_hz,
                 "seed": self.seed,
+                "channel": self.channel,
                 "nodes": {
                     n.name: {
                         "position_m": [float(v) for v in n.position_m],
