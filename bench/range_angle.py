@@ -9,21 +9,32 @@ world: a handful of point targets with bistatic radar-equation amplitudes at 0 d
 power seen through the two-way horn pattern (20 dBi, 17 deg), plus white noise of the
 thermal level at 491.52 MS/s and an 8 dB noise figure (per RE: kTBF · N / FFT).
 
-Timed per chart: coherent integration + LS chart (eq. (34)), Algorithm 1 as written (ISTA
-from the LS chart, beta = 1/2, stop on relative change < 1e-3), ISTA with the largest step
-Algorithm 1 allows (beta = 0.95), and FISTA with restart at the same step as the first ISTA
-stopped as soon as it reaches ISTA's final objective (equal objective), then its ratio.
+Timed, each beside its floor measured in the same run:
+
+* coherent integration (eq. (16)) of the 101 x 28 x 3168 symbols against the FFT of the
+  101 x 28 x 4096 time samples they were demodulated from (scipy.fft, one call);
+* the sparse chart: Algorithm 1 as written (ISTA from the LS chart, beta = 1/2, stop on a
+  relative change < 1e-3; with the structured normal operator, and its time with the dense
+  Gram products estimated as iterations x one dense product), then FISTA + restart on the
+  working set (the default) and on the full grid, both stopped as soon as they reach ISTA's
+  final objective (equal objective), and the working-set FISTA by its own stopping rule at
+  the pipeline's settings (tol 1e-3, at most 150 iterations). The floor of any solver is the
+  back-projection C^H Z G^H (one adjoint of the model), timed alone.
+
+Times are best of a few repeats where cheap; the machine may be shared, so read the ratios.
 
 Run: ``python bench/range_angle.py``
 """
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+import scipy.fft as sp_fft
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -74,10 +85,13 @@ def synthesize_capture(wf: UplinkRadarWaveform, scan_deg: np.ndarray, seed: int 
     return y
 
 
-def timed(fn):
-    t0 = time.perf_counter()
-    out = fn()
-    return out, time.perf_counter() - t0
+def timed(fn, repeats: int = 1):
+    best, out = math.inf, None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return out, best
 
 
 def main() -> None:
@@ -97,54 +111,66 @@ def main() -> None:
     )
 
     x = wf.symbols_freq
-    z, t_ci = timed(lambda: coherent_integration(y, x))
-    ls, t_ls = timed(lambda: ls_chart(z, model))
+    rng = np.random.default_rng(0)
+    shape = (scan.size, wf.n_symbols, wf.fft_size)
+    samples = rng.standard_normal(shape) + 1j * rng.standard_normal(shape)
+    _, t_fft = timed(lambda: sp_fft.fft(samples, axis=-1), 3)
+    z, t_ci = timed(lambda: coherent_integration(y, x), 3)
     print(
-        f"coherent integration {t_ci * 1e3:.0f} ms, "
-        f"LS chart (chirp-z + pattern) {t_ls * 1e3:.0f} ms"
+        f"coherent integration {t_ci * 1e3:.0f} ms; FFT floor of the {scan.size} x "
+        f"{wf.n_symbols} x {wf.fft_size} samples {t_fft * 1e3:.0f} ms; ratio {t_ci / t_fft:.2f}x"
     )
+    ls, t_ls = timed(lambda: ls_chart(z, model), 3)
+    _, t_bp = timed(lambda: model.back_projection(z), 3)
+    print(f"LS chart (chirp-z + pattern) {t_ls * 1e3:.0f} ms; back-projection {t_bp * 1e3:.0f} ms")
 
     ista, t_ista = timed(lambda: ista_chart(z, model, beta=0.5, tol=TOL, max_iter=MAX_ITER))
-    ista95, t_ista95 = timed(lambda: ista_chart(z, model, beta=0.95, tol=TOL, max_iter=MAX_ITER))
     target = ista.final_objective
+    _, t_dense = timed(lambda: model.gram_range @ ls @ model.gram_pattern, 3)
+    t_ista_dense = t_dense * ista.iterations
     fista, t_fista = timed(
-        lambda: fista_chart(z, model, beta=0.5, tol=0.0, max_iter=MAX_ITER, target_objective=target)
+        lambda: fista_chart(z, model, tol=0.0, max_iter=MAX_ITER, target_objective=target), 3
     )
+    full, t_full = timed(
+        lambda: fista_chart(
+            z, model, tol=0.0, max_iter=MAX_ITER, target_objective=target, working_set=False
+        )
+    )
+    rule, t_rule = timed(lambda: fista_chart(z, model, tol=TOL, max_iter=150), 3)
 
     def line(name: str, res, t: float) -> str:
         per = t / max(res.iterations, 1)
         return (
-            f"{name:<44} {res.iterations:5d} it {'(conv.)' if res.converged else '(limit)'} "
-            f"{t:7.2f} s  {per * 1e3:6.1f} ms/it  F = {res.final_objective:.6e}"
+            f"{name:<46} {res.iterations:5d} it {'(conv.)' if res.converged else '(limit)'} "
+            f"{t * 1e3:8.1f} ms {per * 1e3:6.2f} ms/it  F = {res.final_objective:.6e}"
         )
 
     print(line("ISTA, Algorithm 1 (beta 0.5, tol 1e-3)", ista, t_ista))
-    print(line("ISTA, Algorithm 1 (beta 0.95, tol 1e-3)", ista95, t_ista95))
-    print(line("FISTA + restart (beta 0.5) to ISTA's F", fista, t_fista))
     print(
-        f"speed-up at equal objective: {t_ista / t_fista:.1f}x over ISTA beta 0.5 "
-        f"({ista.iterations} vs {fista.iterations} iterations)"
+        f"{'  same with dense Gram products (estimated)':<46} {ista.iterations:5d} it"
+        f"{'':9} {t_ista_dense * 1e3:8.1f} ms {t_dense * 1e3:6.2f} ms/it"
     )
-    reached_95 = np.flatnonzero(ista95.objective_history <= target)
-    if reached_95.size:
-        k = int(reached_95[0])
-        t_equal = t_ista95 * k / max(ista95.iterations, 1)
-        print(
-            f"ISTA beta 0.95 reaches that objective after {k} iterations (~{t_equal:.2f} s): "
-            f"FISTA is {t_equal / t_fista:.1f}x faster than that too"
-        )
+    print(line("FISTA + restart, working set, to ISTA's F", fista, t_fista))
+    print(line("FISTA + restart, full grid, to ISTA's F", full, t_full))
+    print(line("FISTA, working set, own rule (tol 1e-3, <=150)", rule, t_rule))
+    print(
+        f"equal objective: working-set FISTA {t_fista * 1e3:.1f} ms = {t_fista / t_bp:.1f}x the "
+        f"back-projection floor; {t_ista / t_fista:.0f}x faster than Algorithm 1 "
+        f"(structured), {t_ista_dense / t_fista:.0f}x than Algorithm 1 with dense products, "
+        f"{t_full / t_fista:.1f}x than full-grid FISTA"
+    )
 
     noise_std = ls_noise_std(model, estimate_noise_variance(y, x), x)
     gain_db = 20 * np.log10(model.boresight_gain)
-    for name, res in (("ISTA", ista), ("FISTA", fista)):
+    for name, res in (("ISTA", ista), ("FISTA (working set)", fista), ("FISTA own rule", rule)):
         dets = detect_targets(
             res.chart, grid, d_ant_m=D_ANT_M, reference_chart=ls, noise_std=noise_std,
             rss_offset_db=gain_db,
         )  # fmt: skip
         found = ", ".join(f"({d.range_m:.2f} m, {d.angle_deg:+.1f} deg)" for d in dets)
-        print(f"{name} detections: {found}")
+        print(f"{name + ' detections:':<30} {found}")
     truth = ", ".join(f"({r:.2f} m, {a:+.1f} deg)" for r, a, _ in TARGETS)
-    print(f"truth:            {truth}")
+    print(f"{'truth:':<30} {truth}")
 
 
 if __name__ == "__main__":
