@@ -119,6 +119,7 @@ class SimulatedLab:
             carrier_hz=campaign.carrier_hz,
             seed=campaign.simulation.seed,
             max_reflection_order=campaign.simulation.max_reflection_order,
+            channel=campaign.simulation.channel,
         )
         self.backends = Backends(visa_library="@py", rotator_poll_interval_s=0.02)
         self.servers: dict[str, ScpiServer] = {}
