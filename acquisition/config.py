@@ -573,15 +573,13 @@ class SimulationConfig(StrictModel):
     """Dry-run only: receiver noise, seed, and faults to inject."""
 
     noise_figure_db: Annotated[float, Field(ge=0.0, le=30.0)] = 8.0
-    seed: Seed = 0
+    seed: Annotated[int, Field(ge=0)] = 0
     max_reflection_order: Annotated[int, Field(ge=0, le=4)] = Field(
         2,
         description="specular bounces the image method traces (the paper's ray tracer: up to 6; "
         "higher orders put multi-bounce ghosts beyond the walls, V-C)",
     )
-    inject_faults: list[FaultInjection] = Field(
-        default_factory=list, max_length=MAX_FAULT_INJECTIONS
-    )
+    inject_faults: list[FaultInjection] = Field(default_factory=list)
     channel: Literal["image", "raytrace"] = Field(
         "image",
         description="channel backend of the simulated world: 'image' (2-D image method, fast) "
