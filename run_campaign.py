@@ -54,6 +54,31 @@ def _format_duration(s: float) -> str:
     return f"{h} h {m:02d} min" if h else f"{m} min {sec:02d} s" if m else f"{sec} s"
 
 
+def _channel_status(channel: str) -> str:
+    """Which channel backend a config's dry runs use, and whether it can run here."""
+    if channel == "image":
+        return "image (2-D image method, sims.channel)"
+    from sims.raytrace import raytrace_available
+
+    ok, why = raytrace_available()
+    return f"raytrace: available ({why})" if ok else f"raytrace: NOT AVAILABLE here: {why}"
+
+
+def _check_channel_materials(campaign, scenario) -> list[str]:
+    """The ray-traced backend needs an ITU type for every material the scene uses."""
+    if campaign.simulation.channel != "raytrace":
+        return []
+    used = {w.material for w in scenario.walls} | {o.material for o in scenario.objects}
+    used |= {scenario.floor_material, scenario.ceiling_material}
+    problems = []
+    for name in sorted(used):
+        try:
+            scenario.itu_type_of(name)
+        except ValueError as exc:
+            problems.append(f"simulation.channel: raytrace: {exc}")
+    return problems
+
+
 def cmd_check(args: argparse.Namespace) -> int:
     """Validate a config and its scenario, then print the plan."""
     from rich.table import Table
@@ -76,6 +101,7 @@ def cmd_check(args: argparse.Namespace) -> int:
 
     plan = build_plan(campaign)
     problems = _check_plan_in_scenario(campaign, scenario) + [str(p) for p in plan.check()]
+    problems += _check_channel_materials(campaign, scenario)
     if problems:
         for p in problems:
             print(f"{config_path}: {p}", file=sys.stderr)
@@ -91,6 +117,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     table.add_column()
     add(table, "config", str(config_path))
     add(table, "scenario (dry runs)", f"{scenario.name}  [{scenario_path}]")
+    add(table, "channel (dry runs)", _channel_status(campaign.simulation.channel))
     add(table, "carrier", f"{campaign.carrier_hz / 1e9:g} GHz")
     add(table, "locations", str(s.locations))
     add(table, "orientations", str(s.orientations))
