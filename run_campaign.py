@@ -9,6 +9,7 @@
     python run_campaign.py process RUN_DIR [--workers N] # (re)process captures
     python run_campaign.py status RUN_DIR                # what is done, missing, faulted
     python run_campaign.py agent --bind ENDPOINT         # remote node (bistatic BS side)
+    python run_campaign.py monitor RUN_DIR | --connect E # live monitor page (--http, --token)
 
 Exit status: 0 success, 1 a campaign or instrument failure (or captures still missing),
 2 bad input (config, arguments, run directory), 130 interrupted (resume finishes the run).
@@ -190,6 +191,13 @@ def cmd_schema(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_monitor(args: argparse.Namespace) -> int:
+    """The live monitor page: of a campaign's event stream, or of a run directory."""
+    from acquisition.monitor.cli import run_monitor_command
+
+    return run_monitor_command(args)
+
+
 def cmd_agent(args: argparse.Namespace) -> int:
     """The BS node agent: serves its half of bistatic campaigns to a controller."""
     from acquisition.node import run_agent_command
@@ -227,12 +235,32 @@ def _report(run_dir, outcome) -> int:
 
 
 def cmd_start(args: argparse.Namespace) -> int:
-    """dry-run / run: a new run directory, the campaign, then (dry runs) processing."""
+    """dry-run / run: a new run directory, the campaign, then (dry runs) processing.
+
+    ``--monitor``: the campaign publishes its events and a child process serves the page
+    for as long as the command runs (processing included)."""
+    if not args.monitor:
+        return _start(args, None)
+    from acquisition.monitor.cli import alongside, check_http, token_of
+
+    token = token_of(args)
+    try:
+        check_http(args.http, token)
+    except ValueError as exc:
+        print(f"monitor: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    with alongside(args.http, token) as observer:
+        return _start(args, observer)
+
+
+def _start(args: argparse.Namespace, observer) -> int:
     from acquisition import session
 
     aborted, bad_input, instrument_error = _session_errors()
     try:
-        run_dir, outcome = session.start(args.config, args.out, dry=args.command == "dry-run")
+        run_dir, outcome = session.start(
+            args.config, args.out, dry=args.command == "dry-run", observer=observer
+        )
     except bad_input as exc:
         print(exc, file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -434,6 +462,12 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--out", metavar="DIR")
         if name == "dry-run":
             p.add_argument("--no-process", action="store_true", help="skip processing")
+        p.add_argument(
+            "--monitor", action="store_true", help="serve the live monitor page (see --http)"
+        )
+        from acquisition.monitor.cli import add_http_arguments
+
+        add_http_arguments(p)
         p.set_defaults(func=cmd_start, no_process=False)
     p = sub.add_parser("resume", help="finish an interrupted run")
     p.add_argument("run_dir")
@@ -448,6 +482,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("status", help="what is done, missing and faulted in a run")
     p.add_argument("run_dir")
     p.set_defaults(func=cmd_status)
+    p = sub.add_parser("monitor", help="live monitor page of a campaign or a run directory")
+    from acquisition.monitor.cli import add_monitor_arguments
+
+    add_monitor_arguments(p)
+    p.set_defaults(func=cmd_monitor)
     p = sub.add_parser("agent", help="remote node agent (bistatic BS side)")
     from acquisition.node import add_agent_arguments
 

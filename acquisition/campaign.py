@@ -35,6 +35,7 @@ import numpy as np
 
 from acquisition.config import BistaticCampaign, Campaign, FaultPolicy, MonostaticCampaign
 from acquisition.lab import Lab
+from acquisition.monitor import events as monitor_events
 from acquisition.nr import UplinkRadarWaveform
 from acquisition.plan import Capture, MoveCart, MoveUe, Orient, Plan, PointHorns, Step
 from acquisition.recorder import CaptureFields, discard_incomplete, save_capture, save_reference
@@ -69,7 +70,6 @@ class CampaignAborted(RuntimeError):
         super().__init__(f"campaign stopped while {where}: {error}")
 
 
-@contextlib.contextmanager
 class DiskFullError(RuntimeError):
     """The run directory's disk filled up (ENOSPC, EDQUOT). What is on disk stays consistent
     (a capture being written is discarded), so ``resume`` finishes the run once there is room;
@@ -93,6 +93,7 @@ def _gb(n: int) -> str:
 DISK_FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
 
 
+@contextlib.contextmanager
 def stop_on_signals() -> Iterator[None]:
     """Turn SIGINT and SIGTERM into :class:`CampaignInterrupted` for the duration."""
     if threading.current_thread() is not threading.main_thread():
@@ -299,9 +300,28 @@ class CampaignRunner:
         policy: FaultPolicy,
         hooks: Hooks | None = None,
         live: bool | None = None,
+        observer: monitor_events.Observer | None = None,
     ):
         self.plan, self.executor, self.run_dir = plan, executor, run_dir
         self.policy, self.hooks, self.live = policy, hooks, live
+        self.observer = observer  # a live monitor (acquisition.monitor); None costs nothing
+        self._done_at_start = 0
+
+    def _emit(self, make: Callable[[], dict[str, Any]], progress: Progress) -> None:
+        """Tell the observer; ``make`` builds the event only when there is one."""
+        if self.observer is not None:
+            event = make()
+            done_now = progress.done_captures - self._done_at_start
+            event["progress"] = monitor_events.progress_fields(progress, done_now)
+            self.observer.emit(event)
+
+    def _instruments_event(self) -> dict[str, Any]:
+        """What the executor last commanded or read back (it queries no instrument for this)."""
+        return {"type": "instruments", "roles": self.executor.instrument_state()}  # type: ignore
+
+    def _location_done(self, move: Step | None, progress: Progress) -> None:
+        if move is not None:
+            self._emit(lambda: monitor_events.location_done_event(move), progress)
 
     def _attempt(
         self,
@@ -315,13 +335,25 @@ class CampaignRunner:
         attempt = 0
         while True:
             try:
-                return True, action()
+                result = action()
+                if attempt:
+                    self._emit(
+                        lambda attempt=attempt: {
+                            "type": "recovered",
+                            "step_index": index,
+                            "step": step.kind if step is not None else "prepare",
+                            "capture_id": getattr(step, "capture_id", None),
+                            "attempts": attempt + 1,
+                        },
+                        progress,
+                    )
+                return True, result
             except InstrumentError as exc:
                 attempt += 1
                 retry = attempt <= self.policy.max_retries and not isinstance(exc, NEVER_RETRY)
                 decision = "retry" if retry else self.policy.on_exhausted
                 progress.faults += 1
-                self.run_dir.manifest.append(
+                fault = self.run_dir.manifest.append(
                     {
                         "type": "fault",
                         "step_index": index,
@@ -333,11 +365,15 @@ class CampaignRunner:
                     }
                 )
                 view.note(f"fault ({decision}): {exc}")
+                self._emit(lambda f=fault: dict(f), progress)
                 if decision == "retry":
                     self.executor.recover(step, exc)
                     continue
                 if decision == "skip" and step is not None:
                     return False, None
+                self._emit(
+                    lambda e=exc: {"type": "end", "outcome": "aborted", "error": str(e)}, progress
+                )
                 raise CampaignAborted(step, exc) from exc
 
     def run(self, *, done: set[str] | None = None) -> RunOutcome:
@@ -351,6 +387,9 @@ class CampaignRunner:
         )
         completed: list[str] = []
         skipped: list[str] = []
+        self._done_at_start = progress.done_captures
+        self._emit(lambda: monitor_events.start_event(self.plan, self.run_dir.path), progress)
+        move: Step | None = None
         with stop_on_signals(), ProgressView(progress, live=self.live) as view:
             try:
                 self._attempt(None, None, self.executor.prepare, progress, view)
@@ -360,14 +399,19 @@ class CampaignRunner:
                     if isinstance(step, MoveCart | MoveUe):
                         if progress.location:
                             view.location_done()
+                            self._location_done(move, progress)
                         progress.location = step.describe().split(" at ")[0]
+                        move = step
                     if self.hooks is not None:
                         self.hooks.before_step(i, step)
                     progress.current = getattr(step, "capture_id", "") or step.kind
                     view.update()
+                    self._emit(lambda s=step, n=i: monitor_events.step_event(n, s), progress)
                     ok, record = self._attempt(
                         step, i, lambda s=step: self.executor.execute(s), progress, view
                     )
+                    if ok and hasattr(self.executor, "instrument_state"):
+                        self._emit(self._instruments_event, progress)
                     capture_id = getattr(step, "capture_id", None)
                     if capture_id is None:
                         continue
@@ -376,23 +420,28 @@ class CampaignRunner:
                         completed.append(capture_id)
                         progress.done_captures += 1
                         progress.bytes_written += int(record.get("bytes", 0))
+                        self._emit(lambda r=record: {"type": "capture", **r}, progress)
                     else:
                         skipped.append(capture_id)
                         progress.skipped_captures += 1
                         self.run_dir.manifest.append(
                             {"type": "skip", "capture_id": capture_id, "step_index": i}
                         )
+                        self._emit(lambda c=capture_id: {"type": "skip", "capture_id": c}, progress)
                     view.update()
                 if progress.location:
                     view.location_done()
+                    self._location_done(move, progress)
             except CampaignInterrupted as exc:
                 view.note(f"interrupted by {exc.signal_name}: RF off, partial capture discarded")
+                self._emit(lambda: {"type": "end", "outcome": "interrupted"}, progress)
                 return RunOutcome(completed, skipped, progress.faults, exc.signal_name)
             except OSError as exc:
                 if exc.errno not in DISK_FULL_ERRNOS:
                     raise
                 left = [c for c in captures if c.capture_id not in done | set(completed)]
                 raise self._disk_full(exc, progress.current, left) from exc
+        self._emit(lambda: {"type": "end", "outcome": "finished", "skipped": skipped}, progress)
         return RunOutcome(completed, skipped, progress.faults)
 
 
@@ -432,6 +481,11 @@ class MonostaticExecutor:
         )
         self._buffer = np.zeros(self.waveform.n_samples, dtype=np.complex64)
         self._heading_deg = 0.0
+        self._observed: dict[str, dict[str, Any]] = {}  # what was commanded or read back
+
+    def instrument_state(self) -> dict[str, dict[str, Any]]:
+        """Per role, the settings last commanded and the readbacks last taken (no query)."""
+        return {role: dict(values) for role, values in self._observed.items()}
 
     @property
     def full_scale_v(self) -> float:
@@ -448,6 +502,11 @@ class MonostaticExecutor:
             lo.frequency_hz = cfg.frequency_hz
             lo.power_dbm = cfg.power_dbm
             lo.rf_enabled = True
+            self._observed[role] = {
+                "rf_on": True,
+                "frequency_hz": cfg.frequency_hz,
+                "power_dbm": cfg.power_dbm,
+            }
 
     def _disk_full(self, exc: OSError, current: str, left: Sequence[Any]) -> DiskFullError:
         """How much the captures ``left`` need: their samples at 4 bytes (ci16), plus metadata
@@ -470,6 +529,11 @@ class MonostaticExecutor:
             self.waveform.time_samples(),
         )
         vst.start_generation()
+        self._observed["vst"] = {
+            "rf_on": True,
+            "if_hz": inst.vst.if_hz,
+            "tx_power_dbm": inst.vst.tx_power_dbm,
+        }
         vst.configure_acquisition(
             inst.vst.if_hz,
             inst.vst.rx_reference_level_dbm,
@@ -536,6 +600,8 @@ class MonostaticExecutor:
                 self.c.instruments.rotator_tx.settle_s, self.c.instruments.rotator_rx.settle_s
             )
             time.sleep(settle / self.time_scale)  # let the mounts stop swinging
+            self._observed["rotator_tx"] = {"target_deg": step.tx_azimuth_deg}
+            self._observed["rotator_rx"] = {"target_deg": step.rx_azimuth_deg}
             return None
         if isinstance(step, Capture):
             return self._capture(step)
@@ -561,6 +627,8 @@ class MonostaticExecutor:
                 "mmsense:reference_level_dbm": inst.vst.rx_reference_level_dbm,
             },
         )
+        self._observed.setdefault("rotator_tx", {})["azimuth_deg"] = fields.rotator_tx_deg
+        self._observed.setdefault("rotator_rx", {})["azimuth_deg"] = fields.rotator_rx_deg
         result = save_capture(
             self.run_dir.captures,
             step.capture_id,

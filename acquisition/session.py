@@ -26,6 +26,7 @@ from acquisition.campaign import (
 from acquisition.config import BistaticCampaign, Campaign, load_config, parse_config
 from acquisition.integrity import CaptureVerdict, capture_record_from_disk, set_aside, verify_run
 from acquisition.lab import Backends, open_lab, open_role
+from acquisition.monitor.events import Observer
 from acquisition.plan import Plan, build_plan
 from acquisition.recorder import discard_incomplete
 from acquisition.run_dir import RunDirectory, RunDirectoryError
@@ -103,6 +104,7 @@ def _execute(
     scenario_path: Path | None,
     done: set[str],
     live: bool | None,
+    observer: Observer | None = None,
 ) -> RunOutcome:
     plan = build_plan(campaign)
     sim: Any = None
@@ -130,7 +132,13 @@ def _execute(
         lab = stack.enter_context(open_lab(campaign, backends))
         executor = executor_for(campaign, lab, run_dir, person, **kw)
         runner = CampaignRunner(
-            plan, executor, run_dir, policy=campaign.faults, hooks=hooks, live=live
+            plan,
+            executor,
+            run_dir,
+            policy=campaign.faults,
+            hooks=hooks,
+            live=live,
+            observer=observer,
         )
         try:
             return runner.run(done=done)
@@ -138,6 +146,8 @@ def _execute(
             problems = lab.make_safe()
             if "bs" in kw:
                 problems += kw["bs"].make_safe()
+            if observer is not None:
+                observer.emit({"type": "safe", "problems": problems})
             for p in problems:
                 log.error("could not confirm safe state: %s", p)
             if sim is not None:
@@ -188,8 +198,12 @@ def start(
     *,
     dry: bool,
     live: bool | None = None,
+    observer: Observer | None = None,
 ) -> tuple[RunDirectory, RunOutcome]:
-    """A new run of the campaign in ``config_path`` into ``out`` (``runs/NAME-TIME`` if None)."""
+    """A new run of the campaign in ``config_path`` into ``out`` (``runs/NAME-TIME`` if None).
+
+    ``observer`` (e.g. :class:`acquisition.monitor.publisher.EventPublisher`) receives the
+    campaign's live events."""
     config_path = Path(config_path)
     campaign = load_config(config_path)
     scenario_path = resolve_scenario_path(campaign, config_path)
@@ -198,11 +212,19 @@ def start(
     run_dir = RunDirectory.create(out or default_out_dir(campaign), resolved)
     run_dir.log_run_event("start", mode="dry-run" if dry else "run", config=str(config_path))
     return run_dir, _finish(
-        run_dir, campaign, dry=dry, scenario_path=scenario_path, done=set(), live=live
+        run_dir,
+        campaign,
+        dry=dry,
+        scenario_path=scenario_path,
+        done=set(),
+        live=live,
+        observer=observer,
     )
 
 
-def resume(run_path: str | Path, *, live: bool | None = None) -> tuple[RunDirectory, RunOutcome]:
+def resume(
+    run_path: str | Path, *, live: bool | None = None, observer: Observer | None = None
+) -> tuple[RunDirectory, RunOutcome]:
     """Finish an interrupted run: verify what is on disk, measure only what is missing."""
     run_dir = RunDirectory.open(run_path)
     torn = run_dir.manifest.repair()
@@ -230,7 +252,13 @@ def resume(run_path: str | Path, *, live: bool | None = None) -> tuple[RunDirect
     )
     scenario_path = Path(campaign.scenario) if dry else None
     return run_dir, _finish(
-        run_dir, campaign, dry=dry, scenario_path=scenario_path, done=set(state.verified), live=live
+        run_dir,
+        campaign,
+        dry=dry,
+        scenario_path=scenario_path,
+        done=set(state.verified),
+        live=live,
+        observer=observer,
     )
 
 

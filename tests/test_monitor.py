@@ -1,0 +1,368 @@
+"""The live monitor: the runner's events, the ZMQ stream with its snapshot for late joiners,
+the replay of a run directory, the page server's token check, and captures that are byte for
+byte the same with and without a monitor (or with a stalled one)."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
+import urllib.error
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import yaml
+import zmq
+
+from acquisition import session
+from acquisition.config import load_config
+from acquisition.monitor.events import EventLog, MonitorState
+from acquisition.monitor.publisher import EventPublisher, InsecureMonitorBind, MonitorClient
+from acquisition.monitor.replay import RunReplay
+from acquisition.monitor.server import Hub, check_bind, follow_run_dir, make_app
+from acquisition.plan import build_plan
+
+ROOT = Path(__file__).resolve().parents[1]
+FAULT = {"instrument": "lo_tx", "fault": "no_reply", "at_capture": 1}
+
+
+def monitor_config(
+    tmp_path: Path, *, locations: int = 2, directions: int = 3, name: str = "mon"
+) -> Path:
+    """The corridor dry run cut to ``locations`` x ``directions`` captures (10 deg apart), a
+    VISA timeout of the TX LO injected at capture 1, and charts of a coarser grid."""
+    data = yaml.safe_load((ROOT / "configs" / "corridor_dry_run.yaml").read_text())
+    data["name"] = name
+    data["scenario"] = "tampere_corridor"
+    data["plan"]["locations"] = {"start_m": [40.0, 1.0], "step_m": [1.0, 0.0], "count": locations}
+    half = 5.0 * (directions - 1)
+    data["plan"]["scan"] = {"start_deg": -half, "stop_deg": half, "step_deg": 10.0}
+    data["processing"].update({"range_cells": 131, "angle_cells": 41})
+    data["simulation"]["inject_faults"] = [FAULT]
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def data_bytes(run: Path) -> dict[str, bytes]:
+    return {p.stem: p.read_bytes() for p in sorted((run / "captures").glob("*.sigmf-data"))}
+
+
+# ----------------------------------------------------------------------------- runner events
+
+
+def test_runner_events_fold_into_what_the_page_shows(tmp_path: Path) -> None:
+    config = monitor_config(tmp_path)
+    log = EventLog()
+    _, outcome = session.start(config, tmp_path / "run", dry=True, live=False, observer=log)
+    assert not outcome.skipped
+    plan = build_plan(load_config(config))
+    kinds = [e["type"] for e in log.events]
+    assert kinds[0] == "start" and kinds[-2:] == ["end", "safe"]
+    assert kinds.count("step") == len(plan.steps)
+    captures = [e for e in log.events if e["type"] == "capture"]
+    assert [e["capture_id"] for e in captures] == plan.capture_ids()
+    assert [e["progress"]["done"] for e in captures] == list(range(1, 7))
+    assert all(e["progress"]["total"] == 6 for e in captures)
+    assert captures[-1]["progress"]["eta_s"] == 0.0
+    assert kinds.count("location_done") == 2
+
+    state = MonitorState()
+    during = None
+    for e in log.events:
+        state.apply(e)
+        if e["type"] == "capture" and during is None:
+            during = json.loads(json.dumps(state.to_json()["instruments"]))
+    assert during is not None and during["lo_tx"]["rf_on"] is True
+    assert during["lo_tx"]["frequency_hz"] == pytest.approx(24.5e9)
+    assert during["rotator_tx"]["azimuth_deg"] == pytest.approx(during["rotator_tx"]["target_deg"])
+    final = state.to_json()
+    assert final["status"] == "finished"
+    assert all(not v["rf_on"] for v in final["instruments"].values() if "rf_on" in v)
+    faults = [f for f in final["faults"] if f["type"] == "fault"]
+    assert [(f["error"]["instrument"], f["error"]["type"]) for f in faults] == [
+        ("lo_tx", "InstrumentTimeout")
+    ]
+    recovered = [f for f in final["faults"] if f["type"] == "recovered"]
+    assert recovered and recovered[0]["capture_id"] == faults[0]["capture_id"]
+    assert final["poses_done"] == [[40.0, 1.0], [41.0, 1.0]] == final["poses_planned"]
+
+
+# ----------------------------------------------------------------------------- the stream
+
+
+def test_emit_never_blocks_a_full_queue_drops_and_counts() -> None:
+    publisher = EventPublisher(queue_size=3, summaries=False)  # not started: nothing drains
+    for i in range(10):
+        publisher.emit({"type": "step", "index": i})
+    assert publisher.dropped_events == 7
+
+
+def test_non_loopback_stream_is_refused() -> None:
+    with pytest.raises(InsecureMonitorBind, match="not a loopback endpoint"):
+        EventPublisher("tcp://0.0.0.0:*")
+
+
+def _follow(endpoint: str, until: int, out: list[MonitorState], stop: threading.Event) -> None:
+    async def main() -> None:
+        client = MonitorClient(endpoint)
+        async for _ in client.follow():
+            out.append(client.state)
+            if client.state.seq >= until or stop.is_set():
+                return
+
+    asyncio.run(main())
+
+
+def test_late_subscriber_catches_up_from_a_snapshot() -> None:
+    with EventPublisher(summaries=False, heartbeat_s=0.1) as publisher:
+        publisher.emit({"type": "start", "name": "x", "kind": "monostatic", "run_dir": None})
+        publisher.emit({"type": "instruments", "roles": {"lo_tx": {"rf_on": True}}})
+        publisher.emit({"type": "fault", "error": {"type": "InstrumentTimeout"}, "step": "c"})
+        deadline = time.monotonic() + 5
+        while publisher.state.seq < 3 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        states: list[MonitorState] = []
+        stop = threading.Event()
+        follower = threading.Thread(
+            target=_follow, args=(publisher.endpoint, 10**9, states, stop), daemon=True
+        )
+        follower.start()
+        while not states and time.monotonic() < deadline:
+            time.sleep(0.01)
+        first = states[0].to_json()  # the snapshot: everything before it joined
+        assert first["instruments"]["lo_tx"]["rf_on"] is True
+        assert first["faults"][0]["error"]["type"] == "InstrumentTimeout"
+        publisher.emit({"type": "instruments", "roles": {"lo_tx": {"rf_on": False}}})
+        while time.monotonic() < deadline and states[-1].data["instruments"]["lo_tx"]["rf_on"]:
+            time.sleep(0.01)
+        assert states[-1].data["instruments"]["lo_tx"]["rf_on"] is False
+        stop.set()
+        follower.join(timeout=5)
+
+        ctx = zmq.Context.instance()
+        req = ctx.socket(zmq.REQ)
+        req.setsockopt(zmq.LINGER, 0)
+        req.connect(publisher.endpoint)
+        req.send_json({"op": "configure", "args": {"lo_tx": {"rf_on": True}}})
+        assert req.poll(5000)
+        reply = req.recv_json()
+        req.close()
+        assert reply["ok"] is False and "read-only" in reply["error"]
+
+
+@contextlib.contextmanager
+def _stalled_clients(publisher: EventPublisher) -> Iterator[None]:
+    """A subscriber that never reads and a snapshot request never collected."""
+    ctx = zmq.Context()
+    sub = ctx.socket(zmq.SUB)
+    sub.setsockopt(zmq.RCVHWM, 1)
+    sub.setsockopt(zmq.LINGER, 0)
+    sub.connect(publisher.pub_endpoint)
+    sub.setsockopt(zmq.SUBSCRIBE, b"")
+    req = ctx.socket(zmq.REQ)
+    req.setsockopt(zmq.LINGER, 0)
+    req.connect(publisher.endpoint)
+    req.send_json({"op": "snapshot"})  # its reply is never received
+    try:
+        yield
+    finally:
+        sub.close()
+        req.close()
+        ctx.term()
+
+
+def test_captures_are_byte_identical_with_and_without_a_monitor(tmp_path: Path) -> None:
+    config = monitor_config(tmp_path)
+    plain, _ = session.start(config, tmp_path / "plain", dry=True, live=False)
+
+    with EventPublisher(drain_timeout_s=0) as publisher:
+        states: list[MonitorState] = []
+        stop = threading.Event()
+        follower = threading.Thread(
+            target=_follow, args=(publisher.endpoint, 10**9, states, stop), daemon=True
+        )
+        follower.start()
+        watched, _ = session.start(
+            config, tmp_path / "watched", dry=True, live=False, observer=publisher
+        )
+        stop.set()
+    follower.join(timeout=10)
+    assert states and states[-1].data["progress"]["done"] >= 1
+
+    with EventPublisher(drain_timeout_s=0) as publisher, _stalled_clients(publisher):
+        stalled, _ = session.start(
+            config, tmp_path / "stalled", dry=True, live=False, observer=publisher
+        )
+        assert publisher.state.data["status"] == "finished"
+
+    reference = data_bytes(plain.path)
+    assert len(reference) == 6
+    assert data_bytes(watched.path) == reference
+    assert data_bytes(stalled.path) == reference
+    for run in (watched, stalled):
+        sha = {r["capture_id"]: r["sha512"] for r in run.manifest.read().of_type("capture")}
+        assert sha == {
+            r["capture_id"]: r["sha512"] for r in plain.manifest.read().of_type("capture")
+        }
+
+
+# ----------------------------------------------------------------------------- replay
+
+
+@pytest.fixture(scope="module")
+def processed_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A finished, processed dry run with one recovered fault."""
+    from processing.monostatic import process_run
+
+    tmp = tmp_path_factory.mktemp("monitor-replay")
+    run, _ = session.start(monitor_config(tmp), tmp / "run", dry=True, live=False)
+    process_run(run.path, workers=1)
+    return run.path
+
+
+def test_replay_of_a_finished_run(processed_run: Path) -> None:
+    replay = RunReplay(processed_run)
+    state = MonitorState()
+    for event in replay.poll():
+        state.apply(event)
+    d = state.to_json()
+    assert d["status"] == "finished"
+    assert (d["progress"]["done"], d["progress"]["total"]) == (6, 6)
+    assert [f["error"]["instrument"] for f in d["faults"] if f["type"] == "fault"] == ["lo_tx"]
+    charts = sorted((processed_run / "processed" / "figures").glob("charts_location_*.png"))
+    assert state.blobs["chart"] == charts[-1].read_bytes()
+    with open(processed_run / "processed" / "detections.csv") as f:
+        assert len(d["map_points"]) == sum(1 for _ in f) - 1
+    assert d["instruments"]["lo_tx"]["rf_on"] is False  # truth/instruments.json
+    assert d["poses_done"] == [[40.0, 1.0], [41.0, 1.0]]
+    assert (
+        d["spectrum"]["capture_id"]
+        == build_plan(load_config(processed_run / "config.yaml")).capture_ids()[-1]
+    )
+    assert d["spectrum"]["unit"] == "dBm" and len(d["spectrum"]["psd_db"]) == 256
+    assert replay.poll() == []  # nothing new
+
+
+# ----------------------------------------------------------------------------- the page server
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def _serve(run_path: Path, host: str, token: str | None) -> Iterator[int]:
+    """The page over a replay of ``run_path`` on ``host``, in a thread; yields the port."""
+    from aiohttp import web
+
+    port = _free_port()
+    ready = threading.Event()
+    loop = asyncio.new_event_loop()
+    stop = asyncio.Event()
+    hub = Hub()
+
+    async def main() -> None:
+        runner = web.AppRunner(make_app(hub, token=token))
+        await runner.setup()
+        await web.TCPSite(runner, host, port).start()
+        task = asyncio.create_task(follow_run_dir(hub, run_path, poll_s=0.2))
+        ready.set()
+        await stop.wait()
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+        await runner.cleanup()
+
+    thread = threading.Thread(target=lambda: loop.run_until_complete(main()), daemon=True)
+    thread.start()
+    assert ready.wait(10)
+    deadline = time.monotonic() + 20
+    while hub.state.data["status"] != "finished" and time.monotonic() < deadline:
+        time.sleep(0.05)  # the replay has read the run
+    try:
+        yield port
+    finally:
+        loop.call_soon_threadsafe(stop.set)
+        thread.join(timeout=5)
+
+
+def _get(url: str, headers: dict[str, str] | None = None) -> tuple[int, bytes, dict[str, str]]:
+    request = urllib.request.Request(url, headers=headers or {})
+    try:
+        with urllib.request.urlopen(request, timeout=10) as r:
+            return r.status, r.read(), dict(r.headers)
+    except urllib.error.HTTPError as exc:
+        return exc.code, exc.read(), dict(exc.headers)
+
+
+def test_a_request_without_the_token_is_refused(processed_run: Path) -> None:
+    with pytest.raises(InsecureMonitorBind, match="needs a token"):
+        check_bind("0.0.0.0", None)
+    check_bind("127.0.0.1", None)
+    token = "s3cret-monitor-token"
+    with _serve(processed_run, "0.0.0.0", token) as port:
+        base = f"http://127.0.0.1:{port}"
+        for path in ("/", "/api/state", "/chart.png", "/static/monitor.js"):
+            assert _get(base + path)[0] == 401
+            assert _get(base + path, {"Authorization": "Bearer wrong"})[0] == 401
+        status, body, _ = _get(base + "/api/state", {"Authorization": f"Bearer {token}"})
+        assert status == 200 and json.loads(body)["campaign"]["name"] == "mon"
+        status, _, headers = _get(base + f"/?token={token}")
+        assert status == 200 and "mmsense_monitor_token=" in headers.get("Set-Cookie", "")
+        cookie = {"Cookie": f"mmsense_monitor_token={token}"}
+        status, png, _ = _get(base + "/chart.png", cookie)
+        assert status == 200 and png[:8] == b"\x89PNG\r\n\x1a\n"
+        post = urllib.request.Request(base + "/api/state", data=b"{}", headers=cookie)
+        with pytest.raises(urllib.error.HTTPError) as err:
+            urllib.request.urlopen(post, timeout=10)
+        assert err.value.code == 405  # read-only: no route takes a command
+
+
+def test_page_and_stream_of_a_replay(processed_run: Path) -> None:
+    with _serve(processed_run, "127.0.0.1", None) as port:
+        base = f"http://127.0.0.1:{port}"
+        status, page, _ = _get(base + "/")
+        assert status == 200 and b"static/monitor.js" in page and b"http" not in page.lower()
+        for asset in ("monitor.js", "monitor.css"):
+            assert _get(base + "/static/" + asset)[0] == 200
+        assert _get(base + "/static/../server.py")[0] == 404
+        state = json.loads(_get(base + "/api/state")[1])
+        assert state["status"] == "finished" and state["source"]["mode"] == "replay"
+        status, png, _ = _get(base + "/floorplan.png")
+        assert status == 200 and png[:4] == b"\x89PNG"
+        with urllib.request.urlopen(base + "/api/events", timeout=10) as stream:
+            assert stream.headers["Content-Type"].startswith("text/event-stream")
+            assert stream.readline() == b"event: snapshot\n"
+            snapshot = json.loads(stream.readline().removeprefix(b"data: "))
+        assert snapshot["progress"]["done"] == 6 and snapshot["server"]["browsers"] == 1
+
+
+def test_monitor_command_refuses_a_public_bind_without_a_token(processed_run: Path) -> None:
+    env = {"PATH": "/usr/bin:/bin"}
+    result = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "run_campaign.py"),
+            "monitor",
+            str(processed_run),
+            "--http",
+            "0.0.0.0:0",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env,
+        cwd=ROOT,
+    )
+    assert result.returncode == 2
+    assert "needs a token" in result.stderr and "Traceback" not in result.stderr
