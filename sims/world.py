@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy import special
 from scipy.signal import oaconvolve
 
 from instruments.antennas import Antenna, cart_antenna_positions
@@ -75,6 +76,13 @@ class SimulationError(RuntimeError):
 
 def _isotropic(theta_deg: np.ndarray) -> np.ndarray:
     return np.ones_like(np.asarray(theta_deg, dtype=float), dtype=complex)
+
+
+def _apply_kernel(w: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """sum_p w_p kernel[p, :] for complex w and the real (P, T) kernel, as one real product
+    (``w @ kernel`` would first copy the kernel to complex)."""
+    pairs = np.ascontiguousarray(w, dtype=complex).view(np.float64).reshape(-1, 2)
+    return np.ascontiguousarray(kernel.T @ pairs).view(complex)[:, 0]
 
 
 @dataclass
@@ -157,9 +165,12 @@ class Transmission:
         if hi <= lo:
             return out
         n = len(self.samples)
-        if self.periodic:
-            idx = (np.arange(lo, hi) - a0) % n
-            out[lo - i0 : hi - i0] = self.samples[idx]
+        if self.periodic:  # whole periods copied as slices, no index array
+            pos, phase = lo - i0, (lo - a0) % n
+            while pos < hi - i0:
+                take = min(n - phase, hi - i0 - pos)
+                out[pos : pos + take] = self.samples[phase : phase + take]
+                pos, phase = pos + take, 0
         else:
             hi = min(hi, a0 + n)
             if hi > lo:
@@ -345,31 +356,36 @@ class World:
             tx, rx = self.node(tx_name), self.node(rx_name)
             key = (tuple(np.round(tx.position_m, 9)), tuple(np.round(rx.position_m, 9)))
             paths = self._paths_cache.get(key)
-            if paths is None and self.channel == "raytrace":
-                if self._raytracer is None:
-                    from sims.raytrace import RayTracer  # imports Sionna RT only when used
-
-                    self._raytracer = RayTracer(
+            if paths is None:
+                if self.channel == "raytrace":
+                    paths = self._raytrace(tx.position_m, rx.position_m)
+                else:
+                    paths = trace_paths(
                         self.scenario,
+                        tx.position_m,
+                        rx.position_m,
                         carrier_hz=self.carrier_hz,
-                        max_depth=self.trace_options["max_reflection_order"],
-                        diffuse=self.trace_options["include_diffuse"],
                         seed=self.seed,
+                        **self.trace_options,
                     )
-                paths = self._raytracer.trace(tx.position_m, rx.position_m)
-            elif paths is None:
-                paths = trace_paths(
-                    self.scenario,
-                    tx.position_m,
-                    rx.position_m,
-                    carrier_hz=self.carrier_hz,
-                    seed=self.seed,
-                    **self.trace_options,
-                )
                 if len(self._paths_cache) > 256:
                     self._paths_cache.clear()
                 self._paths_cache[key] = paths
             return paths
+
+    def _raytrace(self, tx_xy_m: np.ndarray, rx_xy_m: np.ndarray) -> Paths:
+        """Paths of the ray-traced backend; its 3-D scene is built on first use and kept."""
+        if self._raytracer is None:
+            from sims.raytrace import RayTracer  # imports Sionna RT only when used
+
+            self._raytracer = RayTracer(
+                self.scenario,
+                carrier_hz=self.carrier_hz,
+                max_depth=self.trace_options["max_reflection_order"],
+                diffuse=self.trace_options["include_diffuse"],
+                seed=self.seed,
+            )
+        return self._raytracer.trace(tx_xy_m, rx_xy_m)
 
     def _impulse_response(
         self,
@@ -396,16 +412,16 @@ class World:
         key = (fs, k_lo, k_hi)
         cached = self._tap_kernel
         if cached is not None and cached[0] is paths and cached[1] == key:
-            return w @ cached[2]
+            return _apply_kernel(w, cached[2])
         k = np.arange(k_lo, k_hi + 1, dtype=float)
         offset = k[None, :] - paths.delay_s[:, None] * fs  # (P, T)
         # Kaiser window evaluated at the exact fractional offset of each tap
         arg = np.clip(1.0 - (offset / (SINC_HALF_TAPS + 1)) ** 2, 0.0, None)
-        window = np.where(arg > 0, np.i0(SINC_KAISER_BETA * np.sqrt(arg)), 0.0)
-        window /= np.i0(SINC_KAISER_BETA)
+        window = np.where(arg > 0, special.i0(SINC_KAISER_BETA * np.sqrt(arg)), 0.0)
+        window /= special.i0(SINC_KAISER_BETA)
         kernel = np.sinc(offset) * window
         self._tap_kernel = (paths, key, kernel)
-        return w @ kernel
+        return _apply_kernel(w, kernel)
 
     def noise_power_mw(self, name: str, sample_rate_hz: float) -> float:
         """Thermal noise power kT·fs·F at node ``name``'s receiver, in mW."""
@@ -439,12 +455,16 @@ class World:
             for tr in self.transmissions:
                 if tr.node == name:
                     continue
-                y += self._contribution(tr, rx, n0, n, fs, float(rf_center_hz), rx_runs)
+                self._contribution(tr, rx, n0, n, fs, float(rf_center_hz), rx_runs, y)
         if noise:
             sigma = math.sqrt(self.noise_power_mw(name, fs) / 2)
             key = [self.seed, zlib.crc32(name.encode()), n0 & 0xFFFFFFFF, (n0 >> 32) & 0xFFFF, n]
             rng = np.random.default_rng(key)
-            y += sigma * (rng.standard_normal(n) + 1j * rng.standard_normal(n))
+            # 2n float32 Gaussians (I, Q interleaved) scaled and added in place: the float32
+            # ziggurat is the cheapest draw, and 24-bit draws are far finer than the noise
+            draws = rng.standard_normal(2 * n, dtype=np.float32)
+            draws *= np.float32(sigma)
+            y.view(np.float64)[:] += draws
         return y
 
     def _contribution(
@@ -456,18 +476,19 @@ class World:
         fs: float,
         f_rx: float,
         rx_runs: list[tuple[int, int, int]],
-    ) -> np.ndarray:
-        out = np.zeros(n, dtype=complex)
+        acc: np.ndarray,
+    ) -> None:
+        """Add what this transmission puts on the receiver's n samples from n0 to ``acc``."""
         df = tr.rf_center_hz - f_rx
         if abs(df) >= fs / 2:
-            return out  # outside the receiver's band
+            return  # outside the receiver's band
         paths = self.paths(tr.node, rx.name)
         if len(paths) == 0:
-            return out
+            return
         k_lo = math.floor(paths.delay_s.min() * fs) - SINC_HALF_TAPS
         k_hi = math.ceil(paths.delay_s.max() * fs) + SINC_HALF_TAPS
         if tr.t0_s * fs > n0 + n - k_lo or tr.end_s * fs < n0 - k_hi:
-            return out  # not in flight during this window
+            return  # not in flight during this window
         if not math.isclose(tr.sample_rate_hz, fs, rel_tol=1e-12):
             raise SimulationError(
                 f"node {rx.name!r} samples at {fs:g} S/s but {tr.node!r} transmits at "
@@ -477,7 +498,9 @@ class World:
         i0, i1 = n0 - k_hi, n0 + n - k_lo  # transmit samples that can reach this window
         x = tr.window(i0, i1, fs)
         if not np.any(x):
-            return out
+            return
+        out = acc if df == 0 else np.zeros(n, dtype=complex)
+        n_taps = k_hi - k_lo + 1
         tx_runs = tx.beam_runs(i0 / fs, i1 - i0, fs)
         taps: dict[tuple[int, int], np.ndarray] = {}
         for s, e, tb in tx_runs:
@@ -497,14 +520,16 @@ class World:
                         paths, tx, rx, tb, rb, fs, tr.rf_center_hz, k_lo, k_hi
                     )
                     taps[(tb, rb)] = h
-                full = oaconvolve(seg, h) if len(seg) > 4096 else np.convolve(seg, h)
-                # full[q] is the output at index (s + i0 + k_lo - n0) + q
+                # output (reach_lo + q) = sum_j seg[q - j] h[j]: only seg[a:b] reaches [lo, hi)
                 q0 = lo - reach_lo
-                out[lo:hi] += full[q0 : q0 + (hi - lo)]
+                a, b = max(0, q0 - n_taps + 1), min(len(seg), q0 + (hi - lo))
+                part = seg[a:b]
+                full = oaconvolve(part, h) if len(part) > 4096 else np.convolve(part, h)
+                out[lo:hi] += full[q0 - a : q0 - a + (hi - lo)]
         if df:
             m = np.arange(n0, n0 + n, dtype=float)
             out *= np.exp(2j * np.pi * df * m / fs)
-        return out
+            acc += out
 
     # ------------------------------------------------------------------ truth
     def truth(self) -> dict[str, Any]:

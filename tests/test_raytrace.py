@@ -150,6 +150,7 @@ def _matched_filter(channel: str) -> np.ndarray:
     horn = HornAntenna()
     w.add_node("tx", TX_XY, -90.0, antenna=horn)
     w.add_node("rx", RX_XY, 90.0, antenna=horn)
+    assert w.paths("tx", "rx") is w.paths("tx", "rx")  # traced once per pose, then cached
     rng = np.random.default_rng(5)
     n = 20_000
     x = (rng.standard_normal(n) + 1j * rng.standard_normal(n)) / math.sqrt(2)
