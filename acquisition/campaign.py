@@ -367,7 +367,7 @@ class CampaignRunner:
                 view.note(f"fault ({decision}): {exc}")
                 self._emit(lambda f=fault: dict(f), progress)
                 if decision == "retry":
-                    self.executor.recover(step, exc)
+                    self._recover(step, index, exc, attempt)
                     continue
                 if decision == "skip" and step is not None:
                     return False, None
@@ -375,6 +375,31 @@ class CampaignRunner:
                     lambda e=exc: {"type": "end", "outcome": "aborted", "error": str(e)}, progress
                 )
                 raise CampaignAborted(step, exc) from exc
+
+    def _recover(
+        self, step: Step | None, index: int | None, exc: InstrumentError, attempt: int
+    ) -> None:
+        """The executor's recovery; a fault raised while recovering (the link lost again while
+        re-opening) is recorded like any other and the next attempt decides."""
+        met: list[InstrumentError] = []
+        try:
+            self.executor.recover(step, exc)
+        except InstrumentError as again:
+            log.warning("recovery after %s failed: %s", exc, again)
+            met.append(again)
+        handled = getattr(self.executor, "recovery_faults", None)
+        for fault in [*(handled() if callable(handled) else ()), *met]:
+            self.run_dir.manifest.append(
+                {
+                    "type": "fault",
+                    "step_index": index,
+                    "step": step.kind if step is not None else "prepare",
+                    "capture_id": getattr(step, "capture_id", None),
+                    "attempt": attempt,
+                    "error": fault.to_record(),
+                    "action": "recover",
+                }
+            )
 
     def run(self, *, done: set[str] | None = None) -> RunOutcome:
         done = set(done or ())
@@ -444,6 +469,16 @@ class CampaignRunner:
         self._emit(lambda: {"type": "end", "outcome": "finished", "skipped": skipped}, progress)
         return RunOutcome(completed, skipped, progress.faults)
 
+    def _disk_full(self, exc: OSError, current: str, left: Sequence[Any]) -> DiskFullError:
+        """How much the captures ``left`` need: their samples at 4 bytes (ci16), plus metadata
+        the size of that already written."""
+        metas = list(self.run_dir.captures.glob("*.sigmf-meta"))
+        meta_bytes = sum(p.stat().st_size for p in metas) // len(metas) if metas else 0
+        needed = sum(int(c.n_samples) * 4 + meta_bytes for c in left)
+        free = shutil.disk_usage(self.run_dir.path).free
+        where = f"writing {current}" if current else "writing the run directory"
+        return DiskFullError(where, exc, free_bytes=free, needed_bytes=needed, left=len(left))
+
 
 # ----------------------------------------------------------------------------- monostatic
 
@@ -481,6 +516,8 @@ class MonostaticExecutor:
         )
         self._buffer = np.zeros(self.waveform.n_samples, dtype=np.complex64)
         self._heading_deg = 0.0
+        self._prepared = False  # False after a re-open until prepare() has completed again
+        self._recovery_faults: list[InstrumentError] = []
         self._observed: dict[str, dict[str, Any]] = {}  # what was commanded or read back
 
     def instrument_state(self) -> dict[str, dict[str, Any]]:
@@ -508,17 +545,8 @@ class MonostaticExecutor:
                 "power_dbm": cfg.power_dbm,
             }
 
-    def _disk_full(self, exc: OSError, current: str, left: Sequence[Any]) -> DiskFullError:
-        """How much the captures ``left`` need: their samples at 4 bytes (ci16), plus metadata
-        the size of that already written."""
-        metas = list(self.run_dir.captures.glob("*.sigmf-meta"))
-        meta_bytes = sum(p.stat().st_size for p in metas) // len(metas) if metas else 0
-        needed = sum(int(c.n_samples) * 4 + meta_bytes for c in left)
-        free = shutil.disk_usage(self.run_dir.path).free
-        where = f"writing {current}" if current else "writing the run directory"
-        return DiskFullError(where, exc, free_bytes=free, needed_bytes=needed, left=len(left))
-
     def prepare(self) -> None:
+        self._prepared = False
         inst, lab = self.c.instruments, self.lab
         self.tune()
         vst = lab.vst
@@ -555,30 +583,38 @@ class MonostaticExecutor:
             },
             frequency_hz=self.c.carrier_hz,
         )
+        self._prepared = True
 
     def recover(self, step: Step | None, error: InstrumentError) -> None:
         """Re-open a lost instrument (and set the LOs and the VST up again after one of them
         was lost); drop a partial capture. A recovery that fails (the link drops again while
-        re-opening) is logged, not raised: the runner's next attempt meets the fault again and
-        counts it against ``faults.max_retries``, so ``on_exhausted`` decides, as for any
-        other fault (the bistatic executor does the same)."""
-        try:
-            self._recover(error)
-        except InstrumentError as exc:
-            log.warning("recovery after %s failed: %s", error, exc)
+        re-opening) raises: the runner records that fault too, and its next attempt meets the
+        lost link again and counts against ``faults.max_retries``, so ``on_exhausted``
+        decides, as for any other fault."""
         if isinstance(step, Capture):
             discard_incomplete(self.run_dir.captures, step.capture_id)
+        self._recover(error)
 
     def _recover(self, error: InstrumentError) -> None:
         if isinstance(error, InstrumentDisconnected) and self.reopen is not None:
             role = error.instrument
             if role in self.lab.instruments:
                 log.warning("re-opening %s after: %s", role, error)
-                with contextlib.suppress(InstrumentError):
+                try:
                     self.lab.instruments[role].close()
+                except InstrumentError as exc:  # the lost link: expected, but on record
+                    self._recovery_faults.append(exc)
                 self.lab.add(role, self.reopen(role))
                 if role in ("lo_tx", "lo_rx", "vst"):
-                    self.prepare()
+                    self._prepared = False
+        if not self._prepared:  # a re-open, or an earlier recovery that failed half-way
+            self.prepare()
+
+    def recovery_faults(self) -> list[InstrumentError]:
+        """Faults met and handled while recovering (closing the lost instrument), since the
+        last call: the runner records them in the manifest."""
+        faults, self._recovery_faults = self._recovery_faults, []
+        return faults
 
     def execute(self, step: Step) -> dict[str, Any] | None:
         if isinstance(step, MoveCart):

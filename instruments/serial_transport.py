@@ -36,6 +36,13 @@ from instruments.base import BadReply, InstrumentDisconnected, InstrumentTimeout
 
 log = logging.getLogger("mmsense.instruments.serial")
 
+try:  # a pty or tty whose other end vanished fails tcdrain() with termios.error (not OSError)
+    from termios import error as _TermiosError
+except ImportError:  # not POSIX
+    _TermiosError = OSError  # type: ignore[assignment,misc]
+
+_LINK_ERRORS = (serial.SerialException, OSError, _TermiosError)
+
 # pyserial's own read timeout: one blocking read returns after the first byte or this long.
 # The overall deadline of a reply is enforced on top of it, so a long ``timeout_s`` never
 # blocks inside pyserial and a short one is honoured to about this granularity.
@@ -99,7 +106,7 @@ class SerialTransport:
             )
         except ValueError as exc:  # unknown URL scheme or bad parameter: the caller's error
             raise ValueError(f"cannot open {port!r}: {exc}") from None
-        except (serial.SerialException, OSError) as exc:
+        except _LINK_ERRORS as exc:
             raise InstrumentDisconnected(f"cannot open port: {exc}", instrument=port) from None
 
     # ------------------------------------------------------------------ state
@@ -114,7 +121,7 @@ class SerialTransport:
         if ser is not None:
             try:
                 ser.close()
-            except (serial.SerialException, OSError) as exc:
+            except _LINK_ERRORS as exc:
                 log.debug("%s: error while closing: %s", self.resource, exc)
 
     def __enter__(self) -> SerialTransport:
@@ -147,7 +154,7 @@ class SerialTransport:
                 instrument=self.resource,
                 command=command,
             ) from None
-        except (serial.SerialException, OSError) as exc:
+        except _LINK_ERRORS as exc:
             raise InstrumentDisconnected(
                 f"link lost while writing: {exc}", instrument=self.resource, command=command
             ) from None
@@ -215,7 +222,7 @@ class SerialTransport:
             if waiting:
                 stale += ser.read(waiting)
             ser.reset_input_buffer()
-        except (serial.SerialException, OSError) as exc:
+        except _LINK_ERRORS as exc:
             raise InstrumentDisconnected(
                 f"link lost while flushing input: {exc}", instrument=self.resource
             ) from None
@@ -255,7 +262,7 @@ class SerialTransport:
                 )
             try:
                 chunk = ser.read(max(1, ser.in_waiting))
-            except (serial.SerialException, OSError) as exc:
+            except _LINK_ERRORS as exc:
                 raise InstrumentDisconnected(
                     f"link lost while reading: {exc}",
                     instrument=self.resource,

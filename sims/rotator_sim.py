@@ -2,7 +2,8 @@
 
 Per the simulation principle (DESIGN.md), a dry run drives these with the unchanged drivers
 of :mod:`instruments.rotator`: GS-232B and PTU simulators sit on a pseudo-terminal
-(``os.openpty``; ``.port`` is the slave device path that ``serial.serial_for_url`` opens),
+(``os.openpty``; ``.port`` is a stable link to the slave device that ``serial.serial_for_url``
+opens),
 the rotctld simulator on a TCP port on 127.0.0.1 (``.port`` is ``socket://127.0.0.1:N``).
 
 Mechanics (:class:`SimulatedRotor`). A positioner turns at a finite slew rate ``ω`` (deg/s;
@@ -25,7 +26,9 @@ Faults (:meth:`RotatorSimulator.inject`), each applied to the next command(s) re
 * ``"reject"``: the command is refused with the protocol's error reply (``?>``,
   ``! ...``, ``RPRT -9``) and not executed;
 * ``"disconnect"``: the link is cut (pty master closed, i.e. the device vanished; the TCP
-  connection closed);
+  connection closed). A pty device is back at once under the same ``.port`` (a stable
+  symbolic link, like udev's ``/dev/serial/by-id`` names: an adapter unplugged and plugged in
+  again), and a TCP server keeps listening, so a driver that re-opens the port goes on;
 * ``"stall"``: the next move command stops ``stall_short_deg`` (3 deg) short of its target and
   stays there.
 
@@ -40,7 +43,9 @@ import math
 import os
 import re
 import select
+import shutil
 import socket
+import tempfile
 import threading
 import time
 import tty
@@ -267,21 +272,35 @@ Feed = Callable[[bytes], Iterator[Any]]  # bytes in -> replies (bytes) or _HANG_
 
 
 class _PtyLink:
-    """A pseudo-terminal: the simulator owns the master, the driver opens the slave path.
+    """A pseudo-terminal: the simulator owns the master, the driver opens the slave.
 
-    The simulator also keeps the slave open, so the master does not see EIO while no driver
-    has the port open. Closing the master is the device vanishing: the driver's reads and
-    writes then fail with EIO.
+    ``port`` is a stable name for the device, a symbolic link to the current slave (as udev's
+    ``/dev/serial/by-id/...`` names a USB-serial adapter whatever ``ttyUSBn`` it got). The
+    simulator also keeps the slave open, so the master does not see EIO while no driver has
+    the port open. A hang-up is the adapter unplugged and plugged in again: the master is
+    closed (the driver's reads and writes fail with EIO), a new pty is made and ``port``
+    points to it, so a driver that re-opens ``port`` reaches the controller again.
     """
 
     def __init__(self, make_feed: Callable[[], Feed]):
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._slave)  # no echo, no CR/LF translation, byte at a time
-        self.port = os.ttyname(self._slave)
-        self._feed = make_feed()
+        self._make_feed = make_feed
+        self._dir = tempfile.mkdtemp(prefix="mmsense-rotator-")
+        self.port = os.path.join(self._dir, "ttySIM")
+        self._master = self._slave = -1
+        self._plug_in()
         self._wake_r, self._wake_w = os.pipe()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"pty-sim {self.port}", daemon=True)
+
+    def _plug_in(self) -> None:
+        """A fresh pty behind ``port`` (atomically re-pointed), with a fresh framing session."""
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._slave)  # no echo, no CR/LF translation, byte at a time
+        self.tty = os.ttyname(self._slave)
+        self._feed = self._make_feed()
+        tmp = self.port + ".new"
+        os.symlink(self.tty, tmp)
+        os.replace(tmp, self.port)
 
     def start(self) -> None:
         self._thread.start()
@@ -294,6 +313,7 @@ class _PtyLink:
         self._hang_up()
         for fd in (self._wake_r, self._wake_w):
             os.close(fd)
+        shutil.rmtree(self._dir, ignore_errors=True)
 
     @property
     def connected(self) -> bool:
@@ -319,7 +339,9 @@ class _PtyLink:
             for out in self._feed(data):
                 if out is _HANG_UP:
                     self._hang_up()
-                    return
+                    if not self._stop.is_set():
+                        self._plug_in()
+                    break
                 try:
                     os.write(self._master, out)
                 except OSError:
@@ -472,7 +494,7 @@ class RotatorSimulator:
 
     @property
     def port(self) -> str:
-        """What a driver opens: the pty slave path or ``socket://127.0.0.1:N``."""
+        """What a driver opens: a stable link to the pty slave, or ``socket://127.0.0.1:N``."""
         if self._link is None:
             raise RuntimeError(f"{type(self).__name__} is not started")
         return self._link.port

@@ -225,3 +225,49 @@ def test_resume_after_sigkill_equals_uninterrupted_run(tmp_path: Path) -> None:
         assert got[cid] == expected[cid], f"{cid} differs from the uninterrupted run"
     events = [r["event"] for r in Manifest(run / "manifest.jsonl").read().of_type("run")]
     assert events[0] == "start" and events[-1] == "finished" and "resume" in events
+
+
+def _flaky_reopen(monkeypatch: pytest.MonkeyPatch, role: str, failures: int | None) -> list[str]:
+    """Make re-opening ``role`` fail with a lost link ``failures`` times (None: always)."""
+    from acquisition import lab as lab_module
+    from instruments.base import InstrumentDisconnected
+
+    real, calls = lab_module.open_role, []
+
+    def open_role(campaign, r, backends):
+        if r == role and calls.count(r) >= 1 and (failures is None or calls.count(r) <= failures):
+            calls.append(r)
+            raise InstrumentDisconnected("link lost again while re-opening", instrument=r)
+        calls.append(r)
+        return real(campaign, r, backends)
+
+    monkeypatch.setattr(session, "open_role", open_role)
+    monkeypatch.setattr(lab_module, "open_role", open_role)
+    return calls
+
+
+def test_a_link_lost_again_while_re_opening_is_retried(tmp_path: Path, monkeypatch) -> None:
+    faults = [{"instrument": "rotator_tx", "fault": "disconnect", "at_capture": 1}]
+    _flaky_reopen(monkeypatch, "rotator_tx", failures=1)
+    run, outcome = session.start(
+        small_config(tmp_path, faults=faults), tmp_path / "run", dry=True, live=False
+    )
+    assert not outcome.skipped and len(outcome.completed) == 6
+    actions = [(f["error"]["instrument"], f["action"]) for f in run.manifest.read().faults()]
+    assert ("rotator_tx", "recover") in actions and ("rotator_tx", "retry") in actions
+
+
+def test_a_link_that_never_comes_back_is_skipped_under_on_exhausted_skip(
+    tmp_path: Path, monkeypatch
+) -> None:
+    config = small_config(tmp_path, faults=[{"instrument": "rotator_tx", "fault": "disconnect"}])
+    data = yaml.safe_load(config.read_text())
+    data["faults"] = {"max_retries": 2, "on_exhausted": "skip"}
+    config.write_text(yaml.safe_dump(data, sort_keys=False))
+    _flaky_reopen(monkeypatch, "rotator_tx", failures=None)
+    run, outcome = session.start(config, tmp_path / "run", dry=True, live=False)
+    assert outcome.interrupted is None and outcome.skipped  # completed, not crashed
+    faults = run.manifest.read().faults()
+    retried = [f for f in faults if f["action"] in ("retry", "skip")]
+    assert max(f["attempt"] for f in retried) == 3  # max_retries 2: three attempts per step
+    assert {f["action"] for f in faults} >= {"retry", "recover", "skip"}
