@@ -7,11 +7,19 @@ both 20 dBi / 17 deg horns (Gaussian beams) turned together over 101 scan direct
 with a naive per-direction, per-path Python loop measured on a subset in the same process
 and scaled to the full size.
 
-Run: ``python bench/channel.py``
+Then the two backends on the same pose, with the project's horn (azimuth and elevation,
+instruments.antennas.HornAntenna): the image method and the ray-traced 3-D scene
+(sims.raytrace, Sionna RT; skipped with the reason when unavailable): scene build, the first
+trace (Dr.Jit compiles its kernels), the trace per pose afterwards (best of three poses
+0.5 m apart, the cart's step), paths per kind, and the response per scan (101 directions x
+3168 subcarriers).
+
+Run: ``python bench/channel.py [--max-depth 2]``
 """
 
 from __future__ import annotations
 
+import argparse
 import sys
 import time
 from pathlib import Path
@@ -20,6 +28,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from instruments.antennas import HornAntenna
 from sims.channel import frequency_response, trace_paths, wrap_deg
 from sims.scenario import load_scenario
 
@@ -57,7 +66,66 @@ def naive_response(paths, freqs_hz, headings_deg) -> np.ndarray:
     return h
 
 
+def compare_backends(scenario, tx, rx, freqs, headings, max_depth: int) -> None:
+    """Image method and ray tracer on one pose: trace time, paths, response time per scan."""
+    from sims.raytrace import RayTracer, raytrace_available
+
+    horn = HornAntenna(GAIN_DBI, BEAMWIDTH_DEG)
+
+    def scan(paths) -> float:
+        return best_of(
+            lambda: frequency_response(
+                paths,
+                freqs,
+                tx_field=horn.field,
+                rx_field=horn.field,
+                tx_heading_deg=headings,
+                rx_heading_deg=headings,
+            ),
+            repeats=1,
+        )
+
+    step = np.array([0.5, 0.0])
+    poses = [(tx + k * step, rx + k * step) for k in range(1, 4)]
+    print(f"\nbackends on the same pose, max depth {max_depth}, diffuse on, HornAntenna patterns")
+    t_img = min(
+        best_of(
+            lambda a=a, b=b: trace_paths(
+                scenario, a, b, carrier_hz=CARRIER_HZ, max_reflection_order=max_depth
+            ),
+            repeats=1,
+        )
+        for a, b in poses
+    )
+    img = trace_paths(scenario, tx, rx, carrier_hz=CARRIER_HZ, max_reflection_order=max_depth)
+    print(
+        f"  image:    trace {t_img * 1e3:8.1f} ms per pose; {len(img):6d} paths ("
+        + ", ".join(f"{k}={v}" for k, v in img.counts().items())
+        + f"); response per scan {scan(img):7.2f} s"
+    )
+    ok, why = raytrace_available()
+    if not ok:
+        print(f"  raytrace: skipped: {why}")
+        return
+    t0 = time.perf_counter()
+    tracer = RayTracer(scenario, carrier_hz=CARRIER_HZ, max_depth=max_depth, diffuse=True)
+    t_build = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    traced = tracer.trace(tx, rx)
+    t_first = time.perf_counter() - t0
+    t_pose = min(best_of(lambda a=a, b=b: tracer.trace(a, b), repeats=1) for a, b in poses)
+    print(
+        f"  raytrace: scene build {t_build:.2f} s, first trace (JIT) {t_first:.2f} s, "
+        f"trace {t_pose:.2f} s per pose; {len(traced)} paths ("
+        + ", ".join(f"{k}={v}" for k, v in traced.counts().items())
+        + f"); response per scan {scan(traced):7.2f} s"
+    )
+
+
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--max-depth", type=int, default=2, help="bounces (both backends)")
+    args = parser.parse_args()
     scenario = load_scenario("tampere_corridor")
     centre = np.array([30.0, 1.0])
     tx = centre + np.array([0.0, -D_ANT_M / 2])
@@ -122,6 +190,7 @@ def main() -> None:
     )
     strongest = np.argmax(np.mean(np.abs(h) ** 2, axis=1))
     print(f"strongest scan direction: {headings[strongest]:+.0f} deg")
+    compare_backends(scenario, tx, rx, freqs, headings, args.max_depth)
 
 
 if __name__ == "__main__":
