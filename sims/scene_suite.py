@@ -302,23 +302,32 @@ def monostatic_scene(seed: int) -> Scene:
             north.gaps.clear()
         lines.append(_Line("east-end", (length, 0.0), (length, width), "concrete"))
 
-    # side openings: a doorway, a side corridor or a side room, on the long walls
+    # side openings: a doorway, a side corridor or a side room, on the long walls; what lies
+    # behind a wall (side corridors and rooms, the branch) never overlaps
     extra: list[_Line] = []
+    behind: dict[str, list[tuple[float, float]]] = {"south": [], "north": []}
+    if branch is not None:
+        behind["north"].append((branch[0], branch[0] + branch[1]))
     for k in range(int(rng.integers(0, 4))):
         line = south if rng.random() < 0.5 else north
         w_open = _u(rng, 1.0, 2.5)
         t0 = _u(rng, 1.0, max(1.0, line.length_m - w_open - 1.0))
         if not line.free(t0, t0 + w_open, 1.5):
             continue
+        kind = ("doorway", "corridor", "room")[int(rng.integers(0, 3))]
+        depth = _u(rng, 3.0, 7.0)
+        ext = _u(rng, 0.5, 2.0) if kind == "room" else 0.0
+        xa, xb = t0 - ext, t0 + w_open + ext
+        if kind != "doorway" and any(
+            not (xb + 0.5 <= a or xa - 0.5 >= b) for a, b in behind[line.name]
+        ):
+            continue
         line.gaps.append((t0, t0 + w_open))
         sign = -1.0 if line is south else 1.0
         y = line.a[1]
-        kind = ("doorway", "corridor", "room")[int(rng.integers(0, 3))]
-        depth = _u(rng, 3.0, 7.0)
         if kind == "doorway":
             continue
-        ext = 0.0 if kind == "corridor" else _u(rng, 0.5, 2.0)
-        xa, xb = t0 - ext, t0 + w_open + ext
+        behind[line.name].append((xa, xb))
         yd = y + sign * depth
         extra += [
             _Line(f"side{k}-a", (xa, y), (xa, yd), "drywall"),
