@@ -366,3 +366,41 @@ def test_monitor_command_refuses_a_public_bind_without_a_token(processed_run: Pa
     )
     assert result.returncode == 2
     assert "needs a token" in result.stderr and "Traceback" not in result.stderr
+
+
+# ----------------------------------------------------------------------------- bistatic
+
+
+def test_bistatic_sweeps_stream_their_rsrp_matrix_and_los_angles(tmp_path: Path) -> None:
+    import math
+
+    import numpy as np
+    from test_bistatic_campaign import small_config as bistatic_config
+
+    from acquisition.lab import codebook_for
+    from acquisition.monitor.summaries import sweep_rsrp
+
+    config = bistatic_config(tmp_path)
+    with EventPublisher() as publisher:
+        run, _ = session.start(config, tmp_path / "run", dry=True, live=False, observer=publisher)
+    d = publisher.state.data
+    assert d["status"] == "finished" and d["rsrp"]["angles"]
+    assert publisher.state.blobs["rsrp"][:8] == b"\x89PNG\r\n\x1a\n"
+    assert d["rsrp"]["capture_id"] == build_plan(load_config(config)).capture_ids()[-1]
+
+    campaign = load_config(config)
+    # orientation pair 0 faces both broadsides along the LOS: its strongest path is the LOS,
+    # within one step of the arrays' beam dictionary
+    event = sweep_rsrp(str(run.path), "a_p000_o0")
+    assert event is not None
+    strongest = max(event["angles"], key=lambda a: a["rsrp_dbm"])
+    ue = campaign.plan.ue_tracks[0].points_m[0]
+    bs = campaign.plan.bs_position_m
+    los_aod = math.degrees(math.atan2(ue[1] - bs[1], ue[0] - bs[0]))
+    los_aoa = math.degrees(math.atan2(bs[1] - ue[1], bs[0] - ue[0]))
+    for array, angle, los in (
+        (campaign.instruments.bs_array, strongest["aod_deg"], los_aod),
+        (campaign.instruments.ue_array, strongest["aoa_deg"], los_aoa),
+    ):
+        step_deg = float(np.max(np.diff(np.sort(codebook_for(array).dictionary_deg()))))
+        assert abs((angle - los + 180) % 360 - 180) <= step_deg, (angle, los, step_deg)

@@ -202,6 +202,17 @@ class MonitorState:
         elif kind == "step":
             d["step"] = {k: event.get(k) for k in ("index", "step", "describe", "fields")}
             changed.add("step")
+            if event.get("step") == "orient":  # bistatic: the rotator targets commanded
+                fields = event.get("fields", {})
+                merged = dict(d["instruments"])
+                for role, key in (
+                    ("ue_rotator", "ue_azimuth_deg"),
+                    ("bs_rotator", "bs_azimuth_deg"),
+                ):
+                    if fields.get(key) is not None:
+                        merged[role] = {**merged.get(role, {}), "target_deg": fields[key]}
+                d["instruments"] = merged
+                changed.add("instruments")
             if event.get("step") in ("move_cart", "move_ue"):
                 pos = event.get("fields", {}).get("position_m")
                 if pos is not None and pos not in d["poses_done"]:

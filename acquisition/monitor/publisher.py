@@ -108,6 +108,10 @@ class _Lane:
                 self._waiting = (fn, args)
                 return False
             self.in_flight += 1
+        return self._send(fn, args)
+
+    def _send(self, fn: str, args: tuple[Any, ...]) -> bool:
+        """Write one job (already counted in flight) to the worker."""
         assert self.proc is not None and self.proc.stdin is not None
         try:  # jobs are short lines and at most ``depth`` wait: the pipe never fills
             self.proc.stdin.write(json.dumps({"fn": fn, "args": list(args)}) + "\n")
@@ -122,11 +126,6 @@ class _Lane:
     def _read(self) -> None:
         assert self.proc is not None and self.proc.stdout is not None
         for line in self.proc.stdout:
-            with self._lock:
-                self.in_flight = max(0, self.in_flight - 1)
-                waiting, self._waiting = self._waiting, None
-            if waiting is not None:
-                self.submit(waiting[0], *waiting[1])
             try:
                 answer = json.loads(line)
             except ValueError:
@@ -136,7 +135,13 @@ class _Lane:
                     self.failed += 1
                 log.warning("monitor %s summary failed: %s", self.name, answer["error"])
             elif answer.get("event") is not None:
-                self.done(answer["event"])
+                self.done(answer["event"])  # before the job stops counting: close() waits
+            with self._lock:
+                waiting, self._waiting = self._waiting, None
+                if waiting is None:
+                    self.in_flight = max(0, self.in_flight - 1)
+            if waiting is not None:  # one job done, the waiting one takes its place
+                self._send(*waiting)
 
     def wait_idle(self, timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
@@ -326,7 +331,7 @@ class EventPublisher:
         if kind == "capture" and event.get("capture_id"):
             captures = os.path.join(self._run_dir, "captures")
             self.quick.submit("capture_summary", captures, event["capture_id"])
-            if self._kind == "bistatic":
+            if self._kind == "bistatic_ssb":
                 self.heavy.submit("sweep_rsrp", self._run_dir, event["capture_id"])
         elif kind == "location_done" and self._kind == "monostatic":
             location = event.get("location")
