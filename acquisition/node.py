@@ -45,17 +45,31 @@ The agent binds to loopback unless told otherwise. Any other bind (an interface 
 so an unauthenticated or unknown peer never completes the handshake and gets no reply. A
 non-loopback bind without keys is refused with :class:`InsecureBindError` before anything
 listens. Create key pairs with :func:`create_curve_keys` (``zmq.auth.create_certificates``).
+
+On loopback without CURVE, every process of the host can reach the agent and call
+``configure`` or ``make_safe``. The key-less local mode closes that: ``--token-file FILE`` (a
+secret made by :func:`create_token_file`, readable by its owner only) makes the agent answer
+only requests that carry that token (compared in constant time); the controller reads the same
+file from ``MMSENSE_AGENT_TOKEN_FILE``. The token travels in clear over loopback, which only the
+host's own processes see, and keeps out the processes that cannot read the file; the monitor
+socket (heartbeats, status) stays readable by all of them. Off loopback, use CURVE.
+
+Bad requests: a control message larger than :data:`MAX_REQUEST_BYTES` is refused by ZMQ itself
+(``MAXMSGSIZE``: the sender is disconnected, the agent never reads it); one nested deeper than
+:data:`MAX_REQUEST_DEPTH` is answered with an error. Either way the agent keeps serving.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import hmac
 import ipaddress
 import json
 import logging
 import math
 import os
+import secrets
 import signal
 import subprocess
 import sys
@@ -90,6 +104,7 @@ __all__ = [
     "RemoteBs",
     "client_keys_from_env",
     "create_curve_keys",
+    "create_token_file",
     "is_loopback_endpoint",
     "main",
     "serve_agent",
@@ -105,6 +120,10 @@ DEFAULT_RECONNECT_TIMEOUT_S = 60.0
 _POLL_S = 0.05
 ENV_SERVER_KEY = "MMSENSE_AGENT_SERVER_KEY"
 ENV_CLIENT_KEY = "MMSENSE_AGENT_CLIENT_KEY"
+ENV_TOKEN_FILE = "MMSENSE_AGENT_TOKEN_FILE"
+MAX_REQUEST_BYTES = 16 << 20  # a resolved config is tens of kB; configs are bounded at 1 MiB
+MAX_REQUEST_DEPTH = 32  # the deepest request the operations take is a config: about 8 levels
+MIN_TOKEN_CHARS = 32
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -257,13 +276,59 @@ class _AllowedKeys:
 
 def client_keys_from_env() -> dict[str, str]:
     """CURVE key files for :class:`NodeClient` from ``MMSENSE_AGENT_SERVER_KEY`` (the agent's
-    public certificate) and ``MMSENSE_AGENT_CLIENT_KEY`` (this controller's secret one)."""
+    public certificate) and ``MMSENSE_AGENT_CLIENT_KEY`` (this controller's secret one), and
+    the local mode's token file from ``MMSENSE_AGENT_TOKEN_FILE``."""
     out: dict[str, str] = {}
     if os.environ.get(ENV_SERVER_KEY):
         out["server_public_key_file"] = os.environ[ENV_SERVER_KEY]
     if os.environ.get(ENV_CLIENT_KEY):
         out["client_secret_key_file"] = os.environ[ENV_CLIENT_KEY]
+    if os.environ.get(ENV_TOKEN_FILE):
+        out["token_file"] = os.environ[ENV_TOKEN_FILE]
     return out
+
+
+def create_token_file(path: str | os.PathLike[str]) -> Path:
+    """A new random token (256 bits, URL-safe text) in ``path``, readable by its owner only."""
+    p = Path(path)
+    fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(secrets.token_urlsafe(32) + "\n")
+    return p
+
+
+def read_token_file(path: str | os.PathLike[str]) -> str:
+    """The token in ``path``; refused (InsecureBindError) if others may read the file or the
+    token is too short to be a secret."""
+    p = Path(path)
+    try:
+        mode = p.stat().st_mode
+        token = p.read_text(encoding="ascii").strip()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InsecureBindError(f"token file {str(p)!r}: cannot read it ({exc})") from None
+    if mode & 0o077:
+        raise InsecureBindError(
+            f"token file {str(p)!r} can be read by other users (mode {mode & 0o777:o}); "
+            f"chmod 600 {p}"
+        )
+    if len(token) < MIN_TOKEN_CHARS:
+        raise InsecureBindError(
+            f"token file {str(p)!r} holds {len(token)} characters; expected a secret of at least "
+            f"{MIN_TOKEN_CHARS} (make one with acquisition.node.create_token_file)"
+        )
+    return token
+
+
+def _depth_exceeds(value: Any, limit: int) -> bool:
+    """Whether ``value`` nests lists/dicts deeper than ``limit`` (iterative, no recursion)."""
+    stack = [(value, 1)]
+    while stack:
+        v, depth = stack.pop()
+        if isinstance(v, dict | list):
+            if depth > limit:
+                return True
+            stack.extend((c, depth + 1) for c in (v.values() if isinstance(v, dict) else v))
+    return False
 
 
 # ============================================================================ errors on the wire
@@ -359,8 +424,10 @@ class NodeAgent:
         controller_timeout_s: float = DEFAULT_CONTROLLER_TIMEOUT_S,
         allow_simulation: bool = False,
         parent_pid: int | None = None,
+        token_file: str | os.PathLike[str] | None = None,
     ):
         pub_bind = pub_bind or _pub_endpoint_for(bind)
+        self.token = read_token_file(token_file) if token_file is not None else None
         secured = curve_secret_key_file is not None or allow_clients_file is not None
         if secured and (curve_secret_key_file is None or allow_clients_file is None):
             raise InsecureBindError(
@@ -421,6 +488,7 @@ class NodeAgent:
     def _socket(self, kind: int, curve: tuple[bytes, bytes] | None) -> zmq.Socket:
         sock = self.ctx.socket(kind)
         sock.setsockopt(zmq.LINGER, 0)
+        sock.setsockopt(zmq.MAXMSGSIZE, MAX_REQUEST_BYTES)
         if curve is not None:
             sock.curve_publickey, sock.curve_secretkey = curve
             sock.curve_server = True
@@ -494,19 +562,42 @@ class NodeAgent:
     def stop(self) -> None:
         self._stop.set()
 
+    def _refuse(self, exc: Exception) -> dict[str, Any]:
+        return {"ok": False, "instance": self.instance, "error": _error_record(exc)}
+
     def _answer(self, raw: bytes) -> dict[str, Any]:
         try:
             request = json.loads(raw)
+        except RecursionError:  # the C decoder unwinds cleanly; nothing else is affected
+            return self._refuse(
+                ValueError(f"request nested deeper than {MAX_REQUEST_DEPTH} levels: refused")
+            )
+        except ValueError:
+            return self._refuse(ValueError(f"malformed request {raw[:200]!r}"))
+        if _depth_exceeds(request, MAX_REQUEST_DEPTH):
+            return self._refuse(
+                ValueError(f"request nested deeper than {MAX_REQUEST_DEPTH} levels: refused")
+            )
+        try:
             op = request["op"]
             args = request.get("args") or {}
             if not isinstance(op, str) or not isinstance(args, dict):
                 raise TypeError
-        except (ValueError, KeyError, TypeError):
-            return {
-                "ok": False,
-                "instance": self.instance,
-                "error": _error_record(ValueError(f"malformed request {raw[:200]!r}")),
-            }
+        except (KeyError, TypeError, AttributeError):
+            return self._refuse(ValueError(f"malformed request {raw[:200]!r}"))
+        if self.token is not None:
+            given = request.get("token")
+            if not isinstance(given, str) or not hmac.compare_digest(
+                given.encode(), self.token.encode()
+            ):
+                log.warning("refused a %r request without the right token", op[:40])
+                return self._refuse(
+                    AgentRefused(
+                        "this agent needs its token (MMSENSE_AGENT_TOKEN_FILE on the controller)",
+                        instrument="bs_agent",
+                        command=op[:40],
+                    )
+                )
         handler = getattr(self, f"_op_{op}", None)
         if handler is None:
             err = ValueError(
@@ -720,6 +811,7 @@ def serve_agent(
     allow_simulation: bool = False,
     ready_file: str | os.PathLike[str] | None = None,
     parent_pid: int | None = None,
+    token_file: str | os.PathLike[str] | None = None,
 ) -> int:
     """Run a node agent until SIGTERM/SIGINT; returns the exit status (0, or 2 for a refused
     bind or bad keys, which are printed to stderr).
@@ -739,6 +831,7 @@ def serve_agent(
             controller_timeout_s=controller_timeout_s,
             allow_simulation=allow_simulation,
             parent_pid=parent_pid,
+            token_file=token_file,
         )
     except (InsecureBindError, ValueError) as exc:
         print(f"node agent: {exc}", file=sys.stderr)
@@ -805,7 +898,9 @@ class NodeClient:
         request_timeout_s: float = DEFAULT_REQUEST_TIMEOUT_S,
         server_public_key_file: str | os.PathLike[str] | None = None,
         client_secret_key_file: str | os.PathLike[str] | None = None,
+        token_file: str | os.PathLike[str] | None = None,
     ):
+        self.token = read_token_file(token_file) if token_file is not None else None
         self.endpoint = endpoint
         self.pub_endpoint = pub_endpoint or _pub_endpoint_for(endpoint)
         self.name = name
@@ -949,7 +1044,10 @@ class NodeClient:
             self._req.connect(self.endpoint)
         sock = self._req
         try:
-            sock.send(json.dumps({"op": op, "args": args}, default=_jsonable).encode())
+            request: dict[str, Any] = {"op": op, "args": args}
+            if self.token is not None:
+                request["token"] = self.token
+            sock.send(json.dumps(request, default=_jsonable).encode())
             deadline = time.monotonic() + timeout_s
             while not sock.poll(int(_POLL_S * 1000)):
                 if time.monotonic() >= deadline:
@@ -1283,6 +1381,12 @@ def add_agent_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--parent-pid", type=int, default=None, help="exit when this process is gone"
     )
+    parser.add_argument(
+        "--token-file",
+        default=None,
+        help="loopback without CURVE: answer only requests carrying the secret in this file "
+        f"(mode 600; the controller reads it from ${ENV_TOKEN_FILE})",
+    )
 
 
 def run_agent_command(args: argparse.Namespace) -> int:
@@ -1297,6 +1401,7 @@ def run_agent_command(args: argparse.Namespace) -> int:
         allow_simulation=args.allow_simulation,
         ready_file=args.ready_file,
         parent_pid=args.parent_pid,
+        token_file=args.token_file,
     )
 
 

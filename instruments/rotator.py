@@ -320,6 +320,13 @@ class GS232Rotator(Rotator):
     ``S`` stops all rotation; ``?>`` means the command was not accepted. Azimuths are whole
     degrees in 0..450 (the 450 deg range needs the controller in overlap mode, ``P45``). The
     unit has no identification command.
+
+    Setting commands (``Maaa``, ``S``): the manual has the controller answer a CR, but some
+    controllers send nothing (Hamlib's ``gs232b.c`` reads no reply after ``W`` and flushes the
+    input before the next command). Both are accepted: the driver waits ``ack_window_s`` for a
+    reply, takes silence as acceptance, ``?>`` as a refusal (:class:`CommandRejected`), and a
+    late CR is flushed before the next query. A move that silence hid a problem with still
+    fails: it does not arrive (:class:`MoveTimeout`).
     """
 
     protocol = "gs232b"
@@ -339,7 +346,9 @@ class GS232Rotator(Rotator):
         baudrate: int = 9600,
         stall_polls: int = 3,
         stall_progress_deg: float = 0.5,
+        ack_window_s: float = 0.2,
     ):
+        self.ack_window_s = _positive("ack_window_s", ack_window_s)
         transport = SerialTransport(
             port,
             baudrate=baudrate,
@@ -387,9 +396,22 @@ class GS232Rotator(Rotator):
     def _quantise_deg(self, target_deg: float) -> float:
         return float(round(target_deg))
 
-    def _command_move(self, target_deg: float) -> str:
-        command = f"M{round(target_deg):03d}"
-        reply = self._transaction(command)
+    def _setting(self, command: str) -> None:
+        """Send a setting command; a CR, or nothing within ``ack_window_s``, accepts it."""
+        self._link(self.transport.flush_input)
+        self.write(command)
+        window = min(self.ack_window_s, self.transport.timeout_s)
+        try:
+            reply = self._link(self.transport.read_until, lambda line: True, timeout_s=window)[0]
+        except InstrumentTimeout:
+            return  # a controller that answers settings with nothing (as Hamlib expects)
+        if reply.startswith("?"):
+            raise CommandRejected(
+                "GS-232B did not accept the command",
+                instrument=self.name,
+                command=command,
+                reply=reply,
+            )
         if reply:
             raise BadReply(
                 "expected an empty acknowledgement",
@@ -397,10 +419,14 @@ class GS232Rotator(Rotator):
                 command=command,
                 reply=reply,
             )
+
+    def _command_move(self, target_deg: float) -> str:
+        command = f"M{round(target_deg):03d}"
+        self._setting(command)
         return command
 
     def _command_stop(self) -> None:
-        self._transaction("S")
+        self._setting("S")
 
 
 # =========================================================================== FLIR PTU

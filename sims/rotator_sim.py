@@ -610,7 +610,16 @@ class GS232Simulator(RotatorSimulator):
     zero padded (``AZ=045``); ``C`` answers ``AZ=aaa``, ``C2`` answers ``AZ=aaa  EL=eee``.
     ``Maaa`` moves azimuth, ``Waaa eee`` azimuth and elevation (the elevation is held, not
     slewed), ``S`` stops everything, ``A`` azimuth, ``R``/``L`` turn right/left to the end of the
-    range, ``P36``/``P45`` select the 360 or 450 deg range (450 by default: overlap mode).
+    range, ``P36``/``P45`` select the 360 or 450 deg range (450 by default: overlap mode),
+    ``X1``..``X4`` select the rotation speed (X1 slowest, X4 fastest, the full
+    ``slew_rate_deg_s``: level n turns at n/4 of it), ``U``/``D`` turn the elevation up/down to
+    the end of its 0..180 deg range (held, like ``W``'s) and ``E`` stops it. Hamlib's
+    ``gs232b.c`` sends ``X1``..``X4`` and ``U``/``D``/``L``/``R`` for ``rotctl``'s ``M`` (move)
+    and ends ``W`` with a second CR: the empty command is ignored, as it reads no reply.
+
+    ``setting_reply=False`` models controllers that send nothing after a setting command
+    (moves, stops, speed, range): Hamlib reads no reply after ``W`` and flushes the input before
+    the next command, so those work with it; queries (``C``, ``C2``, ``B``) still answer.
     """
 
     protocol = "gs232b"
@@ -630,6 +639,7 @@ class GS232Simulator(RotatorSimulator):
         hard_limits_deg: tuple[float, float] | None = None,
         stall_short_deg: float = 3.0,
         clock: Callable[[], float] = time.monotonic,
+        setting_reply: bool = True,
     ):
         super().__init__(
             slew_rate_deg_s=slew_rate_deg_s,
@@ -640,6 +650,16 @@ class GS232Simulator(RotatorSimulator):
             clock=clock,
         )
         self.elevation_deg = 0.0
+        self.speed_level = 4
+        self._full_rate_deg_s = self.rotor.slew_rate_deg_s
+        self.setting_reply = bool(setting_reply)
+
+    def _accepts(self, command: str) -> bool:
+        return bool(command.strip())  # a bare CR (Hamlib's doubled EOM) is no command
+
+    def _done(self) -> bytes | None:
+        """The reply to a setting command that was accepted."""
+        return b"\r" if self.setting_reply else None
 
     def rejection(self, command: str) -> bytes:
         return b"?>\r\n"
@@ -656,15 +676,22 @@ class GS232Simulator(RotatorSimulator):
             return f"EL={el:03d}\r\n".encode()
         if cmd in ("S", "A"):
             self.rotor.stop()
-            return b"\r"
+            return self._done()
         if cmd == "E":
-            return b"\r"
+            return self._done()
         if cmd in ("P36", "P45"):
             self.soft_limits_deg = (0.0, 360.0 if cmd == "P36" else 450.0)
-            return b"\r"
+            return self._done()
         if cmd in ("R", "L"):
             self.move_rotor(self.soft_limits_deg[1] if cmd == "R" else self.soft_limits_deg[0])
-            return b"\r"
+            return self._done()
+        if cmd in ("X1", "X2", "X3", "X4"):
+            self.speed_level = int(cmd[1])
+            self.rotor.slew_rate_deg_s = self._full_rate_deg_s * self.speed_level / 4
+            return self._done()
+        if cmd in ("U", "D"):
+            self.elevation_deg = 180.0 if cmd == "U" else 0.0
+            return self._done()
         m = self._MOVE.match(cmd) or self._MOVE_AZEL.match(cmd)
         if m is None:
             return self.rejection(command)
@@ -674,7 +701,7 @@ class GS232Simulator(RotatorSimulator):
         if m.re is self._MOVE_AZEL:
             self.elevation_deg = float(m.group(2))
         self.move_rotor(target)
-        return b"\r"
+        return self._done()
 
 
 # =========================================================================== FLIR PTU

@@ -327,3 +327,84 @@ def test_bs_half_in_the_agent_records_what_the_local_one_does(tmp_path: Path) ->
         (f["error"]["instrument"], f["error"]["type"]) for f in remote.manifest.read().faults()
     ]
     assert faults_seen == [("bs_usrp", "BurstError")]
+
+
+# ----------------------------------------------------------------------------- bad requests
+
+
+def _raw_request(endpoint: str, payload: bytes, wait_s: float) -> dict | None:
+    """One request on a bare REQ socket: the agent's decoded reply, or None if none came."""
+    ctx = zmq.Context()
+    sock = ctx.socket(zmq.REQ)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.connect(endpoint)
+    sock.send(payload)
+    reply = json.loads(sock.recv()) if sock.poll(int(wait_s * 1000)) else None
+    sock.close(linger=0)
+    ctx.term()
+    return reply
+
+
+def test_a_deeply_nested_or_huge_request_does_not_kill_the_agent() -> None:
+    agent = NodeAgent("tcp://127.0.0.1:*", pub_bind="tcp://127.0.0.1:*")
+    thread = _serve_in_thread(agent)
+    try:
+        deep = b'{"op": "hello", "args": {"x": ' + b"[" * 200_000 + b"]" * 200_000 + b"}}"
+        reply = _raw_request(agent.endpoint, deep, 5.0)
+        assert reply is not None and reply["ok"] is False
+        assert "nested deeper than" in reply["error"]["message"]
+        # deeper than the operations take, but shallow enough to parse: refused all the same
+        nested = {"op": "hello", "args": {"x": json.loads("[" * 100 + "]" * 100)}}
+        reply = _raw_request(agent.endpoint, json.dumps(nested).encode(), 5.0)
+        assert reply is not None and "nested deeper than" in reply["error"]["message"]
+        for junk in (b"\xff\xfe", b"[1, 2]", b'"op"', b'{"op": 3}'):
+            reply = _raw_request(agent.endpoint, junk, 5.0)
+            assert reply is not None and "malformed request" in reply["error"]["message"]
+        huge = b'{"op": "hello", "args": {"x": "' + b"a" * (17 << 20) + b'"}}'
+        assert _raw_request(agent.endpoint, huge, 2.0) is None  # ZMQ drops it (MAXMSGSIZE)
+        assert thread.is_alive()
+        reply = _raw_request(agent.endpoint, b'{"op": "hello", "args": {}}', 5.0)
+        assert reply is not None and reply["ok"] and reply["result"]["instance"] == agent.instance
+    finally:
+        agent.stop()
+        thread.join(timeout=5)
+        agent.close()
+
+
+def test_local_mode_without_keys_still_needs_the_token(tmp_path: Path) -> None:
+    from acquisition.node import AgentRefused, create_token_file
+
+    token = create_token_file(tmp_path / "agent.token")
+    loose = tmp_path / "loose.token"
+    loose.write_text(token.read_text())
+    loose.chmod(0o644)
+    with pytest.raises(InsecureBindError, match="chmod 600"):
+        NodeAgent("tcp://127.0.0.1:*", token_file=loose)
+    agent = NodeAgent(
+        "tcp://127.0.0.1:*",
+        pub_bind="tcp://127.0.0.1:*",
+        token_file=token,
+        heartbeat_interval_s=0.1,
+    )
+    thread = _serve_in_thread(agent)
+    try:
+        for request in (
+            {"op": "make_safe", "args": {}},
+            {"op": "make_safe", "args": {}, "token": "guess" * 10},
+        ):
+            reply = _raw_request(agent.endpoint, json.dumps(request).encode(), 5.0)
+            assert reply is not None and reply["ok"] is False
+            assert reply["error"]["type"] == "AgentRefused"
+        with NodeClient(agent.endpoint, pub_endpoint=agent.pub_endpoint).start() as stranger:
+            assert stranger.wait_alive(5.0)  # heartbeats are public
+            with pytest.raises(AgentRefused, match="token"):
+                stranger.request("hello")
+        with NodeClient(
+            agent.endpoint, pub_endpoint=agent.pub_endpoint, token_file=token
+        ).start() as owner:
+            assert owner.wait_alive(5.0)
+            assert owner.request("hello")["instance"] == agent.instance
+    finally:
+        agent.stop()
+        thread.join(timeout=5)
+        agent.close()

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import math
 import re
+import shutil
+import subprocess
 import time
 from collections.abc import Callable, Iterator
 
@@ -488,3 +490,79 @@ def test_every_link_error_names_the_role_not_the_port(driver):
         with pytest.raises(InstrumentDisconnected) as info:  # the port is gone now
             open_rotator(driver, port, name="bs_rotator", timeout_s=LINK_TIMEOUT_S)
         assert info.value.instrument == "bs_rotator"
+
+
+# =========================================================================== GS-232B variants
+
+
+@pytest.mark.parametrize("setting_reply", [True, False])
+def test_gs232b_driver_accepts_a_cr_or_nothing_after_a_setting(setting_reply):
+    """Controllers that answer settings with CR (the manual) and with nothing (what Hamlib's
+    gs232b.c expects of W) both work; a refusal is still a refusal."""
+    with GS232Simulator(slew_rate_deg_s=FAST_DEG_S, setting_reply=setting_reply) as sim:
+        rot = open_rotator("gs232b", sim.port, timeout_s=LINK_TIMEOUT_S, poll_interval_s=POLL_S)
+        try:
+            t0 = time.monotonic()
+            rot.move_to(30.0, timeout_s=10.0)
+            assert sim.azimuth_deg == pytest.approx(30.0, abs=0.5)
+            rot.stop()
+            assert rot.azimuth_deg == pytest.approx(30.0, abs=0.5)  # no stale reply misread
+            assert time.monotonic() - t0 < 10 * LINK_TIMEOUT_S
+            sim.inject("reject")
+            with pytest.raises(CommandRejected):
+                rot.move_to(60.0)
+        finally:
+            rot.close()
+
+
+def _raw_lines(port: str, data: bytes, wait_s: float = 0.3) -> bytes:
+    import serial
+
+    with serial.serial_for_url(port, timeout=0.05) as link:
+        link.write(data)
+        time.sleep(wait_s)
+        return link.read(link.in_waiting or 1)
+
+
+def test_gs232b_simulator_answers_the_commands_hamlib_sends():
+    """X1..X4 (speed), U/D (elevation), L/R, W with Hamlib's doubled CR: accepted with a CR
+    each, not '?>'; the speed level sets the slew rate (level n: n/4 of the full rate)."""
+    with GS232Simulator(slew_rate_deg_s=40.0) as sim:
+        assert _raw_lines(sim.port, b"X2\r") == b"\r" and sim.speed_level == 2
+        assert sim.rotor.slew_rate_deg_s == pytest.approx(20.0)
+        assert _raw_lines(sim.port, b"X4\r") == b"\r" and sim.rotor.slew_rate_deg_s == 40.0
+        assert _raw_lines(sim.port, b"U\r") == b"\r" and sim.elevation_deg == 180.0
+        assert _raw_lines(sim.port, b"D\r") == b"\r" and sim.elevation_deg == 0.0
+        assert _raw_lines(sim.port, b"W010 045\r\r") == b"\r"  # the bare CR is ignored
+        assert sim.elevation_deg == 45.0
+        assert _raw_lines(sim.port, b"X9\r") == b"?>\r\n"
+        assert "" not in sim.received
+
+
+@pytest.mark.skipif(shutil.which("rotctl") is None, reason="Hamlib's rotctl is not installed")
+@pytest.mark.parametrize("setting_reply", [True, False])
+def test_hamlib_rotctl_drives_the_gs232b_simulator(setting_reply):
+    """Hamlib's own client (model 603, GS-232B) against the simulator: set and read the
+    position, move (X speed then U), stop."""
+
+    def rotctl(*args: str) -> str:
+        done = subprocess.run(
+            ["rotctl", "-m", "603", "-r", sim.port, "-s", "9600", *args],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
+        assert done.returncode == 0, done.stderr
+        return done.stdout
+
+    with GS232Simulator(slew_rate_deg_s=400.0, setting_reply=setting_reply) as sim:
+        rotctl("P", "90", "0")
+        time.sleep(0.5)
+        assert sim.azimuth_deg == pytest.approx(90.0)
+        az, el = (float(v) for v in rotctl("p").split())
+        assert (az, el) == (90.0, 0.0)
+        rotctl("M", "2", "50")  # ROT_MOVE_UP at 50 %: Hamlib sends X2, then U
+        assert sim.speed_level == 2 and sim.elevation_deg == 180.0
+        rotctl("S")
+        assert sim.received[:2] == ["W090 000", "C2"]
+        assert sim.received[-3:] == ["X2", "U", "S"]
