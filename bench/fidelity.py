@@ -1,7 +1,7 @@
 """Fidelity of the processing over the scene suite: the development benchmark of issues 11/12.
 
     .venv/bin/python bench/fidelity.py --kind monostatic [--channel image|raytrace]
-        [--scenes 0,3,5] [--jobs 2] [--runs DIR] [--fresh] [--json FILE]
+        [--scenes 0,3,5] [--jobs 2] [--runs DIR] [--fresh | --score-only] [--json FILE]
 
 For every scene of the suite (:mod:`sims.scene_suite`, 24 per kind; ``--scenes`` takes indices
 into that list, as ``python -m sims.scene_suite list`` numbers them) it writes the scene's
@@ -18,7 +18,9 @@ Dry runs are kept under ``--runs`` (default ``/tmp/mmsense-fidelity``), one dire
 channel and scene. A later call re-uses a kept dry run whose scene and simulation are unchanged
 and only re-processes it, with the processing section of today's config (the defaults of
 ``acquisition.config`` as they are now): that is the quick loop for developing the processing.
-``--fresh`` makes every dry run again.
+``--fresh`` makes every dry run again; ``--score-only`` scores the kept runs' processed outputs
+as they are (no dry run, no processing), e.g. after an interrupted suite. The summary file is
+rewritten after every scene.
 
 Monostatic figures (issue 11; GOSPA of the paper's VI-B: alpha = 2, c = 1 m, p = 2, per
 location, averaged over the locations; truth = ``truth/targets.jsonl``'s ``targets``, the
@@ -79,7 +81,9 @@ SHORT = {"ista": "ista", "imm_filtered": "filt", "imm_smoothed": "smooth"}
 # ------------------------------------------------------------------------------ one scene
 
 
-def run_scene(kind: str, index: int, channel: str, runs: str, fresh: bool) -> dict[str, Any]:
+def run_scene(
+    kind: str, index: int, channel: str, runs: str, fresh: bool, score_only: bool = False
+) -> dict[str, Any]:
     """Dry run (or re-use), process and score scene ``index`` of the suite; never raises.
 
     The dry run's and the processing's console output goes to ``RUNS/CHANNEL/logs/SCENE.log``.
@@ -98,18 +102,24 @@ def run_scene(kind: str, index: int, channel: str, runs: str, fresh: bool) -> di
     log.parent.mkdir(parents=True, exist_ok=True)
     with open(log, "w", encoding="utf-8") as f, contextlib.redirect_stdout(f):
         try:
-            run_path, simulated = _dry_run(sc, channel, Path(runs), fresh)
-            out["simulated"] = simulated
+            if score_only:
+                run_path = Path(runs) / channel / "runs" / sc.name
+                out["state"] = "scored"
+            else:
+                run_path, simulated = _dry_run(sc, channel, Path(runs), fresh)
+                out["state"] = "simulated" if simulated else "re-processed"
             t1 = time.perf_counter()
             if kind == "monostatic":
                 from processing.monostatic import process_run
 
-                process_run(run_path, workers=1, figures=False)
+                if not score_only:
+                    process_run(run_path, workers=1, figures=False)
                 out.update(score_monostatic(run_path))
             else:
                 from processing.bistatic import process_bistatic_run
 
-                process_bistatic_run(run_path, workers=1, figures=False)
+                if not score_only:
+                    process_bistatic_run(run_path, workers=1, figures=False)
                 out.update(score_bistatic(run_path))
             out["process_s"] = round(time.perf_counter() - t1, 1)
             out["run_dir"] = str(run_path)
@@ -453,6 +463,36 @@ def parse_scenes(text: str | None, n: int) -> list[int]:
     return out
 
 
+def write_summary(
+    path: Path, args: argparse.Namespace, results: list[dict[str, Any]], elapsed_s: float
+) -> dict[str, Any]:
+    """Write the JSON summary of the scenes done so far; return their statistics."""
+    stats = summarize(args.kind, results)
+    summary = {
+        "kind": args.kind,
+        "channel": args.channel,
+        "scenes": [
+            {k: v for k, v in r.items() if k != "traceback"}
+            for r in sorted(results, key=lambda r: r["index"])
+        ],
+        "stats": stats,
+        "seconds": round(elapsed_s, 1),
+        "cpu_s": round(sum(r.get("cpu_s", 0.0) for r in results), 1),
+        "jobs": args.jobs,
+        "metrics": {
+            "gospa_c_m": GOSPA_C_M,
+            "gospa_p": GOSPA_P,
+            "gospa_alpha": 2,
+            "ospa_c_m": OSPA_C_M,
+            "ospa_p": OSPA_P,
+            "wall_tol_m": WALL_TOL_M,
+        },
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(summary, indent=1, default=float))
+    return stats
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -463,6 +503,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--jobs", type=int, default=2, help="scenes run in parallel processes")
     parser.add_argument("--runs", type=Path, default=Path("/tmp/mmsense-fidelity"))
     parser.add_argument("--fresh", action="store_true", help="make every dry run again")
+    parser.add_argument(
+        "--score-only",
+        action="store_true",
+        help="score the kept runs' processed outputs as they are (no dry run, no processing)",
+    )
     parser.add_argument(
         "--json", type=Path, help="summary file (default RUNS/fidelity-KIND-CHANNEL.json)"
     )
@@ -479,6 +524,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.jobs < 1:
         print(f"--jobs must be >= 1, got {args.jobs}", file=sys.stderr)
         return 2
+    path = args.json or args.runs / f"fidelity-{args.kind}-{args.channel}.json"
     t0 = time.perf_counter()
     results: list[dict[str, Any]] = []
     print(
@@ -488,18 +534,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         futures = [
-            pool.submit(run_scene, args.kind, i, args.channel, str(args.runs), args.fresh)
+            pool.submit(
+                run_scene, args.kind, i, args.channel, str(args.runs), args.fresh, args.score_only
+            )
             for i in scenes
         ]
         for fut in as_completed(futures):
             r = fut.result()
             results.append(r)
-            state = r.get("error") or ("simulated" if r.get("simulated") else "re-processed")
+            state = r.get("error") or r["state"]
             print(
-                f"  scene {r['index']:>2} {r['scene']}: {state}, {r['seconds']:.0f} s", flush=True
+                f"  scene {r['index']:>2} {r['scene']}: {state}, {r['seconds']:.0f} s "
+                f"({r['cpu_s']:.0f} CPU s)",
+                flush=True,
             )
+            # written after every scene, so an interrupted suite keeps what it measured
+            write_summary(path, args, results, time.perf_counter() - t0)
     elapsed = time.perf_counter() - t0
-    stats = summarize(args.kind, results)
+    stats = write_summary(path, args, results, elapsed)
     print()
     print_table(args.kind, results, stats)
     cpu = sum(r.get("cpu_s", 0.0) for r in results)
@@ -507,28 +559,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"\n{len(scenes)} scene(s) in {elapsed / 60:.1f} min on {os.cpu_count()} core(s), "
         f"{args.jobs} job(s); {cpu / 60:.1f} CPU min in all"
     )
-    summary = {
-        "kind": args.kind,
-        "channel": args.channel,
-        "scenes": sorted(results, key=lambda r: r["index"]),
-        "stats": stats,
-        "seconds": round(elapsed, 1),
-        "cpu_s": round(cpu, 1),
-        "jobs": args.jobs,
-        "metrics": {
-            "gospa_c_m": GOSPA_C_M,
-            "gospa_p": GOSPA_P,
-            "gospa_alpha": 2,
-            "ospa_c_m": OSPA_C_M,
-            "ospa_p": OSPA_P,
-            "wall_tol_m": WALL_TOL_M,
-        },
-    }
-    for r in summary["scenes"]:
-        r.pop("traceback", None) if "error" not in r else None
-    path = args.json or args.runs / f"fidelity-{args.kind}-{args.channel}.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(summary, indent=1, default=float))
     print(f"summary: {path}")
     failed = [r for r in results if "error" in r]
     for r in failed:
