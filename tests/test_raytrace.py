@@ -250,3 +250,39 @@ def test_a_traced_floor_bounce_gets_the_horns_elevation_gain(corridor) -> None:
     )
     g_db = max(20.0 - 12.0 * (e / 17.0) ** 2, -10.0)
     assert abs(w[0]) == pytest.approx(abs(floor.gain[0]) * 10 ** (2 * g_db / 20), rel=1e-3)
+
+
+def test_diffuse_aggregation_keeps_the_response_within_its_stated_bound() -> None:
+    # Dense synthetic diffuse paths: 4000 paths in a 3 ns x 3 deg patch, random gains.
+    from sims.raytrace import DIFFUSE_DELAY_BIN_S, aggregate_diffuse
+
+    rng = np.random.default_rng(3)
+    n = 4000
+    delay = 20e-9 + rng.uniform(0, 3e-9, n)
+    aod = 10.0 + rng.uniform(0, 3.0, n)
+    gain = (rng.standard_normal(n) + 1j * rng.standard_normal(n)) * 1e-6
+    paths = Paths(
+        kind=np.full(n, "diffuse"),
+        order=np.ones(n, dtype=int),
+        delay_s=delay,
+        aod_deg=aod,
+        aoa_deg=aod,
+        gain=gain,
+        length_m=delay * SPEED_OF_LIGHT_M_S,
+        interactions=tuple(np.zeros((1, 2)) for _ in range(n)),
+        wall_index=((0,),) * n,
+        scatterer=np.full(n, ""),
+    )
+    agg = aggregate_diffuse(paths, FC)
+    assert len(agg) <= 30 * 3  # 0.1 ns x 1 deg cells: 30 delay x 3 azimuth cells
+    assert np.all(np.diff(agg.delay_s) >= 0)
+
+    def response(p: Paths, f_hz: np.ndarray) -> np.ndarray:
+        return np.exp(-2j * np.pi * np.outer(f_hz, p.delay_s)) @ p.gain
+
+    # exact at the carrier; across +-200 MHz each path's phase error is at most pi B dtau
+    band = FC + np.linspace(-200e6, 200e6, 41)
+    h, h_agg = response(paths, band), response(agg, band)
+    assert abs(h_agg[20] - h[20]) < 1e-9 * np.sum(np.abs(gain))
+    bound = np.pi * 400e6 * DIFFUSE_DELAY_BIN_S * np.sum(np.abs(gain))
+    assert np.max(np.abs(h_agg - h)) < bound
