@@ -6,12 +6,14 @@ Two cases at one location, through the same path as a dry run (``World.receive``
 
 * monostatic: the 28-symbol uplink OFDM radar waveform looped at 491.52 MS/s from the TX horn,
   one record at the RX horn 0.6 m away, in the Tampere corridor (LOS, reflections, lockers,
-  diffuse wall patches);
+  diffuse wall patches), one loop after the TX started (as every capture of a scan but the
+  first: the loop keeps running while the horns turn);
 * SSB sweep: one 10 ms frame of 64 SSBs at 122.88 MS/s in the empty hall, BS and UE beams
   switched per SSB exactly as the schedule commands them.
 
-Prints MS/s and, as a baseline measured in the same process, the rate of just drawing the
-receiver noise for the same number of samples (the floor any simulator must pay).
+Prints MS/s and, as baselines measured in the same process, the rate of just drawing the
+receiver noise for the same number of samples (the floor any simulator must pay): as complex128
+from two float64 draws, and as the 2n float32 draws the world makes.
 """
 
 from __future__ import annotations
@@ -38,9 +40,14 @@ def best_of(fn, repeats: int = 3) -> float:
     return min(times)
 
 
-def noise_baseline(n: int) -> float:
+def noise_baseline(n: int) -> tuple[float, float]:
+    """The noise floor two ways: complex128 from two float64 draws (the floor this benchmark
+    printed before the world drew float32), and the 2n float32 Gaussians the world draws
+    now (``World.receive``), without the scaling and the add."""
     rng = np.random.default_rng(0)
-    return best_of(lambda: rng.standard_normal(n) + 1j * rng.standard_normal(n))
+    f64 = best_of(lambda: rng.standard_normal(n) + 1j * rng.standard_normal(n))
+    f32 = best_of(lambda: rng.standard_normal(2 * n, dtype=np.float32))
+    return f64, f32
 
 
 def monostatic() -> tuple[int, float]:
@@ -52,9 +59,10 @@ def monostatic() -> tuple[int, float]:
     world.add_node("rx", rx, 0.0, antenna=horn)
     x = w.time_samples() * 1e-2
     world.transmit("tx", 0.0, x, w.sample_rate_hz, 28e9, periodic=True)
-    world.receive("rx", 0.0, 1000, w.sample_rate_hz, 28e9)  # trace and cache the paths
     n = w.n_samples
-    return n, best_of(lambda: world.receive("rx", 0.0, n, w.sample_rate_hz, 28e9))
+    t_s = n / w.sample_rate_hz  # one loop after the TX started: the steady state of a scan
+    world.receive("rx", t_s, 1000, w.sample_rate_hz, 28e9)  # trace and cache the paths
+    return n, best_of(lambda: world.receive("rx", t_s, n, w.sample_rate_hz, 28e9))
 
 
 def ssb() -> tuple[int, float]:
@@ -79,10 +87,12 @@ def main() -> None:
         ("SSB sweep frame, 122.88 MS/s", ssb),
     ):
         n, seconds = case()
-        base = noise_baseline(n)
+        f64, f32 = noise_baseline(n)
         print(
             f"{name}: {n:,} samples in {seconds * 1e3:.1f} ms = {n / seconds / 1e6:.1f} MS/s "
-            f"simulated; noise alone {n / base / 1e6:.1f} MS/s; ratio {seconds / base:.1f}x"
+            f"simulated; noise alone {n / f64 / 1e6:.1f} MS/s complex128 (ratio "
+            f"{seconds / f64:.1f}x), {n / f32 / 1e6:.1f} MS/s as float32 draws (ratio "
+            f"{seconds / f32:.1f}x)"
         )
 
 

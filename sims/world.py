@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import scipy.fft as sp_fft
 from scipy import special
 from scipy.signal import oaconvolve
 
@@ -148,6 +149,28 @@ class Transmission:
     rf_center_hz: float
     periodic: bool = False
     until_s: float | None = None
+    _spectrum: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
+
+    def circular_response(self, h: np.ndarray) -> np.ndarray:
+        """One period of a periodic transmission through taps h: c[r] = sum_j x[(r - j) mod N] h[j].
+
+        The linear convolution by FFT at an FFT-friendly length >= N + len(h) - 1 (a period's
+        own length may have large prime factors), its tail folded back onto the period; the
+        spectrum of the period is kept (a looped waveform is received many times).
+        """
+        n, taps = len(self.samples), len(h)
+        if taps > n:  # taps longer than the period wrap around it
+            h = np.add.reduceat(np.pad(h, (0, -taps % n)).reshape(-1, n), [0], axis=0)[0]
+            taps = n
+        length = sp_fft.next_fast_len(n + taps - 1)
+        if self._spectrum is None or self._spectrum.size != length:
+            self._spectrum = sp_fft.fft(self.samples, length)
+        spectrum = sp_fft.fft(h, length)
+        spectrum *= self._spectrum
+        linear = sp_fft.ifft(spectrum, overwrite_x=True)
+        c = linear[:n]
+        c[: taps - 1] += linear[n : n + taps - 1]
+        return c
 
     @property
     def end_s(self) -> float:
@@ -496,12 +519,58 @@ class World:
             )
         tx = self.node(tr.node)
         i0, i1 = n0 - k_hi, n0 + n - k_lo  # transmit samples that can reach this window
+        out = acc if df == 0 else np.zeros(n, dtype=complex)
+        tx_runs = tx.beam_runs(i0 / fs, i1 - i0, fs)
+        a0 = round(tr.t0_s * fs)
+        if (
+            tr.periodic
+            and len(tx_runs) == 1
+            and len(rx_runs) == 1
+            and a0 <= i0
+            and (tr.end_s == math.inf or round(tr.end_s * fs) >= i1)
+        ):
+            # a looped waveform on for the whole window through one beam pair: the received
+            # samples are a circular convolution over one period, y[m] = c[(m - k_lo - a0) mod N]
+            h = self._impulse_response(
+                paths, tx, rx, tx_runs[0][2], rx_runs[0][2], fs, tr.rf_center_hz, k_lo, k_hi
+            )
+            c = tr.circular_response(h)
+            period = len(c)
+            pos, phase = 0, (n0 - k_lo - a0) % period
+            while pos < n:
+                take = min(period - phase, n - pos)
+                out[pos : pos + take] += c[phase : phase + take]
+                pos, phase = pos + take, 0
+        else:
+            self._convolve_runs(
+                tr, tx, rx, paths, i0, i1, n0, fs, k_lo, k_hi, tx_runs, rx_runs, out
+            )
+        if df:
+            m = np.arange(n0, n0 + n, dtype=float)
+            out *= np.exp(2j * np.pi * df * m / fs)
+            acc += out
+
+    def _convolve_runs(
+        self,
+        tr: Transmission,
+        tx: Node,
+        rx: Node,
+        paths: Paths,
+        i0: int,
+        i1: int,
+        n0: int,
+        fs: float,
+        k_lo: int,
+        k_hi: int,
+        tx_runs: list[tuple[int, int, int]],
+        rx_runs: list[tuple[int, int, int]],
+        out: np.ndarray,
+    ) -> None:
+        """Add each (TX run, RX run) piece of the transmission, convolved with its taps, to out."""
         x = tr.window(i0, i1, fs)
         if not np.any(x):
             return
-        out = acc if df == 0 else np.zeros(n, dtype=complex)
         n_taps = k_hi - k_lo + 1
-        tx_runs = tx.beam_runs(i0 / fs, i1 - i0, fs)
         taps: dict[tuple[int, int], np.ndarray] = {}
         for s, e, tb in tx_runs:
             seg = x[s:e]
@@ -526,10 +595,6 @@ class World:
                 part = seg[a:b]
                 full = oaconvolve(part, h) if len(part) > 4096 else np.convolve(part, h)
                 out[lo:hi] += full[q0 - a : q0 - a + (hi - lo)]
-        if df:
-            m = np.arange(n0, n0 + n, dtype=float)
-            out *= np.exp(2j * np.pi * df * m / fs)
-            acc += out
 
     # ------------------------------------------------------------------ truth
     def truth(self) -> dict[str, Any]:

@@ -1,0 +1,75 @@
+"""The simulated receiver's fast paths give what its reference path gives (sims.world).
+
+A looped waveform received through one beam pair is computed as a circular convolution over
+one period (FFT); everything else goes through the per-beam-run convolution. Both must agree
+to rounding, with reflections, diffuse patches and a frequency offset, and the noise must be
+the same for the same (seed, node, start sample, length) and independent otherwise.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from acquisition.nr import UplinkRadarWaveform
+from instruments.antennas import HornAntenna, cart_antenna_positions
+from sims.scenario import load_scenario
+from sims.world import World
+
+CARRIER_HZ = 28e9
+
+
+def corridor_world(periodic: bool) -> tuple[World, UplinkRadarWaveform]:
+    wf = UplinkRadarWaveform(n_symbols=4, seed=3)
+    world = World(load_scenario("tampere_corridor"), seed=5)
+    tx, rx = cart_antenna_positions((31.0, 1.0), 20.0, 0.6)
+    world.add_node("tx", tx, 20.0, antenna=HornAntenna())
+    world.add_node("rx", rx, 20.0, antenna=HornAntenna())
+    x = wf.time_samples() * 1e-2
+    fs = wf.sample_rate_hz
+    if periodic:
+        world.transmit("tx", 0.0, x, fs, CARRIER_HZ, periodic=True)
+        world.transmit("tx", 0.0, x[::-1], fs, CARRIER_HZ + 3e6, periodic=True)
+    else:  # the same signal written out over the whole timeline: no loop to exploit
+        loops = np.tile(x, 8)
+        world.transmit("tx", 0.0, loops, fs, CARRIER_HZ)
+        world.transmit("tx", 0.0, np.tile(x[::-1], 8), fs, CARRIER_HZ + 3e6)
+    return world, wf
+
+
+def test_looped_waveform_fast_path_equals_the_convolution_path(monkeypatch) -> None:
+    fast, wf = corridor_world(periodic=True)
+    slow, _ = corridor_world(periodic=False)
+    calls = []
+    convolve = World._convolve_runs
+    monkeypatch.setattr(
+        World, "_convolve_runs", lambda self, *a: calls.append(self) or convolve(self, *a)
+    )
+    assert len(fast.paths("tx", "rx")) > 10  # LOS coupling, reflections, diffuse patches
+    fs, n = wf.sample_rate_hz, wf.n_samples
+    for start in (n, 2 * n + 12_345, 5 * n - 7):  # windows across loop boundaries
+        t_s = start / fs
+        a = fast.receive("rx", t_s, n + 1000, fs, CARRIER_HZ, noise=False)
+        b = slow.receive("rx", t_s, n + 1000, fs, CARRIER_HZ, noise=False)
+        assert np.max(np.abs(b)) > 0
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * np.max(np.abs(b)))
+    assert calls and all(w is slow for w in calls)  # the looped one never took the slow path
+
+
+def test_noise_is_deterministic_per_capture_and_independent_across_captures() -> None:
+    world, wf = corridor_world(periodic=True)
+    fs, n = wf.sample_rate_hz, 50_000
+    a = world.receive("rx", 1e-3, n, fs, CARRIER_HZ)
+    again = world.receive("rx", 1e-3, n, fs, CARRIER_HZ)
+    assert a.dtype == np.complex128
+    assert a.tobytes() == again.tobytes()
+    noise = a - world.receive("rx", 1e-3, n, fs, CARRIER_HZ, noise=False)
+    other = world.receive("rx", 2e-3, n, fs, CARRIER_HZ) - world.receive(
+        "rx", 2e-3, n, fs, CARRIER_HZ, noise=False
+    )
+    power = world.noise_power_mw("rx", fs)
+    assert abs(np.mean(np.abs(noise) ** 2) / power - 1.0) < 0.02  # kT fs F, 5 sigma at 5e4
+    assert abs(np.mean(noise.real**2) / np.mean(noise.imag**2) - 1.0) < 0.04
+    corr = abs(np.vdot(noise, other)) / np.sqrt(
+        np.vdot(noise, noise).real * np.vdot(other, other).real
+    )
+    assert corr < 5 / np.sqrt(n)
