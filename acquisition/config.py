@@ -561,7 +561,14 @@ class FaultPolicy(StrictModel):
 
 class FaultInjection(StrictModel):
     """Dry runs: make the simulator behind ``instrument`` fail ``count`` times, just before the
-    plan's capture number ``at_capture`` (0-based), to exercise a recovery path."""
+    plan's capture number ``at_capture`` (0-based), to exercise a recovery path.
+
+    The phased arrays' faults (``no_device``, ``unpowered``, ``corrupt_readback``,
+    ``stuck_bit``) are conditions of the hardware: they last for the rest of the run (``count``
+    does not apply) and are found when the array is opened and its codebook written and read
+    back. They are open-time faults: with ``at_capture: 0`` they are armed before the arrays
+    are opened and the run stops with the array's typed error; other ``at_capture`` values are
+    refused, and so is ``pll_unlock``, which no driver checks yet (``acquisition.dry_run``)."""
 
     instrument: str = Field(min_length=1, description="instrument role, e.g. lo_tx, rotator_rx")
     fault: str = Field(min_length=1, description="e.g. no_reply, scpi_error, stall, overflow")

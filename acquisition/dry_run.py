@@ -22,6 +22,16 @@ bridge live in the node agent's process instead (:class:`RemoteNodeSimulation`),
 world through a :class:`~sims.world_service.WorldServer`; the BS rotator simulator stays here
 (its pseudo-terminal is opened by the agent), so the BS heading is still read live.
 
+Faults (``simulation.inject_faults``) are armed just before the plan's capture ``at_capture``:
+the next commands of that instrument then fail ``count`` times, and the runner's recovery is
+exercised. The phased arrays' faults (:data:`ARRAY_OPEN_TIME_FAULTS`) are not of that kind:
+they are conditions of the hardware (unplugged, unpowered, a bad MISO line, a stuck register
+bit) that last for the run and that the driver finds when it opens the array and reads its
+codebook back. They are open-time faults: with ``at_capture: 0`` they are armed before the lab
+is opened (the run then stops with the array's typed error); any other ``at_capture`` is
+refused. ``pll_unlock`` is simulated (STATUS.PLL_LOCK reads 0) but no driver reads that flag
+yet, so asking for it is refused rather than silently testing nothing.
+
 Time compression: simulated rotators slew ``time_scale`` times faster than the configured rate
 (the wall-time estimate of ``check`` still uses the real rate), so a dry run of a campaign that
 takes an hour in the lab takes minutes.
@@ -71,6 +81,10 @@ CAPTURE_SLOT_S = 1.0  # world time between the starts of consecutive captures' s
 BISTATIC_FIRST_SLOT_S = 2.0
 BISTATIC_SLOT_S = 2.0
 _VST_IDS = itertools.count()
+# faults of the arrays' simulated beamformer/bridge: hardware conditions that last for the run
+ARRAY_OPEN_TIME_FAULTS = ("no_device", "unpowered", "corrupt_readback", "stuck_bit")
+# simulated, but no driver looks at it yet: STATUS.PLL_LOCK is not read when an array is prepared
+ARRAY_UNCHECKED_FAULTS = ("pll_unlock",)
 
 
 def _rotator_simulator(cfg: RotatorConfig, time_scale: float) -> RotatorSimulator:
@@ -145,9 +159,34 @@ class SimulatedLab:
                 self._build_bistatic(campaign)
             else:
                 raise TypeError(f"not a campaign: {type(campaign).__name__}")
+            self._arm_open_time_faults()
         except BaseException:
             self.close()
             raise
+
+    def _arm_open_time_faults(self) -> None:
+        """Array faults are conditions of the hardware, found when the array is opened (chip
+        ID, PLL lock, codebook read back) and lasting for the run: armed before anything is
+        opened when asked for at capture 0, refused later (they would act only at a re-open
+        that can then never succeed)."""
+        for i, spec in enumerate(list(self._pending_faults)):
+            where = f"simulation.inject_faults[{i}]"
+            if spec.fault in ARRAY_UNCHECKED_FAULTS:
+                raise ValueError(
+                    f"{where}: {spec.fault!r} would go unnoticed: no driver reads the array's "
+                    "STATUS.PLL_LOCK when it prepares the array, so the injection tests nothing"
+                )
+            if spec.fault not in ARRAY_OPEN_TIME_FAULTS:
+                continue
+            if spec.at_capture != 0:
+                raise ValueError(
+                    f"{where}: {spec.fault!r} on {spec.instrument!r} is an open-time fault (the "
+                    "array finds it when opened and it lasts for the run); use at_capture: 0"
+                )
+            if spec.instrument in self.bridges:
+                self._pending_faults.remove(spec)
+                log.info("arming %s on %s before the array is opened", spec.fault, spec.instrument)
+                _BridgeFaults(self.bridges[spec.instrument]).inject(spec.fault, spec.count)
 
     # ------------------------------------------------------------------ building
     def _start_signal_generator(self, role: str, cfg: SignalGeneratorConfig) -> SimulatedMXG:

@@ -280,3 +280,28 @@ def test_resume_after_sigkill_equals_uninterrupted_run(tmp_path: Path) -> None:
         assert got[cid] == expected[cid], f"{cid} differs from the uninterrupted run"
     events = [r["event"] for r in Manifest(run / "manifest.jsonl").read().of_type("run")]
     assert events[0] == "start" and events[-1] == "finished" and "resume" in events
+
+
+@pytest.mark.parametrize("fault", ["unpowered", "corrupt_readback"])
+def test_array_faults_are_open_time_faults(tmp_path: Path, fault: str) -> None:
+    """Armed at capture 0 they are in place when the array is opened, and the run stops with
+    the array's typed error; asked for mid-run they are refused with the key and the reason."""
+    from acquisition.campaign import CampaignAborted
+    from instruments.base import InstrumentError
+
+    cfg = small_config(tmp_path, faults=[{"instrument": "ue_array", "fault": fault}])
+    with pytest.raises((CampaignAborted, InstrumentError)) as info:
+        session.start(cfg, tmp_path / "run", dry=True, live=False)
+    error = info.value.error if isinstance(info.value, CampaignAborted) else info.value
+    assert error.instrument == "ue_array"
+    late = small_config(
+        tmp_path, faults=[{"instrument": "ue_array", "fault": fault, "at_capture": 2}], name="late"
+    )
+    with pytest.raises(ValueError, match=r"inject_faults\[0\].*open-time fault"):
+        session.start(late, tmp_path / "late", dry=True, live=False)
+
+
+def test_an_array_fault_no_driver_checks_is_refused(tmp_path: Path) -> None:
+    cfg = small_config(tmp_path, faults=[{"instrument": "ue_array", "fault": "pll_unlock"}])
+    with pytest.raises(ValueError, match=r"inject_faults\[0\].*would go unnoticed"):
+        session.start(cfg, tmp_path / "run", dry=True, live=False)
