@@ -647,12 +647,17 @@ def monostatic_link(c: MonostaticCampaign) -> Any:
     if scan.stop_deg - scan.start_deg + scan.step_deg >= 360.0 - 1e-9:
         # a full-circle scan (-180..170 step 10): every bearing is seen by some beam
         sector = (scan.start_deg, scan.start_deg + 360.0)
-    horn = HornAntenna(c.horn_gain_dbi, c.horn_beamwidth_deg)
+    horn = HornAntenna(c.horn_gain_dbi, c.horn_beamwidth_deg)  # the horn the world radiates with
+
+    def gain_at_elevation_dbi(elevation_deg: np.ndarray) -> np.ndarray:
+        el = np.asarray(elevation_deg, dtype=float)
+        return horn.gain_dbi(np.zeros_like(el), el)  # pointed at the path in azimuth
+
     return MonostaticLink(
         sector_deg=sector,
         max_range_m=c.processing.max_range_m,
-        beamwidth_deg=c.horn_beamwidth_deg,
-        horn_gain_dbi=horn.gain_dbi,
+        beamwidth_deg=horn.elevation_beamwidth_3db_deg,
+        horn_gain_dbi=gain_at_elevation_dbi,
         link_db=link_db,
         range_resolution_m=range_resolution_m(w.bandwidth_hz),
     )
