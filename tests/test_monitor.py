@@ -237,6 +237,8 @@ def test_replay_of_a_finished_run(processed_run: Path) -> None:
     assert d["status"] == "finished"
     assert (d["progress"]["done"], d["progress"]["total"]) == (6, 6)
     assert [f["error"]["instrument"] for f in d["faults"] if f["type"] == "fault"] == ["lo_tx"]
+    assert [f["type"] for f in d["faults"]] == ["fault", "recovered"]  # its retry succeeded
+    assert d["faults"][1]["capture_id"] == d["faults"][0]["capture_id"]
     charts = sorted((processed_run / "processed" / "figures").glob("charts_location_*.png"))
     assert state.blobs["chart"] == charts[-1].read_bytes()
     with open(processed_run / "processed" / "detections.csv") as f:

@@ -61,6 +61,7 @@ class RunReplay:
         self._last_pose: Any = None
         self._last_capture: str | None = None
         self._seen_files: dict[Path, float] = {}
+        self._retrying: dict[Any, dict[str, Any]] = {}  # (step, capture) -> its last fault
 
     # ------------------------------------------------------------------ manifest
     def _new_records(self) -> list[dict[str, Any]]:
@@ -145,14 +146,45 @@ class RunReplay:
                 self._skipped.discard(cid)
                 self._bytes += int(record.get("bytes", 0))
             self._last_capture = cid
+            out.extend(self._recovered(t, capture_id=cid))
             out.append({**record, "progress": self._progress(t)})
         elif kind == "skip":
             self._skipped.add(record.get("capture_id"))
             out.append({**record, "progress": self._progress(t)})
         elif kind == "fault":
             self._faults += 1
+            out.extend(
+                self._recovered(t, after=(record.get("step_index"), record.get("capture_id")))
+            )
+            if record.get("action") == "retry":
+                self._retrying[(record.get("step_index"), record.get("capture_id"))] = record
             out.append({**record, "progress": self._progress(t)})
         return out
+
+    def _recovered(
+        self, t: float | None, *, capture_id: str | None = None, after: Any = None
+    ) -> list[dict[str, Any]]:
+        """Retried steps now known to have succeeded: the live stream's ``recovered``.
+
+        A capture's record names its capture (the manifest's capture records carry no step
+        index); a retried move or setting succeeded once any later record appears, other than
+        a new fault of that same step (``after``)."""
+        found = []
+        for k in list(self._retrying):
+            done = (k[1] is not None and k[1] == capture_id) or (k[1] is None and k != after)
+            if done:
+                fault = self._retrying.pop(k)
+                found.append(
+                    {
+                        "type": "recovered",
+                        "time": t,
+                        "step_index": fault.get("step_index"),
+                        "step": fault.get("step"),
+                        "capture_id": fault.get("capture_id"),
+                        "attempts": int(fault.get("attempt", 1)) + 1,
+                    }
+                )
+        return found
 
     # ------------------------------------------------------------------ processed/
     def _changed(self, path: Path) -> bool:
