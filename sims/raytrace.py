@@ -70,7 +70,12 @@ real points on a surface) with the gain Σ a_p e^{−j2π f_c (τ_p − τ_rep)}
 carrier. Across a band B the neglected phase is at most π B Δτ = 0.13 rad at the band
 edge for B = 400 MHz (Δτ is 1/25 of the 2.5 ns resolution 1/B), and within ±0.5° the
 17° horn's gain changes by at most 0.35 dB at its −3 dB edge (less at boresight); the
-arrays' beams are wider still. Specular paths are never aggregated.
+arrays' beams are wider still. Specular paths are never aggregated. Measured in the
+Tampere corridor (depth 2): the cells hold one path almost always, at 10⁵ rays (7 800
+diffuse paths, 7 808 cells) and at 10⁶ rays (75 000 paths, 74 600 cells), because each
+ray leaves its own point on a surface, so the number of diffuse paths is set by the ray
+count :data:`SAMPLES_PER_SOURCE`; their total power is the same at both counts (−86.9 and
+−86.8 dB), so 10⁵ rays suffice.
 
 Performance: the scene and the solver are built once (JIT on the first trace); a pose
 costs one ``PathSolver`` call.
