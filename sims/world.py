@@ -41,7 +41,7 @@ import threading
 import time
 import zlib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -421,15 +421,22 @@ class World:
         f_tx: float,
         k_lo: int,
         k_hi: int,
+        amplitudes: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Taps h[k], k = k_lo..k_hi, of the band-limited baseband channel for one beam pair."""
-        w = path_amplitudes(
-            paths,
-            tx_field=tx.field_for_beam(tx_beam),
-            rx_field=rx.field_for_beam(rx_beam),
-            tx_heading_deg=tx.heading_deg(),
-            rx_heading_deg=rx.heading_deg(),
-        ) * np.exp(-2j * np.pi * f_tx * paths.delay_s)
+        """Taps h[k], k = k_lo..k_hi, of the band-limited baseband channel for one beam pair.
+
+        ``amplitudes``: the paths' amplitudes with both patterns applied, when the caller has
+        them (``sims.channel.path_amplitudes`` of this beam pair).
+        """
+        if amplitudes is None:
+            amplitudes = path_amplitudes(
+                paths,
+                tx_field=tx.field_for_beam(tx_beam),
+                rx_field=rx.field_for_beam(rx_beam),
+                tx_heading_deg=tx.heading_deg(),
+                rx_heading_deg=rx.heading_deg(),
+            )
+        w = amplitudes * np.exp(-2j * np.pi * f_tx * paths.delay_s)
         # The (P, T) tap kernel does not depend on the beams: kept for the last paths, so a
         # scan over many beam pairs at one pose (10^4 ray-traced paths) computes it once.
         key = (fs, k_lo, k_hi)
@@ -572,10 +579,19 @@ class World:
             return
         n_taps = k_hi - k_lo + 1
         taps: dict[tuple[int, int], np.ndarray] = {}
+        # many beam pairs: each beam's pattern at the paths' angles once, not once per pair;
+        # (gain g_tx) g_rx is path_amplitudes' own product, so the taps are the same bits
+        per_beam = len(tx_runs) * len(rx_runs) > 2
+        unit = replace(paths, gain=np.ones(len(paths), dtype=complex)) if per_beam else None
+        headings = {"tx_heading_deg": tx.heading_deg(), "rx_heading_deg": rx.heading_deg()}
+        tx_part: dict[int, np.ndarray] = {}
+        rx_part: dict[int, np.ndarray] = {}
         for s, e, tb in tx_runs:
-            seg = x[s:e]
-            if not np.any(seg):
+            sounding = np.flatnonzero(x[s:e])
+            if sounding.size == 0:
                 continue
+            s, e = s + int(sounding[0]), s + int(sounding[-1]) + 1  # its silence adds nothing
+            seg = x[s:e]
             # this TX run reaches output indices [s + i0 + k_lo - n0, e - 1 + i0 + k_hi - n0]
             reach_lo = s + i0 + k_lo - n0
             reach_hi = e + i0 + k_hi - n0
@@ -585,8 +601,21 @@ class World:
                     continue
                 h = taps.get((tb, rb))
                 if h is None:
+                    amplitudes = None
+                    if unit is not None:
+                        if tb not in tx_part:
+                            tx_part[tb] = path_amplitudes(
+                                paths, tx_field=tx.field_for_beam(tb), rx_field=_isotropic,
+                                **headings,
+                            )  # fmt: skip
+                        if rb not in rx_part:
+                            rx_part[rb] = path_amplitudes(
+                                unit, tx_field=_isotropic, rx_field=rx.field_for_beam(rb),
+                                **headings,
+                            )  # fmt: skip
+                        amplitudes = tx_part[tb] * rx_part[rb]
                     h = self._impulse_response(
-                        paths, tx, rx, tb, rb, fs, tr.rf_center_hz, k_lo, k_hi
+                        paths, tx, rx, tb, rb, fs, tr.rf_center_hz, k_lo, k_hi, amplitudes
                     )
                     taps[(tb, rb)] = h
                 # output (reach_lo + q) = sum_j seg[q - j] h[j]: only seg[a:b] reaches [lo, hi)
