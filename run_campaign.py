@@ -31,15 +31,6 @@ def _console():
     return Console(highlight=False, soft_wrap=True)
 
 
-def _resolve_scenario(campaign, config_path: Path):
-    """The scenario file a config names: a path relative to the config, or a shipped name."""
-    from sims.scenario import find_scenario, load_scenario
-
-    candidate = (config_path.parent / campaign.scenario).resolve()
-    path = candidate if candidate.is_file() else find_scenario(campaign.scenario)
-    return path, load_scenario(path)
-
-
 def _format_bytes(n: int) -> str:
     for unit in ("B", "kB", "MB", "GB", "TB"):
         if n < 1000 or unit == "TB":
@@ -65,50 +56,25 @@ def _channel_status(channel: str) -> str:
     return f"raytrace: available ({why})" if ok else f"raytrace: NOT AVAILABLE here: {why}"
 
 
-def _check_channel_materials(campaign, scenario) -> list[str]:
-    """The ray-traced backend needs an ITU type for every material the scene uses."""
-    if campaign.simulation.channel != "raytrace":
-        return []
-    used = {w.material for w in scenario.walls} | {o.material for o in scenario.objects}
-    used |= {scenario.floor_material, scenario.ceiling_material}
-    problems = []
-    for name in sorted(used):
-        try:
-            scenario.itu_type_of(name)
-        except ValueError as exc:
-            problems.append(f"simulation.channel: raytrace: {exc}")
-    return problems
-
-
 def cmd_check(args: argparse.Namespace) -> int:
     """Validate a config and its scenario, then print the plan."""
     from rich.table import Table
     from rich.text import Text
 
-    from acquisition.config import load_config
     from acquisition.plan_summary import summarize
+    from acquisition.preflight import prepare
     from instruments.validation import ConfigError
-    from sims.scenario import ScenarioNotFoundError
 
     console = _console()
     config_path = Path(args.config)
     try:
-        campaign = load_config(config_path)
-        scenario_path, scenario = _resolve_scenario(campaign, config_path)
-    except (ConfigError, ScenarioNotFoundError) as exc:
+        prepared = prepare(config_path)  # dry-run and run check the same (acquisition.preflight)
+    except ConfigError as exc:
         print(exc, file=sys.stderr)
         return EXIT_BAD_INPUT
-    from acquisition.plan import build_plan
-
-    plan = build_plan(campaign)
-    problems = _check_plan_in_scenario(campaign, scenario) + [str(p) for p in plan.check()]
-    problems += _check_channel_materials(campaign, scenario)
-    if problems:
-        for p in problems:
-            print(f"{config_path}: {p}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-
-    s = summarize(campaign)
+    campaign, scenario_path = prepared.campaign, prepared.scenario_path
+    scenario, plan = prepared.scenario, prepared.plan
+    s = summarize(campaign, plan)
 
     def add(t: Table, *cells: str) -> None:
         t.add_row(*(Text(c) for c in cells))  # paths and resources are not rich markup
@@ -150,37 +116,14 @@ def cmd_check(args: argparse.Namespace) -> int:
     if args.figure:
         from processing.plan_figure import plan_figure
 
-        plan_figure(campaign, scenario, args.figure)
+        try:
+            plan_figure(campaign, scenario, args.figure)
+        except (OSError, ValueError) as exc:  # an unwritable path or an unknown image format
+            print(f"{args.figure}: cannot write the figure: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
         console.print(f"figure written: {args.figure}")
     console.print("[green]config valid[/green]")
     return EXIT_OK
-
-
-def _check_plan_in_scenario(campaign, scenario) -> list[str]:
-    """Every location and the BS must lie inside the scenario's floor plan bounds."""
-    xmin, ymin, xmax, ymax = scenario.bounds()
-    problems = []
-
-    def inside(p) -> bool:
-        return xmin <= p[0] <= xmax and ymin <= p[1] <= ymax
-
-    if campaign.kind == "monostatic":
-        for i, p in enumerate(campaign.plan.location_points()):
-            if not inside(p):
-                problems.append(f"plan.locations[{i}]: {list(p)} is outside the scenario")
-    else:
-        if not inside(campaign.plan.bs_position_m):
-            problems.append(
-                f"plan.bs_position_m: {list(campaign.plan.bs_position_m)} is outside the scenario"
-            )
-        for t, track in enumerate(campaign.plan.ue_tracks):
-            for i, p in enumerate(track.points_m):
-                if not inside(p):
-                    problems.append(
-                        f"plan.ue_tracks[{t}].points_m[{i}]: {list(p)} is outside the scenario"
-                    )
-    bounds = f"[{xmin:g}, {xmax:g}] x [{ymin:g}, {ymax:g}] m"
-    return [f"{p} {bounds}" for p in problems]
 
 
 def cmd_schema(args: argparse.Namespace) -> int:

@@ -242,6 +242,7 @@ class PlanProblem:
     message: str
     step_index: int | None = None
     step: Step | None = None
+    key: str = ""  # the config key path to fix ("instruments.rotator_tx.limits_deg")
 
     def __str__(self) -> str:
         if self.step_index is None or self.step is None:
@@ -332,7 +333,7 @@ class Plan:
         ids = self.capture_ids()
         if len(set(ids)) != len(ids):
             dup = sorted({c for c in ids if ids.count(c) > 1})
-            problems.append(PlanProblem(f"capture ids are not unique: {dup[:5]}"))
+            problems.append(PlanProblem(f"capture ids are not unique: {dup[:5]}", key="plan"))
         return problems
 
     def _check_bistatic(self) -> list[PlanProblem]:
@@ -356,13 +357,16 @@ class Plan:
                     problems.append(
                         PlanProblem(
                             f"track {track.name!r} point {j} (1-based {j + 1}) has no "
-                            "orientation pair in plan.orientations; it will not be measured"
+                            "orientation pair in plan.orientations; it will not be measured",
+                            key="plan.orientations",
                         )
                     )
         try:
             sweep = sweep_from_config(c)
         except ValueError as exc:
-            problems.append(PlanProblem(f"SSB sweep (waveform, bs_array/ue_array): {exc}"))
+            problems.append(
+                PlanProblem(f"SSB sweep (waveform, bs_array/ue_array): {exc}", key="waveform")
+            )
         else:
             # back-to-back SSBs (case D, on_short_gap="clip") put the transient in the CP by
             # design; only a guard shorter than the switching time is a mistake
@@ -375,7 +379,8 @@ class Plan:
                         f"({sweep.switching_samples} samples at "
                         f"{sweep.sample_rate_hz / 1e6:g} MS/s): the transient takes {eaten} "
                         "samples of each SSB's first cyclic prefix; expected guard_samples >= "
-                        f"{sweep.switching_samples}"
+                        f"{sweep.switching_samples}",
+                        key="waveform.guard_samples",
                     )
                 )
         return problems
@@ -394,6 +399,7 @@ def _limit_problems(
             f"instruments.{role}.limits_deg [{lo:g}, {hi:g}] ({step.describe()})",
             index,
             step,
+            key=f"instruments.{role}.limits_deg",
         )
     ]
 

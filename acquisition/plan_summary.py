@@ -103,9 +103,10 @@ def estimate_wall_time_s(plan: Plan) -> float:
     return total
 
 
-def summarize(campaign: Campaign) -> PlanSummary:
-    """Count what ``campaign`` will measure (from its plan) and estimate how long it takes."""
-    plan = build_plan(campaign)
+def summarize(campaign: Campaign, plan: Plan | None = None) -> PlanSummary:
+    """Count what ``campaign`` will measure (from its plan, built here if not given) and
+    estimate how long it takes."""
+    plan = build_plan(campaign) if plan is None else plan
     captures = plan.captures()
     first = captures[0]
     if isinstance(campaign, MonostaticCampaign):

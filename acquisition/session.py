@@ -23,11 +23,12 @@ from acquisition.campaign import (
     RunOutcome,
     executor_for,
 )
-from acquisition.config import BistaticCampaign, Campaign, load_config, parse_config
+from acquisition.config import BistaticCampaign, Campaign, parse_config
 from acquisition.integrity import CaptureVerdict, capture_record_from_disk, set_aside, verify_run
 from acquisition.lab import Backends, open_lab, open_role
 from acquisition.monitor.events import Observer
 from acquisition.plan import Plan, build_plan
+from acquisition.preflight import prepare
 from acquisition.recorder import discard_incomplete
 from acquisition.run_dir import RunDirectory, RunDirectoryError
 from instruments.validation import read_yaml
@@ -205,8 +206,8 @@ def start(
     ``observer`` (e.g. :class:`acquisition.monitor.publisher.EventPublisher`) receives the
     campaign's live events."""
     config_path = Path(config_path)
-    campaign = load_config(config_path)
-    scenario_path = resolve_scenario_path(campaign, config_path)
+    prepared = prepare(config_path)  # refuses whatever ``check`` refuses (ConfigError)
+    campaign, scenario_path = prepared.campaign, prepared.scenario_path
     resolved = campaign.model_dump(mode="json")
     resolved["scenario"] = str(scenario_path)
     run_dir = RunDirectory.create(out or default_out_dir(campaign), resolved)

@@ -178,7 +178,7 @@ class Problem:
 
     def render(self) -> str:
         where = self.path or "(document)"
-        message = _shorten(self.message, MAX_MESSAGE_CHARS)
+        message = _shorten(" ".join(self.message.split()), MAX_MESSAGE_CHARS)  # one line
         if self.has_value:
             return f"{where}: {message} (got {short_repr(self.value)})"
         return f"{where}: {message}"
@@ -193,7 +193,8 @@ class ConfigError(ValueError):
         lines = [f"{source}: {len(self.problems)} problem(s):"]
         lines += [f"  {source}: {p.render()}" for p in self.problems[:MAX_PROBLEMS_SHOWN]]
         if len(self.problems) > MAX_PROBLEMS_SHOWN:
-            lines.append(f"  {source}: ... and {len(self.problems) - MAX_PROBLEMS_SHOWN} more")
+            hidden = len(self.problems) - MAX_PROBLEMS_SHOWN
+            lines.append(f"  {source}: (and {hidden} more problems)")
         super().__init__("\n".join(lines))
 
 

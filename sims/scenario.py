@@ -66,7 +66,14 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    AfterValidator,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 from pydantic_core import InitErrorDetails, PydanticCustomError
 
 from instruments.validation import ConfigError, Problem, StrictModel, load_yaml_model
@@ -119,16 +126,33 @@ DEFAULT_ITU_TYPES: dict[str, str] = {
     "ceiling_board": "ceiling_board",
 }
 
+#: Limits on what a scenario file can make big (issue 13): names, coordinates, element counts.
+MAX_NAME_CHARS = 64
+MAX_COORDINATE_M = 1e5
+MAX_ELEMENTS = 10_000  # walls, scatterers, anchors, objects (each)
+MAX_MATERIALS = 100
+
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
-PositiveFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
-PointXY = tuple[FiniteFloat, FiniteFloat]
-NonEmptyName = Annotated[str, Field(min_length=1)]
+PositiveFloat = Annotated[float, Field(gt=0.0, le=MAX_COORDINATE_M, allow_inf_nan=False)]
+
+
+def _one_line(v: str) -> str:
+    if v != v.strip() or any(c in v for c in "\t\r\n"):
+        raise ValueError("expected a name on one line, without leading or trailing spaces")
+    return v
+
+
+Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M)]
+PointXY = tuple[Coordinate, Coordinate]
+NonEmptyName = Annotated[
+    str, Field(min_length=1, max_length=MAX_NAME_CHARS), AfterValidator(_one_line)
+]
 
 
 class Material(StrictModel):
     """Radio properties of a wall material at the carrier (angle-independent)."""
 
-    reflection_loss_db: Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+    reflection_loss_db: Annotated[float, Field(ge=0.0, le=300.0, allow_inf_nan=False)]
     scattering: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
     itu_type: ITU_TYPES_LITERAL | None = None  # type: ignore[valid-type]
     thickness_m: Annotated[float, Field(gt=0.0, allow_inf_nan=False)] = 0.1
@@ -179,7 +203,7 @@ class Scatterer(StrictModel):
 
     name: NonEmptyName
     position: PointXY
-    rcs_dbsm: FiniteFloat
+    rcs_dbsm: Annotated[float, Field(ge=-100.0, le=100.0)]  # 100 dBsm: 1e10 m^2
 
     @property
     def rcs_m2(self) -> float:
@@ -282,17 +306,19 @@ class Scenario(StrictModel):
 
     name: NonEmptyName
     units: Literal["m"] = "m"
-    materials: dict[str, Material] = Field(default_factory=lambda: dict(DEFAULT_MATERIALS))
-    walls: list[Wall] = Field(default_factory=list)
-    scatterers: list[Scatterer] = Field(default_factory=list)
-    anchors: list[Anchor] = Field(default_factory=list)
+    materials: dict[str, Material] = Field(
+        default_factory=lambda: dict(DEFAULT_MATERIALS), max_length=MAX_MATERIALS
+    )
+    walls: list[Wall] = Field(default_factory=list, max_length=MAX_ELEMENTS)
+    scatterers: list[Scatterer] = Field(default_factory=list, max_length=MAX_ELEMENTS)
+    anchors: list[Anchor] = Field(default_factory=list, max_length=MAX_ELEMENTS)
     # 3-D fields (module docstring): defaults make every 2-D file a valid 3-D scene
     ceiling_height_m: PositiveFloat = 3.0
     wall_height_m: PositiveFloat | None = None
     antenna_height_m: PositiveFloat = 1.0
     floor_material: NonEmptyName = "concrete"
     ceiling_material: NonEmptyName = "ceiling_board"
-    objects: list[Object3D] = Field(default_factory=list)
+    objects: list[Object3D] = Field(default_factory=list, max_length=MAX_ELEMENTS)
 
     @field_validator("materials", mode="after")
     @classmethod
