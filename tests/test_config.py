@@ -299,3 +299,431 @@ def test_cli_schema_is_json() -> None:
     r = run_cli("schema")
     assert r.returncode == 0
     assert json.loads(r.stdout)["title"] == "mmsense campaign config"
+
+
+# ----------------------------------------------------------------------------- issue 13: bad input
+# Every case a mutation fuzzer found: exit 2 from ``check``, one line per problem naming the
+# file, the key path and what was expected, the value shortened; never a traceback.
+
+
+def check_in_process(path: Path) -> tuple[int, str, str]:
+    import contextlib
+    import io
+
+    import run_campaign
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = run_campaign.main(["check", str(path)])
+    return code, out.getvalue(), err.getvalue()
+
+
+def _mono(mutate) -> dict:
+    data = corridor()
+    mutate(data)
+    return data
+
+
+def _bi(mutate) -> dict:
+    data = hall()
+    mutate(data)
+    return data
+
+
+def _fault(**spec) -> dict:
+    return _mono(lambda d: d["simulation"].update(inject_faults=[spec]))
+
+
+CORRIDOR_TEXT = CORRIDOR.read_text()
+ALIAS_BOMB = "a: &a [x, x, x, x, x, x, x, x, x]\n" + "".join(
+    f"{chr(98 + i)}: &{chr(98 + i)} [{', '.join(['*' + chr(97 + i)] * 9)}]\n" for i in range(9)
+)
+
+REFUSED = [
+    # (what, document or YAML text, key path, words in the message)
+    (
+        "settle_s .inf",
+        _mono(lambda d: d["instruments"]["rotator_tx"].update(settle_s=float("inf"))),
+        "instruments.rotator_tx.settle_s",
+        "finite",
+    ),
+    (
+        "relocation_s .inf",
+        _mono(lambda d: d["plan"].update(relocation_s=float("inf"))),
+        "plan.relocation_s",
+        "finite",
+    ),
+    (
+        "n_symbols 1e9",
+        _mono(lambda d: d["waveform"].update(n_symbols=10**9)),
+        "waveform.n_symbols",
+        "less than or equal to 11200",
+    ),
+    (
+        "count 1e9",
+        _mono(lambda d: d["plan"]["locations"].update(count=10**9)),
+        "plan.locations.count",
+        "less than or equal to 10000",
+    ),
+    (
+        "step_deg 1e-9",
+        _mono(lambda d: d["plan"]["scan"].update(step_deg=1e-9)),
+        "plan.scan.step_deg",
+        "at most 3601",
+    ),
+    ("5000-character name", _mono(lambda d: d.update(name="x" * 5000)), "name", "at most 64"),
+    ("NUL in a name", _mono(lambda d: d.update(name="a\x00b")), "name", "U+0000"),
+    ("alias bomb", ALIAS_BOMB, "f[0]", "more than 100000 values"),  # where the walk stopped
+    ("20 000 nested lists", "plan: " + "[" * 20_000 + "]" * 20_000 + "\n", "", "nested deeper"),
+    (
+        "UE track ../../evil",
+        _bi(lambda d: d["plan"]["ue_tracks"][0].update(name="../../evil")),
+        "plan.ue_tracks[0].name",
+        "letters, digits",
+    ),
+    (
+        "UE track 'a b'",
+        _bi(lambda d: d["plan"]["ue_tracks"][0].update(name="a b")),
+        "plan.ue_tracks[0].name",
+        "letters, digits",
+    ),
+    (
+        "campaign name as a path",
+        _mono(lambda d: d.update(name="../runs")),
+        "name",
+        "letters, digits",
+    ),
+    (
+        "true as metres",
+        _mono(lambda d: d.update(antenna_separation_m=True)),
+        "antenna_separation_m",
+        "not true/false",
+    ),
+    (
+        "true as deg/s",
+        _mono(lambda d: d["instruments"]["rotator_tx"].update(slew_deg_s=True)),
+        "instruments.rotator_tx.slew_deg_s",
+        "not true/false",
+    ),
+    (
+        "true in a point",
+        _mono(lambda d: d["plan"]["locations"].update(start_m=[True, 1.0])),
+        "plan.locations.start_m",
+        "not true/false",
+    ),
+    (
+        "!!binary name",
+        CORRIDOR_TEXT.replace("name: corridor-dry-run", "name: !!binary aGVsbG8="),
+        "",
+        "tag 'tag:yaml.org,2002:binary' is not allowed",
+    ),
+    (
+        "slew_deg_s .inf",
+        _mono(lambda d: d["instruments"]["rotator_tx"].update(slew_deg_s=float("inf"))),
+        "instruments.rotator_tx.slew_deg_s",
+        "finite",
+    ),
+    (
+        "slew_deg_s 1e-300",
+        _mono(lambda d: d["instruments"]["rotator_tx"].update(slew_deg_s=1e-300)),
+        "instruments.rotator_tx.slew_deg_s",
+        "greater than or equal to 0.1",
+    ),
+    (
+        "baudrate 1e20",
+        _mono(lambda d: d["instruments"]["rotator_tx"].update(baudrate=10**20)),
+        "instruments.rotator_tx.baudrate",
+        "64 bits",
+    ),
+    (
+        "baudrate 12345",
+        _mono(lambda d: d["instruments"]["rotator_tx"].update(baudrate=12345)),
+        "instruments.rotator_tx.baudrate",
+        "standard serial baud rate",
+    ),
+    (
+        "rotator timeout .inf",
+        _mono(lambda d: d["instruments"]["rotator_tx"].update(timeout_s=float("inf"))),
+        "instruments.rotator_tx.timeout_s",
+        "finite",
+    ),
+    (
+        "fft_size 2^40",
+        _mono(lambda d: d["waveform"].update(fft_size=2**40)),
+        "waveform.fft_size",
+        "less than or equal to 65536",
+    ),
+    (
+        "max_range_m .inf",
+        _mono(lambda d: d["processing"].update(max_range_m=float("inf"))),
+        "processing.max_range_m",
+        "finite",
+    ),
+    (
+        "max_range_m beyond the unambiguous range",
+        _mono(lambda d: d["processing"].update(max_range_m=5000.0)),
+        "processing.max_range_m",
+        "unambiguous range",
+    ),
+    (
+        "model priors [2, -1]",
+        _mono(lambda d: d["processing"].update(model_priors=[2, -1])),
+        "processing.model_priors[0]",
+        "less than or equal to 1",
+    ),
+    (
+        "model priors [nan, nan]",
+        _mono(lambda d: d["processing"].update(model_priors=[float("nan")] * 2)),
+        "processing.model_priors[0]",
+        "finite",
+    ),
+    (
+        "model priors that do not sum to 1",
+        _mono(lambda d: d["processing"].update(model_priors=[0.5, 0.2])),
+        "processing.model_priors",
+        "sum to 0.7",
+    ),
+    (
+        "unknown fault",
+        _fault(instrument="lo_tx", fault="explode"),
+        "simulation.inject_faults[0].fault",
+        "no_reply",
+    ),
+    (
+        "unknown fault role",
+        _fault(instrument="toaster", fault="no_reply"),
+        "simulation.inject_faults[0].instrument",
+        "rotator_tx",
+    ),
+    (
+        "at_capture beyond the plan",
+        _fault(instrument="lo_tx", fault="no_reply", at_capture=5000),
+        "simulation.inject_faults[0].at_capture",
+        "0..230",
+    ),
+    (
+        "stuck_bit without its register",
+        _bi(
+            lambda d: d.setdefault("simulation", {}).update(
+                inject_faults=[{"instrument": "bs_array", "fault": "stuck_bit"}]
+            )
+        ),
+        "simulation.inject_faults[0].fault",
+        "needs register and bit",
+    ),
+    (
+        "bistatic bridge without a serial",
+        _bi(lambda d: d["instruments"]["bs_array"].update(bridge="ftdi://ftdi:232h/1")),
+        "instruments.bs_array.bridge",
+        "names no serial",
+    ),
+    (
+        "two arrays on one bridge",
+        _bi(lambda d: d["instruments"]["ue_array"].update(bridge="ftdi://ftdi:232h:BS0001/1")),
+        "instruments.ue_array.bridge",
+        "same device",
+    ),
+    (
+        "bridge that is not a pyftdi URL",
+        _bi(lambda d: d["instruments"]["ue_array"].update(bridge="/dev/ttyUSB3")),
+        "instruments.ue_array.bridge",
+        "pyftdi URL",
+    ),
+    (
+        "bs_agent not an endpoint",
+        _bi(lambda d: d["instruments"].update(bs_agent="not an endpoint")),
+        "instruments.bs_agent",
+        "tcp://HOST:PORT",
+    ),
+    (
+        "bs_agent port out of range",
+        _bi(lambda d: d["instruments"].update(bs_agent="tcp://127.0.0.1:99999")),
+        "instruments.bs_agent",
+        "ZMQ endpoint",
+    ),
+    ("duplicate key", CORRIDOR_TEXT + "name: again\n", "", "duplicate key 'name'"),
+    (
+        "VISA resource that is not one",
+        _mono(lambda d: d["instruments"]["lo_tx"].update(resource="not a visa string")),
+        "instruments.lo_tx.resource",
+        "not a VISA resource string",
+    ),
+    (
+        "VISA socket port out of range",
+        _mono(
+            lambda d: d["instruments"]["lo_rx"].update(resource="TCPIP::10.0.0.1::99999::SOCKET")
+        ),
+        "instruments.lo_rx.resource",
+        "TCP port",
+    ),
+    (
+        "UHD args that are not key=value",
+        _bi(lambda d: d["instruments"]["bs_usrp"].update(args="x300 please")),
+        "instruments.bs_usrp.args",
+        "key=value",
+    ),
+    (
+        "bad plan.locations line",
+        _mono(lambda d: d["plan"]["locations"].update(count="many")),
+        "plan.locations.count",
+        "valid integer",
+    ),
+    (
+        "plan.locations neither a line nor a list",
+        _mono(lambda d: d["plan"].update(locations="here")),
+        "plan.locations",
+        "a line {start_m, step_m, count} or a list of [x, y]",
+    ),
+    (
+        "a location outside the scenario",
+        _mono(lambda d: d["plan"].update(locations=[[26.0, 1.0], [80.0, 1.0]])),
+        "plan.locations[1]",
+        "outside the scenario",
+    ),
+    (
+        "an unhashable kind",
+        _mono(lambda d: d.update(kind=["monostatic"])),
+        "kind",
+        "must be one of",
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    ("what", "document", "path", "words"), REFUSED, ids=[r[0] for r in REFUSED]
+)
+def test_check_refuses_bad_input_naming_file_and_key(
+    tmp_path: Path, what, document, path, words
+) -> None:
+    config = tmp_path / "bad.yaml"
+    if isinstance(document, str):
+        config.write_text(document)
+    else:
+        config.write_text(yaml.safe_dump(document))
+    code, _, err = check_in_process(config)
+    assert code == 2, (what, err)
+    lines = err.splitlines()
+    assert lines[0].startswith(f"{config}: ") and "problem(s)" in lines[0], err
+    where = f"  {config}: {path}" if path else f"  {config}: (document): "
+    matching = [line for line in lines[1:] if line.startswith(where)]
+    assert matching, f"{what}: no problem at {path!r}: {err}"
+    assert any(words in line for line in matching), (what, matching)
+    assert len(err) < 5000, f"{what}: a {len(err)}-character message"
+
+
+def test_quoted_values_are_shortened(tmp_path: Path) -> None:
+    config = tmp_path / "long.yaml"
+    config.write_text(yaml.safe_dump(_mono(lambda d: d.update(name="x" * 5000))))
+    code, _, err = check_in_process(config)
+    (line,) = [x for x in err.splitlines() if ": name: " in x]
+    assert code == 2 and "(got 'xxx" in line and "..." in line and len(line) < 400
+
+
+@pytest.mark.parametrize("target", ["/dev/zero", "/", "/nonexistent.yaml"])
+def test_check_refuses_what_is_not_a_regular_file(target: str) -> None:
+    code, _, err = check_in_process(Path(target))
+    assert code == 2 and err.startswith(f"{target}: ")
+
+
+def test_file_above_the_size_cap_is_refused_unread(tmp_path: Path) -> None:
+    from instruments.validation import MAX_DOCUMENT_BYTES
+
+    big = tmp_path / "big.yaml"
+    big.write_text(CORRIDOR_TEXT + "#" * MAX_DOCUMENT_BYTES)
+    with pytest.raises(ConfigError, match=f"larger than {MAX_DOCUMENT_BYTES} bytes"):
+        load_config(big)
+
+
+def test_self_referencing_alias_is_a_depth_problem(tmp_path: Path) -> None:
+    loop = tmp_path / "loop.yaml"
+    loop.write_text(CORRIDOR_TEXT + "looped: &d [*d]\n")
+    with pytest.raises(ConfigError, match="nested deeper than 32 levels"):
+        load_config(loop)
+
+
+def test_integers_beyond_64_bits_and_non_text_keys_are_refused(tmp_path: Path) -> None:
+    bad = tmp_path / "keys.yaml"
+    bad.write_text(CORRIDOR_TEXT + "1: numeric\n")
+    with pytest.raises(ConfigError, match="is not text"):
+        load_config(bad)
+    data = corridor()
+    data["waveform"]["seed"] = 2**64
+    assert any("64 bits" in p for p in problems_of(data))
+
+
+def test_scenario_errors_name_the_config_and_its_scenario_key(tmp_path: Path) -> None:
+    scenario = tmp_path / "room.yaml"
+    scenario.write_text(
+        "name: room\nwalls:\n  - {a: [0, 0], b: [10, 0], material: unobtainium}\n"
+        "  - {a: [0, 0], b: [0, 10], material: drywall}\n"
+    )
+    config = tmp_path / "cfg.yaml"
+    config.write_text(yaml.safe_dump(_mono(lambda d: d.update(scenario="room.yaml"))))
+    code, _, err = check_in_process(config)
+    assert code == 2
+    assert f"  {config}: scenario: {scenario}: walls[0].material: unknown material" in err
+
+
+def test_scenario_without_walls_is_refused_with_its_key(tmp_path: Path) -> None:
+    (tmp_path / "void.yaml").write_text("name: void\nwalls: []\n")
+    config = tmp_path / "cfg.yaml"
+    config.write_text(yaml.safe_dump(_mono(lambda d: d.update(scenario="void.yaml"))))
+    code, _, err = check_in_process(config)
+    assert code == 2 and f"{config}: scenario: " in err and "walls: expected at least one" in err
+
+
+def test_scenario_name_limits(tmp_path: Path) -> None:
+    for name, words in (("x" * 5000, "at most 64"), ("a\x00b", "U+0000"), (" pad", "one line")):
+        (tmp_path / "s.yaml").write_text(
+            yaml.safe_dump(
+                {"name": name, "walls": [{"a": [0, 0], "b": [50, 0], "material": "metal"}]}
+            )
+        )
+        config = tmp_path / "cfg.yaml"
+        config.write_text(yaml.safe_dump(_mono(lambda d: d.update(scenario="s.yaml"))))
+        code, _, err = check_in_process(config)
+        assert code == 2 and "scenario: " in err and words in err, err
+
+
+def test_run_refuses_what_check_refuses_before_a_run_directory_exists(tmp_path: Path) -> None:
+    from acquisition import session
+
+    bad = tmp_path / "outside.yaml"
+    bad.write_text(yaml.safe_dump(_mono(lambda d: d["plan"].update(locations=[[80.0, 1.0]]))))
+    for dry in (True, False):
+        out = tmp_path / f"run-{dry}"
+        with pytest.raises(ConfigError) as err:
+            session.start(bad, out, dry=dry, live=False)
+        assert "plan.locations[0]" in str(err.value) and not out.exists()
+    # the plan check too: a scan direction the rotator's limits cannot reach
+    limits = tmp_path / "limits.yaml"
+    limits.write_text(
+        yaml.safe_dump(_mono(lambda d: d["instruments"]["rotator_rx"].update(limits_deg=[90, 200])))
+    )
+    with pytest.raises(ConfigError, match=r"instruments\.rotator_rx\.limits_deg"):
+        session.start(limits, tmp_path / "run-limits", dry=True, live=False)
+
+
+def test_cli_dry_run_exits_2_on_a_fault_spec_check_refuses(tmp_path: Path) -> None:
+    bad = tmp_path / "fault.yaml"
+    bad.write_text(yaml.safe_dump(_fault(instrument="lo_tx", fault="explode")))
+    r = run_cli("dry-run", str(bad), "--out", str(tmp_path / "run"), "--no-process")
+    assert r.returncode == 2, r.stderr
+    assert "simulation.inject_faults[0].fault" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "run").exists()
+
+
+def test_cli_check_alias_bomb_and_dev_zero_exit_2_quickly(tmp_path: Path) -> None:
+    bomb = tmp_path / "bomb.yaml"
+    bomb.write_text(ALIAS_BOMB)
+    for target in (bomb, Path("/dev/zero")):
+        r = run_cli("check", str(target))
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        assert r.stderr.startswith(f"{target}: ")
+
+
+def test_limits_are_in_the_json_schema() -> None:
+    defs = json_schema()["$defs"]
+    assert defs["LocationLine"]["properties"]["count"]["maximum"] == 10_000
+    assert defs["OfdmRadarWaveform"]["properties"]["fft_size"]["maximum"] == 2**16
+    assert defs["RotatorConfig"]["properties"]["slew_deg_s"]["minimum"] == 0.1
