@@ -141,9 +141,12 @@ USRP_TX = {"underflow": "BurstError", "tx_late": "BurstError"}
 
 
 @pytest.mark.slow
-def test_bistatic_survives_every_fault_type_at_once(tmp_path: Path) -> None:
+@pytest.mark.parametrize("bs_in_agent", [False, True], ids=["local", "node-agent"])
+def test_bistatic_survives_every_fault_type_at_once(tmp_path: Path, bs_in_agent: bool) -> None:
     config = test_bistatic_campaign.small_config(tmp_path, name="soak-bi")
     data = yaml.safe_load(config.read_text())
+    if bs_in_agent:  # the BS radio and bridge in a node agent: its faults come back over ZMQ
+        data["instruments"]["bs_agent"] = "tcp://127.0.0.1:5555"
     data["faults"] = {"max_retries": 8, "on_exhausted": "skip"}
     points = [[3.267 + 0.8 * k, 3.090] for k in range(4)]  # 4 points x 2 orientations
     data["plan"]["ue_tracks"] = [{"name": "a", "points_m": points}]
