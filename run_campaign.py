@@ -262,9 +262,14 @@ def _process(run_dir, campaign, workers) -> int:
     import json
 
     from acquisition.integrity import describe, verify_run
+    from acquisition.run_dir import RunDirectoryError
 
     console = _console()
-    report = verify_run(run_dir)  # sha512 of every capture; processing reads the intact ones
+    try:
+        report = verify_run(run_dir)  # sha512 of every capture; processing reads the intact ones
+    except RunDirectoryError as exc:  # a manifest damaged other than in its last line
+        print(f"process: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     damaged = report.damaged
     for line in describe(damaged):
         print(f"process: {line}", file=sys.stderr)

@@ -226,3 +226,16 @@ def test_disk_full_is_a_clear_message_and_resume_finishes(
     _, outcome = session.resume(run, live=False)
     assert not outcome.skipped and verify_run(RunDirectory(run)).counts()[INTACT] == 9
     assert data_bytes(run) == data_bytes(reference)
+
+
+def test_process_of_a_run_whose_manifest_is_damaged_is_a_clear_error(
+    reference: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run = tmp_path / "run"
+    shutil.copytree(reference, run)
+    lines = (run / "manifest.jsonl").read_text().splitlines()
+    lines[1] = lines[1][: len(lines[1]) // 2]  # cut in the middle of the file, not at its end
+    (run / "manifest.jsonl").write_text("\n".join(lines) + "\n")
+    assert run_campaign.main(["process", str(run)]) == run_campaign.EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert "line 2 is not valid JSON" in err and "Traceback" not in err
