@@ -10,7 +10,9 @@ returns the project's own :class:`~sims.channel.Paths`, so :func:`~sims.channel.
 The 3-D scene (built once per scenario by :class:`RayTracer`, reused for every pose)
 ------------------------------------------------------------------------------------
 * Floor at z = 0 and ceiling at ``ceiling_height_m``: rectangles over the scenario bounds
-  plus a margin of :data:`FLOOR_MARGIN_M`, of ``floor_material`` and ``ceiling_material``.
+  plus a margin of :data:`FLOOR_MARGIN_M` = 5 m (nodes just outside the plan, beyond an
+  open side, still have a floor), of ``floor_material`` and ``ceiling_material``. An empty
+  floor plan (nothing to bound) is free space.
 * Each wall ``i``: a vertical rectangle over its segment from the floor to
   ``Scenario.wall_top_m`` (``wall_height_m``, default the ceiling), mesh ``wall-<i>``.
 * Objects: a box is a closed cuboid (footprint ``size_m`` turned by ``yaw_deg``), a vertical
@@ -122,7 +124,7 @@ DIFFUSE_DELAY_BIN_S = 0.1e-9
 #: Angle cell (azimuth and elevation, departure and arrival) of the diffuse aggregation.
 DIFFUSE_ANGLE_BIN_DEG = 1.0
 #: Floor and ceiling extend this far beyond the scenario bounds.
-FLOOR_MARGIN_M = 1.0
+FLOOR_MARGIN_M = 5.0
 #: Cross-polarisation fraction of diffuse scattering, K_x (mapping paper V-C: 0.4).
 XPD_COEFFICIENT = 0.4
 #: Rays shot per trace. Their angular spacing sqrt(4π/N) = 0.64° is 1/27 of the 17° horn
@@ -353,17 +355,22 @@ class RayTracer:
                 self._mesh(f"wall-{i}", *_wall_mesh(wall.a, wall.b, sc.wall_top_m), wall.material)
             )
             surfaces[f"wall-{i}"] = _Surface(f"wall:{i}", i)
-        x0, y0, x1, y1 = sc.bounds()
+        try:
+            x0, y0, x1, y1 = sc.bounds()
+            planes = (
+                ("floor", 0.0, sc.floor_material),
+                ("ceiling", sc.ceiling_height_m, sc.ceiling_material),
+            )
+        except ValueError:  # an empty floor plan: free space
+            x0 = y0 = x1 = y1 = 0.0
+            planes = ()
         x0, y0, x1, y1 = (
             x0 - FLOOR_MARGIN_M,
             y0 - FLOOR_MARGIN_M,
             x1 + FLOOR_MARGIN_M,
             y1 + FLOOR_MARGIN_M,
         )
-        for name, z, material in (
-            ("floor", 0.0, sc.floor_material),
-            ("ceiling", sc.ceiling_height_m, sc.ceiling_material),
-        ):
+        for name, z, material in planes:
             corners = [np.array([x, y, z]) for x, y in ((x0, y0), (x1, y0), (x1, y1), (x0, y1))]
             objs.append(self._mesh(name, *_quad(*corners), material))
             surfaces[name] = _Surface(name, -1)
