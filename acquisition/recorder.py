@@ -56,6 +56,7 @@ whose samples are the (M symbols, N subcarriers) grid in C order, with the layou
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -75,6 +76,7 @@ import jsonschema
 import numpy as np
 import sigmf
 from sigmf import SigMFFile
+from sigmf import schema as sigmf_schema
 from sigmf.error import SigMFError
 from sigmf.sigmffile import fromfile
 
@@ -495,6 +497,7 @@ class _Session:
         self.t_start = time.perf_counter()
         self.t_receive_done = self.t_start
         self.t_write_done = self.t_start
+        self.t_hash_done = self.t_start
         self.fd = -1
         self.hash_file: Any = None
         self.threads: list[threading.Thread] = []
@@ -861,6 +864,10 @@ class Recorder:
         assert meta is not None
         c = s.counters
         meta.set_global_field(sigmf.SHA512_KEY, s.sha512)
+        # when the hash was finished: seconds after the last byte was written and fsynced
+        # (0 when hashing kept up with the disk; SHA-512 runs slower than 245.76 MS/s sc16)
+        lag_s = max(0.0, s.t_hash_done - s.t_write_done)
+        meta.set_global_field(f"{EXTENSION_NAME}:sha512_after_write_s", round(lag_s, 6))
         meta.set_global_field(f"{EXTENSION_NAME}:samples", c.samples_written)
         for key in _COUNTER_KEYS:
             meta.set_global_field(f"{EXTENSION_NAME}:{key}", getattr(c, key))
@@ -1042,6 +1049,7 @@ class Recorder:
                 pos += k
             s.sha512 = digest.hexdigest()
             s.hashed_bytes = pos
+            s.t_hash_done = time.perf_counter()
         except BaseException as exc:
             s.fail(exc)
 
@@ -1331,7 +1339,7 @@ def _load_metadata(meta_path: Path, *, autoscale: bool = True) -> SigMFFile:
     """Open and validate a recording's metadata with the sigmf package (no hashing)."""
     try:
         meta = fromfile(meta_path, skip_checksum=True, autoscale=autoscale)
-        meta.validate()
+        _validate_sigmf(meta)
     except (SigMFError, jsonschema.exceptions.ValidationError, json.JSONDecodeError) as exc:
         raise CaptureCorruptError(f"{meta_path.name}: invalid SigMF metadata: {exc}") from None
     if not isinstance(meta, SigMFFile):
@@ -1468,7 +1476,7 @@ def _save_recording(
     for key in _COUNTER_KEYS:
         meta.set_global_field(f"{EXTENSION_NAME}:{key}", 0)
     meta.add_capture(0, metadata={sigmf.DATETIME_KEY: _sigmf_datetime(datetime.now(UTC))})
-    meta.validate()
+    _validate_sigmf(meta)
     discard_incomplete(directory, rec_id)
     try:
         _write_file_durably(data_path, payload)
@@ -1480,6 +1488,27 @@ def _save_recording(
 
 
 # --------------------------------------------------------------------------- metadata helpers
+
+
+@functools.cache
+def _sigmf_validator() -> Any:
+    """A validator for sigmf's schema, the schema itself checked once.
+
+    ``SigMFFile.validate`` goes through ``jsonschema.validate``, which re-checks the schema
+    against its metaschema on every call: 0.4 s, more than half of a dry-run capture.
+    """
+    schema = sigmf_schema.get_schema()
+    validator_class = jsonschema.validators.validator_for(schema)
+    validator_class.check_schema(schema)
+    return validator_class(schema)
+
+
+def _validate_sigmf(meta: SigMFFile) -> None:
+    """What ``meta.validate()`` checks: sigmf's schema, the best-matching error raised."""
+    errors = _sigmf_validator().iter_errors(meta.ordered_metadata())
+    error = jsonschema.exceptions.best_match(errors)
+    if error is not None:
+        raise error
 
 
 def _recording_metadata(
@@ -1506,7 +1535,7 @@ def _recording_metadata(
     for a in annotations:
         meta.add_annotation(a.sample_start, a.sample_count, metadata=a.to_sigmf())
     try:
-        meta.validate()
+        _validate_sigmf(meta)
     except jsonschema.exceptions.ValidationError as exc:
         raise ValueError(f"metadata does not validate as SigMF: {exc.message}") from None
     return meta
