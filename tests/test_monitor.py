@@ -342,11 +342,37 @@ def test_page_and_stream_of_a_replay(processed_run: Path) -> None:
         assert state["status"] == "finished" and state["source"]["mode"] == "replay"
         status, png, _ = _get(base + "/floorplan.png")
         assert status == 200 and png[:4] == b"\x89PNG"
-        with urllib.request.urlopen(base + "/api/events", timeout=10) as stream:
-            assert stream.headers["Content-Type"].startswith("text/event-stream")
-            assert stream.readline() == b"event: snapshot\n"
-            snapshot = json.loads(stream.readline().removeprefix(b"data: "))
-        assert snapshot["progress"]["done"] == 6 and snapshot["server"]["browsers"] == 1
+        with (
+            urllib.request.urlopen(base + "/api/events", timeout=10) as first,
+            urllib.request.urlopen(base + "/api/events", timeout=10) as second,
+        ):
+            for stream in (first, second):  # several browsers at once
+                assert stream.headers["Content-Type"].startswith("text/event-stream")
+                assert stream.readline() == b"event: snapshot\n"
+                snapshot = json.loads(stream.readline().removeprefix(b"data: "))
+                assert snapshot["progress"]["done"] == 6
+            assert json.loads(_get(base + "/api/state")[1])["server"]["browsers"] == 2
+
+
+def test_a_lagging_browser_gets_a_snapshot_instead_of_a_backlog() -> None:
+    from acquisition.monitor.server import CLIENT_QUEUE, _Client
+
+    async def main() -> None:
+        hub = Hub()
+        slow, fast = _Client(), _Client()
+        hub.clients |= {slow, fast}
+        for i in range(CLIENT_QUEUE + 5):
+            hub.state.apply({"type": "step", "seq": i + 1, "index": i, "describe": f"s{i}"})
+            hub.publish({"step"})
+            while not fast.queue.empty():  # the fast browser reads everything
+                kind, patch = fast.queue.get_nowait()
+                assert kind == "patch" and patch["step"]["index"] == i
+        assert hub.dropped_patches == 1 and slow.resets == 1
+        kinds = [slow.queue.get_nowait()[0] for _ in range(slow.queue.qsize())]
+        assert kinds[0] == "snapshot" and set(kinds[1:]) == {"patch"}
+        assert len(kinds) <= CLIENT_QUEUE
+
+    asyncio.run(main())
 
 
 def test_monitor_command_refuses_a_public_bind_without_a_token(processed_run: Path) -> None:
