@@ -130,6 +130,12 @@ def alongside(http: str, token: str | None) -> Iterator[EventPublisher]:
             ],
             env=env,
         )
+        print(
+            f"monitor stream: {publisher.endpoint} (another page on it: run_campaign.py "
+            f"monitor --connect {publisher.endpoint} --http HOST:PORT)",
+            file=sys.stderr,
+            flush=True,
+        )
         try:
             yield publisher
         finally:
