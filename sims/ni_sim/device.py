@@ -407,17 +407,24 @@ class SimulatedVst:
             rx_state = self._lo_state(self.rx_lo)
         bands = self._sidebands(if_hz, rx_state)
         n0 = round(t0_s * fs)
-        y = np.zeros(n, dtype=np.complex128)
+        y: np.ndarray | None = None  # the first band's record is used as the sum, in place
         for k, (rf_hz, inverted) in enumerate(bands):
             part = self.world.receive(self.rx_node, t0_s, n, fs, rf_hz, noise=(k == 0))
             if k > 0:  # the image band's own, independent thermal noise
                 part += self._noise(self.world.noise_power_mw(self.rx_node, fs), n0, n, k)
-            y += np.conj(part) if inverted else part
-        y *= dbm_to_sqrt_mw(self.rx_gain_db)
-        if not bands:  # no conversion: only the analyzer's own noise
+            if inverted:
+                np.conjugate(part, out=part)
+            if y is None:
+                y = part
+            else:
+                y += part
+        if y is None:  # no conversion: only the analyzer's own noise
             f = 10.0 ** (self.rfsa_noise_figure_db / 10.0)
             y = self._noise(BOLTZMANN_J_K * NOISE_TEMPERATURE_K * fs * f * 1e3, n0, n, 99)
-        return self._digitize(y * VOLTS_PER_SQRT_MW, reference_level_dbm)
+        else:
+            y *= dbm_to_sqrt_mw(self.rx_gain_db)
+        y *= VOLTS_PER_SQRT_MW
+        return self._digitize(y, reference_level_dbm)
 
     def _noise(self, power_mw: float, n0: int, n: int, stream: int) -> np.ndarray:
         key = [
@@ -433,15 +440,19 @@ class SimulatedVst:
         return sigma * (rng.standard_normal(n) + 1j * rng.standard_normal(n))
 
     def _digitize(self, volts: np.ndarray, reference_level_dbm: float) -> np.ndarray:
-        """Clip the envelope at full scale and quantise I and Q to ``adc_bits``."""
+        """Clip the envelope at full scale and quantise I and Q to ``adc_bits``, in place on
+        ``volts`` (complex128, which it returns)."""
         full_scale = self.full_scale_volts(reference_level_dbm)
         magnitude = np.abs(volts)
         over = magnitude > full_scale
         if np.any(over):
-            volts = volts.copy()
             volts[over] *= full_scale / magnitude[over]
         lsb = full_scale / 2.0 ** (self.adc_bits - 1)
-        return (np.round(volts.real / lsb) + 1j * np.round(volts.imag / lsb)) * lsb
+        components = volts.view(np.float64)  # I and Q interleaved
+        components /= lsb
+        np.round(components, out=components)
+        components *= lsb
+        return volts
 
     def wait_for_record(self, t_end_s: float, timeout_s: float) -> bool:
         """Let world time reach ``t_end_s`` (a record's end): advance a virtual clock, or
