@@ -513,6 +513,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
 
+    # everything the workers run is imported here, before they fork, so that every scene of a
+    # suite runs the same code even while the tree is being edited
+    import acquisition.session  # noqa: F401
+    import processing.bistatic
+    import processing.monostatic  # noqa: F401
     from sims.scene_suite import BISTATIC_SEEDS, MONOSTATIC_SEEDS
 
     n = len(MONOSTATIC_SEEDS if args.kind == "monostatic" else BISTATIC_SEEDS)
