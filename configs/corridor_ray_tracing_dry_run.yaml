@@ -11,8 +11,10 @@
 #   * those returns are 30 dB above everything else, and lambda is relative to the
 #     strongest (processing/range_angle.py): 0.08 keeps only returns within 22 dB, i.e. the
 #     two side walls and nothing else. 0.01 keeps 40 dB;
-#   * the image method traces 4 bounces (the paper's ray tracer allows 6), so multi-bounce
-#     ghosts between the parallel walls are in the captures.
+#   * the world is ray traced (simulation.channel: raytrace, Sionna RT, as the paper's
+#     evaluation used a ray tracer) with 4 bounces of any kind (the paper's allows 6), so
+#     floor, ceiling, diffuse and multi-bounce returns between the parallel walls are in the
+#     captures.
 # Resource strings are the lab's; a dry run replaces every instrument with its simulator.
 kind: monostatic
 name: corridor-ray-tracing-dry-run
@@ -74,3 +76,4 @@ simulation:
   noise_figure_db: 8.0
   seed: 7
   max_reflection_order: 4
+  channel: raytrace
