@@ -8,9 +8,9 @@
 #   * the side walls are 1.0 m from the cart and their specular returns (at +-90 deg) are
 #     the strongest in the scene, so the detection blind zone is cut from 1.5 m to 0.9 m
 #     (the direct TX-RX coupling's range main lobe ends at 0.79 m);
-#   * those returns are 30 dB above everything else, and lambda is relative to the
-#     strongest (processing/range_angle.py): 0.08 keeps only returns within 22 dB, i.e. the
-#     two side walls and nothing else. 0.01 keeps 40 dB;
+#   * those returns are 30 dB above everything else: lambda relative to the strongest
+#     (ista_lambda_policy: relative, the paper's 0.08) would keep only returns within 22 dB,
+#     the two side walls; the default policy sets lambda from the measured noise instead;
 #   * the world is ray traced (simulation.channel: raytrace, Sionna RT, as the paper's
 #     evaluation used a ray tracer) with 4 bounces of any kind (the paper's allows 6), so
 #     floor, ceiling, diffuse and multi-bounce returns between the parallel walls are in the
@@ -69,8 +69,7 @@ plan:
 processing:
   max_range_m: 30.0
   range_cells: 391
-  angle_cells: 351                # 1 deg cells, as 221 over -50..50 deg is 0.45 deg
-  ista_lambda: 0.01
+  angle_cells: 360                # 1 deg cells around the circle (the angle axis is circular)
   min_range_m: 0.9
 simulation:
   noise_figure_db: 8.0

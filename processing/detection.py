@@ -40,6 +40,27 @@ cell inside the sector, and up to ~3 dB less at the sector edges) and ``rss_offs
 20 log10 |g(0)| (:attr:`RangeAngleModel.boresight_gain`), the RSS is the power of that echo
 received with both horns on the target, in dB of the units of |Y|^2 (dBm for I/Q in sqrt(mW)
 and unit-power transmit symbols): the RSS of the measurement selection of eq. (18).
+
+Sensitivity from the noise, not from the strongest return. The paper's lambda = 0.08 has no
+stated scale; read relative to the strongest back-projection it removes every return more
+than 22 dB below the strongest one, so in a full-circle scan (side walls 1 m away) a far end
+wall or an object 30 dB down never reaches the detector. :func:`noise_lambda` sets lambda of
+eq. (14) from the measured noise instead: the back-projection Q = C^H Z G^H of a noise-only
+capture is complex Gaussian with per-cell variance s_Q^2[q] = sum_(n,i) s_(n,i) |G[q, i]|^2
+(s_(n,i) = sigma^2 sum_m |x|^2 / M^2, sigma^2 from :func:`estimate_noise_variance`), and B = 0
+is the exact minimiser of eq. (14) iff max |2 Q| <= lambda. The largest of K independent
+|Q|^2 / s_Q^2 ~ Exp(1) is about ln K, so lambda = 2 max_q s_Q[q] sqrt(ln K), K = C_R C_phi
+(the universal threshold of Donoho & Johnstone 1994 used for basis-pursuit denoising by Chen,
+Donoho & Saunders 1998, in its complex form) leaves a noise-only chart empty and keeps every
+return whose back-projection SNR exceeds ln K (10.6 dB at the paper's 86 411 cells): below the
+13 dB SNR floor of the detection, so every target the floor accepts survives the sparse step
+(the tests check a target 45 dB below the strongest one). The cells are correlated (the grid
+oversamples the resolution), so K overstates the independent count and lambda errs high.
+
+Circular angle axis. A full-circle scan (:func:`is_full_circle`: the scan directions, one step
+apart, close the circle) has no angle edges: its chart's first and last columns are
+neighbours. Local maxima are then taken with the angle axis wrapped, and separations are
+always measured on the circle.
 """
 
 from __future__ import annotations
@@ -53,7 +74,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.ndimage import maximum_filter
 
-from processing.range_angle import CART_BASELINE_DEG, RangeAngleGrid, cells_to_xy
+from processing.range_angle import CART_BASELINE_DEG, RangeAngleGrid, RangeAngleModel, cells_to_xy
 
 __all__ = [
     "DEFAULT_MIN_RANGE_M",
@@ -62,6 +83,9 @@ __all__ = [
     "Detection",
     "detect_targets",
     "detections_to_rows",
+    "full_circle_sector_deg",
+    "is_full_circle",
+    "noise_lambda",
 ]
 
 #: Columns of ``processed/detections.csv`` for monostatic runs (DESIGN.md, "Run directory").
@@ -136,6 +160,63 @@ def _chart(value: ArrayLike, name: str, shape: tuple[int, int]) -> np.ndarray:
     return arr
 
 
+def is_full_circle(directions_deg: Sequence[float]) -> bool:
+    """Whether scan directions on a uniform step close the circle (e.g. -180..170 step 10).
+
+    True when the span plus one step reaches 360 deg: the last direction's beam then
+    neighbours the first one's, and the chart's angle axis is circular.
+    """
+    d = np.sort(np.asarray(directions_deg, dtype=float))
+    if d.size < 2:
+        return False
+    step = float(np.min(np.diff(d)))
+    return step > 0.0 and float(d[-1] - d[0]) + step >= 360.0 - 1e-9
+
+
+def full_circle_sector_deg(start_deg: float, n_angle: int) -> tuple[float, float]:
+    """The chart sector of a full circle with ``n_angle`` cells: start .. start + 360 - step.
+
+    The cells are uniform around the circle (the last one a step short of the first), so no
+    bearing falls between the last column and the first.
+    """
+    start = _finite(start_deg, "start_deg", "degrees")
+    if isinstance(n_angle, bool) or not isinstance(n_angle, int | np.integer) or n_angle < 2:
+        raise ValueError(f"n_angle must be an int >= 2, got {n_angle!r}")
+    return (start, start + 360.0 - 360.0 / int(n_angle))
+
+
+def _grid_is_circular(grid: RangeAngleGrid) -> bool:
+    lo, hi = grid.sector_deg
+    return hi - lo + grid.angle_step_deg >= 360.0 - 1e-9
+
+
+def noise_lambda(model: RangeAngleModel, noise_variance: float, x: ArrayLike) -> float:
+    """lambda of eq. (14) (absolute, the solvers' ``lam_scale="absolute"``) from the noise.
+
+    2 max_q s_Q[q] sqrt(ln(C_R C_phi)), s_Q[q] the noise standard deviation of the
+    back-projection C^H Z G^H at angle cell q (module docstring). ``noise_variance`` is
+    sigma^2 per resource element (:func:`processing.range_angle.estimate_noise_variance`),
+    ``x`` the transmitted symbols (M, N) or (D, M, N).
+    """
+    if not isinstance(model, RangeAngleModel):
+        raise TypeError(f"model must be a RangeAngleModel, got {type(model).__name__}")
+    sigma2 = _finite(noise_variance, "noise_variance", "(units of |y|)^2")
+    if sigma2 < 0.0:
+        raise ValueError(f"noise_variance must be >= 0, got {sigma2}")
+    xa = np.asarray(x)
+    if xa.ndim == 2:
+        xa = xa[None]
+    n, i = model.n_subcarriers, model.n_directions
+    if xa.ndim != 3 or xa.shape[2] != n or xa.shape[0] not in (1, i):
+        raise ValueError(f"x must be (M, {n}) or ({i}, M, {n}) symbols, got {np.shape(x)}")
+    m = xa.shape[1]
+    s = sigma2 * np.sum(np.abs(xa) ** 2, axis=1) / m**2  # (1 or I, N)
+    per_direction = np.broadcast_to(np.sum(s, axis=1), (i,))  # sum_n s_(n,i)
+    var_q = np.abs(model.pattern) ** 2 @ per_direction  # (C_phi,)
+    cells = model.grid.n_range * model.grid.n_angle
+    return float(2.0 * math.sqrt(float(np.max(var_q))) * math.sqrt(math.log(cells)))
+
+
 def detect_targets(
     chart: ArrayLike,
     grid: RangeAngleGrid,
@@ -206,7 +287,9 @@ def detect_targets(
             snr_db = 20.0 * np.log10(np.abs(reference) / sigma)
         valid &= snr_db >= snr_floor_db
 
-    local_max = magnitude == maximum_filter(magnitude, size=3, mode="nearest")
+    circular = _grid_is_circular(grid)
+    modes = ["nearest", "wrap" if circular else "nearest"]
+    local_max = magnitude == maximum_filter(magnitude, size=3, mode=modes)
     cand = np.flatnonzero(valid & local_max)
     if cand.size == 0:
         return []

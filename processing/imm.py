@@ -64,11 +64,41 @@ out its own noisy detections. The global association is the linear assignment pr
 (:func:`scipy.optimize.linear_sum_assignment`); an assigned pair is kept only if p~ lies
 inside the p-percent confidence ellipse, D^2 <= chi2_2^-1(p) = -2 ln(1 - p) (default
 p = 0.99). Pairs outside the gate cost a large constant in the assignment, so they never
-displace a pair inside it. Continuation and termination as in IV-C: an associated track is
-updated; a track without an associated detection is dropped (``max_missed_steps = 0``; a
-positive value lets it coast on its prediction for that many locations, a mmsense extension);
-an unassociated detection starts a new track at p~ with covariance diag(1e4, 1e4 m^2) and
-0.5 m^2/s^2 on the CWNA velocities (VI-B), model priors CWNV 0.85, CWNA 0.15.
+displace a pair inside it.
+
+Track management. IV-C says what happens to an associated track (it is updated) and to a new
+scatterer (it starts from its measured position); the rest is implied and written down here,
+each rule with its reason:
+
+* Birth. Every detection that no live track takes starts a *tentative* track at p~ with
+  covariance diag(1e4, 1e4 m^2) and 0.5 m^2/s^2 on the CWNA velocities (VI-B), model priors
+  CWNV 0.85, CWNA 0.15. A scatterer must be tracked from its first sighting, so no detection
+  is discarded for being new.
+* Velocity initialisation at the second step (VI-B), below.
+* Confirmation (``confirmation_hits``, default 3). A track is *confirmed* once detections have
+  been associated to it at 3 locations. Why 3: one detection fixes a position; the second
+  fixes the CWNA velocity (here by the VI-B initialisation, then by the update); only the third
+  is a measurement the track's motion hypothesis *predicted* rather than was fitted to, so it is
+  the first evidence that the detections belong to one scatterer with one of the two state
+  models, rather than to returns that happened to fall in each other's gate (the diffuse
+  patches along a wall, whose strongest cell hops from patch to patch as the cart moves). Only
+  confirmed tracks are reported: the filtered map holds a track's estimates from the location
+  where it is confirmed on (a causal filter cannot know earlier), the smoother's from its birth.
+* Deletion after misses (``max_missed_steps``, default 2). A live track without a detection
+  coasts on its prediction; at the third consecutive miss it is deleted. Why: a scatterer is
+  missed at a location for reasons that are not its disappearance (the at-most-10 detections
+  rule of VI-A, a stronger return within the 2.3 m / 20 deg separation, a beam edge), and the
+  prediction bridges such a gap; three consecutive misses are as many locations as the
+  confirmation asks for, i.e. the evidence a new track would need has been lost, so a target
+  seen again after that is a new track. The paper drops a track at its first miss
+  (``max_missed_steps=0``); with at most 10 of the many returns of a full-circle scan reported
+  per location that breaks tracks at every location where a scatterer ranks eleventh.
+* The coasted records after a track's last detection are not estimates of anything seen
+  (they exist only because deletion waits) and are dropped from both maps
+  (:meth:`TrackHistory.reported_records`); coasted records between two detections stay: the
+  smoother interpolates them from both sides.
+* Extraction of reliable smoothed points: :mod:`processing.imm_smoother` (the covariance
+  test of IV-D).
 
 Velocity initialisation (VI-B): "we initialize the target velocities at the second time step
 by projecting the known UE movement with a measured target angle to the movement of an
@@ -724,8 +754,11 @@ class ImmParams:
     )
     #: p of the p-percent confidence ellipse (the paper gives no value; mmsense's choice)
     gate_probability: float = 0.99
-    #: locations a track may go unassociated before it is dropped (paper: 0)
-    max_missed_steps: int = 0
+    #: consecutive locations a track may go unassociated; deleted at the next miss (paper: 0;
+    #: see the module docstring, "Track management")
+    max_missed_steps: int = 2
+    #: locations with an associated detection after which a track is confirmed (reported)
+    confirmation_hits: int = 3
     #: the VI-B velocity initialisation at a track's second location
     initialise_velocity: bool = True
 
@@ -749,6 +782,12 @@ class ImmParams:
             raise TypeError(f"max_missed_steps must be an int, got {self.max_missed_steps!r}")
         if self.max_missed_steps < 0:
             raise ValueError(f"max_missed_steps must be >= 0, got {self.max_missed_steps}")
+        if isinstance(self.confirmation_hits, bool) or not isinstance(
+            self.confirmation_hits, int | np.integer
+        ):
+            raise TypeError(f"confirmation_hits must be an int, got {self.confirmation_hits!r}")
+        if self.confirmation_hits < 1:
+            raise ValueError(f"confirmation_hits must be >= 1, got {self.confirmation_hits}")
         if not isinstance(self.initialise_velocity, bool):
             raise TypeError(f"initialise_velocity must be a bool, got {self.initialise_velocity!r}")
         self.estimator()  # validates the transition matrix
@@ -787,19 +826,51 @@ class TrackRecord:
     position_m: np.ndarray
     position_cov_m2: np.ndarray
     detection: Detection | None  # None when the track coasted on its prediction
+    geometry: SensorGeometry | None = None  # where the cart and horns were
 
 
 @dataclass
 class TrackHistory:
-    """All filtered states of one track, in time order, with the IMM that produced them."""
+    """All filtered states of one track, in time order, with the IMM that produced them.
+
+    ``measurement_cov`` is the R the track was updated with; ``confirmation_hits`` the number of
+    associated locations that confirms it (module docstring, "Track management").
+    """
 
     track_id: int
     estimator: ImmEstimator
     records: list[TrackRecord] = field(default_factory=list)
     terminated: bool = False
+    measurement_cov: np.ndarray | None = None
+    confirmation_hits: int = 1
 
     def __len__(self) -> int:
         return len(self.records)
+
+    @property
+    def hits(self) -> int:
+        """Locations at which a detection was associated to the track (its birth included)."""
+        return sum(1 for r in self.records if r.detection is not None)
+
+    @property
+    def confirmed(self) -> bool:
+        return self.hits >= self.confirmation_hits
+
+    @property
+    def confirmed_location(self) -> int | None:
+        """The location at which the track became confirmed (None while it is tentative)."""
+        n = 0
+        for r in self.records:
+            if r.detection is not None:
+                n += 1
+                if n >= self.confirmation_hits:
+                    return r.location
+        return None
+
+    def reported_records(self) -> list[TrackRecord]:
+        """The records up to the last associated detection (the coasted tail dropped)."""
+        last = max((k for k, r in enumerate(self.records) if r.detection is not None), default=-1)
+        return self.records[: last + 1]
 
 
 @dataclass(frozen=True)
@@ -840,8 +911,10 @@ class ImmTracker:
     """Multi-scatterer IMM-EKF tracking over a sequence of sensing locations (IV-C).
 
     ``step(scan)`` takes one location's detections (after measurement selection) and returns
-    the estimates of the tracks alive after it. ``histories`` keeps every track ever
-    started, for the smoother (:func:`processing.imm_smoother.smooth_track`).
+    the filtered estimates of the confirmed tracks that a detection updated at this location
+    (module docstring, "Track management"; a coasting track reports nothing until it is seen
+    again). ``histories`` keeps every track ever started, tentative ones included, for the
+    smoother (:func:`processing.imm_smoother.smooth_tracks`, which keeps the confirmed ones).
     """
 
     def __init__(self, params: ImmParams | None = None) -> None:
@@ -865,7 +938,13 @@ class ImmTracker:
     def live_track_ids(self) -> list[int]:
         return [t.history.track_id for t in self._live]
 
-    def _record(self, track: _Track, scan: LocationScan, detection: Detection | None) -> None:
+    def _record(
+        self,
+        track: _Track,
+        scan: LocationScan,
+        detection: Detection | None,
+        geometry: SensorGeometry,
+    ) -> None:
         pos, cov = self.estimator.position(track.state)
         track.history.records.append(
             TrackRecord(
@@ -875,6 +954,7 @@ class ImmTracker:
                 _frozen(pos),
                 _frozen(cov),
                 detection,
+                geometry,
             )
         )
 
@@ -936,18 +1016,23 @@ class ImmTracker:
                     track.history.terminated = True
                     continue
                 track.state = predicted
-                self._record(track, scan, None)
+                self._record(track, scan, None, geometry)
             else:
                 track.missed = 0
                 track.state, _ = self.estimator.update(predicted, measurements[k], geometry, r)
-                self._record(track, scan, scan.detections[k])
+                self._record(track, scan, scan.detections[k], geometry)
             survivors.append(track)
 
         used = {k for k, _ in pairs}
         for k, det in enumerate(scan.detections):
             if k in used:
                 continue
-            history = TrackHistory(len(self._histories), self.estimator)
+            history = TrackHistory(
+                len(self._histories),
+                self.estimator,
+                measurement_cov=r,
+                confirmation_hits=self.params.confirmation_hits,
+            )
             prior = self.params.initial_state(points[k])
             state, _ = self.estimator.update(prior, measurements[k], geometry, r)
             track = _Track(
@@ -956,10 +1041,14 @@ class ImmTracker:
                 first_ue_xy_m=np.asarray(scan.ue_xy_m, dtype=float).copy(),
                 first_angle_rad=float(measurements[k][0]),
             )
-            self._record(track, scan, det)
+            self._record(track, scan, det, geometry)
             self._histories.append(history)
             survivors.append(track)
 
         self._live = survivors
         self._last_time_s = time_s
-        return [_estimate(t.history.track_id, t.history.records[-1]) for t in self._live]
+        return [
+            _estimate(t.history.track_id, t.history.records[-1])
+            for t in self._live
+            if t.history.confirmed and t.history.records[-1].detection is not None
+        ]

@@ -49,12 +49,25 @@ the transition matrix p_ij = P{M_(k+1) = j | M_k = i}:
 With one model (or identical models) this is exactly the RTS smoother; the tests check that,
 and the RTS recursion itself against a batch information-form solution.
 
-Reliability threshold (IV-D, last paragraph; the paper gives no number): a smoothed point is
-kept if the standard deviation of its position along its worst direction, sqrt(largest
-eigenvalue of the 2 x 2 covariance), is at most ``max_position_std_m``; the default 0.5 m
-(mmsense's choice: comparable to the 0.4 m range resolution) keeps points the smoother has
-pinned down from several detections and drops the ends of short tracks seen at long range
-(10 deg at 5 m is already 0.87 m across the beam for a single detection).
+Which tracks and records are smoothed (:mod:`processing.imm`, "Track management"): the
+confirmed tracks only, over their records up to the last associated detection (a tentative
+track is not evidence of a scatterer; the coasted tail after the last detection is not an
+estimate of anything seen).
+
+Reliability (IV-D, last paragraph: "a thresholding operation is imposed on the refined
+covariances of the smoothed scatterer position estimates in order to remove the unreliable
+estimates"; the paper gives no number). By default (``max_position_std_m=None``) a smoothed
+point is kept when its position standard deviation along its worst direction, sqrt(largest
+eigenvalue of the 2 x 2 covariance), is at most that of a *single detection* of the same
+point from the same cart pose, sqrt(largest eigenvalue of H^-1 R H^-T) with H of eq. (23) and
+R = diag(10 deg, 0.2 m)^2 (VI-B): the smoother must have pinned the point down better than one
+measurement does. The threshold is thus set by the measurement model and the geometry, not by
+a number chosen for a scene; it drops what the paper says its threshold drops (the beginning
+of a track before its velocity has been learnt, a point whose track is too short to average
+out its measurements, multi-bounce ghosts whose detections disagree with every single-bounce
+state model) and keeps a far scatterer that many detections agree on, where an absolute
+threshold would remove every point beyond a few metres (10 deg at 5 m is 0.87 m across the
+beam). ``max_position_std_m`` > 0 gives the absolute threshold instead (metres).
 """
 
 from __future__ import annotations
@@ -75,6 +88,7 @@ from processing.imm import (
     TrackEstimate,
     TrackHistory,
     TrackRecord,
+    detection_position_covariance,
 )
 
 __all__ = [
@@ -85,6 +99,7 @@ __all__ = [
     "rts_smooth",
     "rts_step",
     "scatterer_rows",
+    "single_detection_std_m",
     "smooth_imm",
     "smooth_track",
     "smooth_tracks",
@@ -94,8 +109,8 @@ __all__ = [
 #: Which dynamics the backward RTS step uses (module docstring, step 4).
 BackwardDynamics = Literal["pairwise", "per_model"]
 
-#: Default reliability threshold on the smoothed position std (worst direction), metres.
-DEFAULT_MAX_POSITION_STD_M = 0.5
+#: Default absolute reliability threshold (None: the relative rule of the module docstring).
+DEFAULT_MAX_POSITION_STD_M: float | None = None
 
 #: A smoothed mode probability below this is treated as zero in the backward mixing.
 _MIN_PROBABILITY = 1e-300
@@ -322,28 +337,53 @@ def _threshold(value: float | None) -> float | None:
     return out
 
 
+def single_detection_std_m(record: TrackRecord, position_m: ArrayLike, r: np.ndarray) -> float:
+    """Worst-direction std of one detection at ``position_m`` from the record's cart pose."""
+    if record.geometry is None:
+        raise ValueError(f"record at location {record.location} has no sensor geometry")
+    return position_std_m(detection_position_covariance(position_m, record.geometry, r))
+
+
 def smooth_track(
     history: TrackHistory,
     *,
     max_position_std_m: float | None = DEFAULT_MAX_POSITION_STD_M,
     backward: BackwardDynamics = "pairwise",
+    reliable_only: bool = True,
 ) -> list[SmoothedEstimate]:
-    """Smoothed estimates of one track, keeping only the reliable ones (IV-D).
+    """Smoothed estimates of one track over its reported records, the reliable ones (IV-D).
 
-    ``max_position_std_m=None`` returns every smoothed point; ``backward`` as
+    ``reliable_only=False`` returns every smoothed point; otherwise the relative test of the
+    module docstring (``max_position_std_m=None``) or the absolute one. The records smoothed
+    are :meth:`TrackHistory.reported_records` (up to the last detection); ``backward`` as
     :func:`smooth_imm`.
     """
     if not isinstance(history, TrackHistory):
         raise TypeError(f"history must be a TrackHistory, got {type(history).__name__}")
     limit = _threshold(max_position_std_m)
-    states = smooth_imm(history.records, history.estimator, backward=backward)
+    records = history.reported_records()
+    if not records:
+        return []
+    states = smooth_imm(records, history.estimator, backward=backward)
+    r = history.measurement_cov
     out = []
-    for rec, state in zip(history.records, states, strict=True):
+    for rec, state in zip(records, states, strict=True):
         pos, cov = history.estimator.position(state)
         est = SmoothedEstimate(
             history.track_id, rec.location, rec.time_s, pos, cov, state.probabilities, state
         )
-        if limit is None or est.position_std_m <= limit:
+        if not reliable_only:
+            out.append(est)
+        elif limit is not None:
+            if est.position_std_m <= limit:
+                out.append(est)
+        elif r is None or rec.geometry is None:
+            raise ValueError(
+                f"track {history.track_id}: the relative reliability test needs the records' "
+                "sensor geometry and the measurement covariance (tracks made by ImmTracker "
+                "carry both); pass max_position_std_m for an absolute threshold"
+            )
+        elif est.position_std_m <= single_detection_std_m(rec, pos, r):
             out.append(est)
     return out
 
@@ -353,11 +393,13 @@ def smooth_tracks(
     *,
     max_position_std_m: float | None = DEFAULT_MAX_POSITION_STD_M,
     backward: BackwardDynamics = "pairwise",
+    confirmed_only: bool = True,
 ) -> list[SmoothedEstimate]:
-    """:func:`smooth_track` over several tracks, concatenated in the given order."""
+    """:func:`smooth_track` over the confirmed tracks (all with ``confirmed_only=False``)."""
     return [
         est
         for history in histories
+        if history.confirmed or not confirmed_only
         for est in smooth_track(history, max_position_std_m=max_position_std_m, backward=backward)
     ]
 

@@ -42,6 +42,9 @@ from processing.detection import (
     LocationScan,
     detect_targets,
     detections_to_rows,
+    full_circle_sector_deg,
+    is_full_circle,
+    noise_lambda,
 )
 from processing.figures import chart_figure, gospa_figure, maps_figure
 from processing.floorplan import FloorPlan, load_floor_plan
@@ -92,6 +95,7 @@ class LocationJob:
     range_cells: int
     angle_cells: int
     ista_lambda: float
+    ista_lambda_policy: str
     ista_beta: float
     sparse_solver: str
     ista_max_iter: int
@@ -122,6 +126,15 @@ def _volts_to_sqrt_mw(x: np.ndarray) -> np.ndarray:
     return x * math.sqrt(1e3 / (2 * LOAD_OHM))
 
 
+def _sector(job: LocationJob) -> tuple[float, float]:
+    """The chart's angle span: the scan sector, or the whole circle for a full-circle scan
+    (cells uniform around it, so the angle axis is circular: processing.detection)."""
+    lo, hi = min(job.directions_deg), max(job.directions_deg)
+    if is_full_circle(job.directions_deg):
+        return full_circle_sector_deg(lo, job.angle_cells)
+    return (lo, hi)
+
+
 def process_location(job: LocationJob) -> LocationResult:
     """Charts and detections of one location (a pure function of the captures on disk)."""
     started = time.perf_counter()
@@ -135,22 +148,23 @@ def process_location(job: LocationJob) -> LocationResult:
         x = _volts_to_sqrt_mw(samples.astype(complex) * full_scale_v)
         y[d] = ofdm_demodulate(x, numerology, job.n_symbols, job.n_active)
     offsets = (np.arange(job.n_active) - job.n_active // 2) * job.scs_khz * 1e3
-    grid = RangeAngleGrid(
-        job.max_range_m,
-        job.range_cells,
-        job.angle_cells,
-        (min(job.directions_deg), max(job.directions_deg)),
-    )
+    grid = RangeAngleGrid(job.max_range_m, job.range_cells, job.angle_cells, _sector(job))
     horn = HornAntenna(job.horn_gain_dbi, job.horn_beamwidth_deg)
     model = RangeAngleModel.build(grid, offsets, np.asarray(job.directions_deg), horn, horn)
     z = coherent_integration(y, symbols)
     ls = ls_chart(z, model, window=job.window)
-    noise_std = ls_noise_std(model, estimate_noise_variance(y, symbols), symbols, window=job.window)
+    noise_variance = estimate_noise_variance(y, symbols)
+    noise_std = ls_noise_std(model, noise_variance, symbols, window=job.window)
     solver = fista_chart if job.sparse_solver == "fista" else ista_chart
+    if job.ista_lambda_policy == "noise":
+        lam, lam_scale = noise_lambda(model, noise_variance, symbols), "absolute"
+    else:
+        lam, lam_scale = job.ista_lambda, "relative"
     sparse = solver(
         z,
         model,
-        lam=job.ista_lambda,
+        lam=lam,
+        lam_scale=lam_scale,
         beta=job.ista_beta,
         tol=job.ista_tol,
         max_iter=job.ista_max_iter,
@@ -227,6 +241,7 @@ def location_jobs(run_dir: RunDirectory, campaign: MonostaticCampaign) -> list[L
                 range_cells=p.range_cells,
                 angle_cells=p.angle_cells,
                 ista_lambda=p.ista_lambda,
+                ista_lambda_policy=p.ista_lambda_policy,
                 ista_beta=min(p.ista_beta, 0.5) if p.sparse_solver == "fista" else p.ista_beta,
                 sparse_solver=p.sparse_solver,
                 ista_max_iter=p.ista_max_iter,
@@ -368,6 +383,8 @@ def process_run(
             range_std_m=p.range_std_m,
             model_priors=tuple(p.model_priors),
             gate_probability=p.gate_probability,
+            max_missed_steps=p.max_missed_steps,
+            confirmation_hits=p.confirmation_hits,
         )
     )
     filtered = [est for scan in selected for est in tracker.step(scan)]
@@ -393,6 +410,7 @@ def process_run(
         "detections": int(sum(len(s.detections) for s in scans)),
         "selected_detections": int(sum(len(s.detections) for s in selected)),
         "tracks": len(tracker.histories),
+        "confirmed_tracks": sum(1 for h in tracker.histories if h.confirmed),
         "smoothed_points": len(smoothed),
         "grid_map_points": len(grid.points()),
         "sparse_iterations": [r.iterations for r in results],

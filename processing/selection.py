@@ -68,6 +68,28 @@ not determine a slope.
 A detection whose RSS is not finite (a zero reference-chart cell gives -inf) carries no path-loss
 information: it is left out of EM, its posterior is NaN, and eq. (19) keeps it only by its
 distance.
+
+Model details checked against the paper (sec. IV-B, eq. (18)-(19), Fig. 3):
+
+* RSS is a power in dB (20 log10 of the chart amplitude, :mod:`processing.detection`), of the
+  echo received with both horns on the target: the antennas' gain is a constant in beta, so
+  RSS values of different scan directions are comparable. The range that enters is the
+  measured distance d^UE of the detection (its range from the cart, eq. (4)); the H0 line has
+  its reference at d = 1 m (beta is the H0 RSS at 1 m) and exponent 2, 20 dB per decade.
+* One-sided H0 (``one_sided``, default True). A multi-bounce path seen at measured distance d
+  has travelled at least the 2 d of a single bounce and lost at least one more reflection, so
+  it arrives *weaker* than the single-bounce line at that distance; H1 lies below H0, never
+  above (Fig. 3: the single reflections are the upper envelope). With two Gaussians of
+  different width (2 dB and 10 dB) the literal E-step makes the wide H1 win in *both* tails, so
+  a return much stronger than the H0 line (a metal locker at short range, the specular return
+  of a wall 1 m away) gets p_post(H0) ~ 0 and eq. (19) drops the strongest single-bounce
+  returns of the scene. Here the posterior of a measurement above its H0 mean is the posterior
+  at the H0 mean (monotone in RSS: a stronger return is never less likely single-bounce); the
+  M-step is unchanged (the weighted LS of both lines).
+* H1 exponent alpha' >= 2 (``min_alpha_prime``): a higher-order path's power falls at least
+  as fast with its length as free space does, and its length grows with the measured distance;
+  a shallower (or rising, as EM fits on a few points with the wide H1 component) H1 line has
+  no physical meaning and would put H1 above H0 at long range.
 """
 
 from __future__ import annotations
@@ -212,11 +234,18 @@ def _posterior(
     p_prior: np.ndarray,
     sigma_h0_db: float,
     sigma_h1_db: float,
+    one_sided: bool = True,
 ) -> tuple[np.ndarray, float]:
-    """p_post(H0) of every (finite) measurement and the mixture log-likelihood."""
+    """p_post(H0) of every (finite) measurement and the mixture log-likelihood.
+
+    ``one_sided``: a measurement above its H0 mean is evaluated at the H0 mean (module doc).
+    """
     with np.errstate(divide="ignore"):  # a prior of 0 or 1 gives log 0 = -inf: class known
         log_p0, log_p1 = np.log(p_prior), np.log1p(-p_prior)
-    a0 = log_p0 + _log_gauss(rss, params.beta_db - 10.0 * H0_EXPONENT * log_d, sigma_h0_db)
+    mu0 = params.beta_db - 10.0 * H0_EXPONENT * log_d
+    if one_sided:
+        rss = np.minimum(rss, mu0)
+    a0 = log_p0 + _log_gauss(rss, mu0, sigma_h0_db)
     a1 = log_p1 + _log_gauss(
         rss, params.beta_prime_db - 10.0 * params.alpha_prime * log_d, sigma_h1_db
     )
@@ -233,6 +262,7 @@ def h0_posterior(
     p_prior: float | ArrayLike = 0.5,
     sigma_h0_db: float = 2.0,
     sigma_h1_db: float = 10.0,
+    one_sided: bool = True,
 ) -> np.ndarray:
     """p_post(zeta = H0) of each measurement under eq. (18) (the E-step of EM).
 
@@ -250,7 +280,7 @@ def h0_posterior(
     out = np.full(d.size, np.nan)
     ok = np.isfinite(rss)
     if ok.any():
-        out[ok], _ = _posterior(np.log10(d[ok]), rss[ok], params, prior[ok], s0, s1)
+        out[ok], _ = _posterior(np.log10(d[ok]), rss[ok], params, prior[ok], s0, s1, one_sided)
     return out
 
 
@@ -306,9 +336,16 @@ def initial_parameters(
 
 
 def _m_step(
-    log_d: np.ndarray, rss: np.ndarray, r: np.ndarray, old: PathLossParameters
+    log_d: np.ndarray,
+    rss: np.ndarray,
+    r: np.ndarray,
+    old: PathLossParameters,
+    min_alpha_prime: float | None = H0_EXPONENT,
 ) -> PathLossParameters:
-    """Weighted LS of the two lines of eq. (18); unidentifiable components keep ``old``."""
+    """Weighted LS of the two lines of eq. (18); unidentifiable components keep ``old``.
+
+    ``min_alpha_prime`` bounds the H1 exponent from below (module docstring).
+    """
     w0, w1 = r, 1.0 - r
     beta = old.beta_db
     s0 = float(np.sum(w0))
@@ -324,7 +361,9 @@ def _m_step(
             cov_xy = float(np.sum(w1 * (log_d - mean_x) * (rss - mean_y)) / s1)
             slope = cov_xy / var_x
             alpha = -slope / 10.0
-            beta_p = mean_y - slope * mean_x
+            if min_alpha_prime is not None and alpha < min_alpha_prime:
+                alpha = min_alpha_prime  # the constrained weighted LS: slope at its bound
+            beta_p = mean_y + 10.0 * alpha * mean_x
         else:  # offset only, with the previous exponent
             beta_p = mean_y + 10.0 * alpha * mean_x
     return PathLossParameters(beta, beta_p, alpha)
@@ -351,6 +390,8 @@ def em_path_loss(
     sigma_h1_db: float = 10.0,
     max_iter: int = 200,
     tol_db: float = 1e-6,
+    one_sided: bool = True,
+    min_alpha_prime: float | None = H0_EXPONENT,
 ) -> EmResult:
     """EM for [beta, beta', alpha'] of eq. (18) from ``init`` (module docstring).
 
@@ -376,19 +417,19 @@ def em_path_loss(
     posterior = np.full(d.size, np.nan)
     if rss.size == 0:
         return EmResult(params, posterior, 0, True, 0.0)
-    r, loglik = _posterior(log_d, rss, params, prior, s0, s1)
+    r, loglik = _posterior(log_d, rss, params, prior, s0, s1, one_sided)
     converged = False
     iterations = 0
     while iterations < max_iter:
         iterations += 1
-        new = _m_step(log_d, rss, r, params)
+        new = _m_step(log_d, rss, r, params, min_alpha_prime)
         change = max(
             abs(new.beta_db - params.beta_db),
             abs(new.beta_prime_db - params.beta_prime_db),
             10.0 * abs(new.alpha_prime - params.alpha_prime),
         )
         params = new
-        r, loglik = _posterior(log_d, rss, params, prior, s0, s1)
+        r, loglik = _posterior(log_d, rss, params, prior, s0, s1, one_sided)
         if change <= tol:
             converged = True
             break
@@ -440,6 +481,8 @@ class MeasurementSelector:
         near_is_h0: bool = True,
         max_iter: int = 200,
         tol_db: float = 1e-6,
+        one_sided: bool = True,
+        min_alpha_prime: float | None = H0_EXPONENT,
     ) -> None:
         self.p_prior = _probability(p_prior, "p_prior", open_interval=True)
         self.p_th = _probability(p_th, "p_th", open_interval=False)
@@ -464,6 +507,12 @@ class MeasurementSelector:
             raise ValueError(f"max_iter must be an int >= 0, got {max_iter!r}")
         if not isinstance(near_is_h0, bool):
             raise TypeError(f"near_is_h0 must be a bool, got {near_is_h0!r}")
+        if not isinstance(one_sided, bool):
+            raise TypeError(f"one_sided must be a bool, got {one_sided!r}")
+        self.one_sided = one_sided
+        self.min_alpha_prime = (
+            None if min_alpha_prime is None else _real(min_alpha_prime, "min_alpha_prime", "")
+        )
         self.history_locations = None if history_locations is None else int(history_locations)
         self.near_is_h0 = near_is_h0
         self.max_iter = int(max_iter)
@@ -533,6 +582,8 @@ class MeasurementSelector:
                 sigma_h1_db=self.sigma_h1_db,
                 max_iter=self.max_iter,
                 tol_db=self.tol_db,
+                one_sided=self.one_sided,
+                min_alpha_prime=self.min_alpha_prime,
             )
             self._params = result.params
             iterations, converged = result.iterations, result.converged
@@ -546,6 +597,7 @@ class MeasurementSelector:
                 p_prior=self.prior_h0(d),
                 sigma_h0_db=self.sigma_h0_db,
                 sigma_h1_db=self.sigma_h1_db,
+                one_sided=self.one_sided,
             )
         keep = select_measurements(posterior, d, p_th=self.p_th, d_th_m=self.d_th_m)
         self.posterior_h0 = posterior

@@ -40,10 +40,10 @@ from processing.imm import (
     specular_point_velocity,
 )
 from processing.imm_smoother import (
-    DEFAULT_MAX_POSITION_STD_M,
     rts_smooth,
     rts_step,
     scatterer_rows,
+    single_detection_std_m,
     smooth_imm,
     smooth_track,
     switch_transition,
@@ -419,8 +419,9 @@ def test_global_assignment_beats_greedy_nearest_neighbour():
 
 
 def test_a_far_detection_starts_a_new_track_and_the_unassociated_track_ends():
+    """The paper's literal IV-C rules: drop at the first miss, report every track."""
     ue0, ue1 = (0.0, 1.0), (1.0, 1.0)
-    tracker = ImmTracker()
+    tracker = ImmTracker(ImmParams(max_missed_steps=0, confirmation_hits=1))
     tracker.step(_scan(0, 0.0, ue0, [_detection(ue0, 0.0, 4.0, 30.0)]))
     out = tracker.step(_scan(1, 1.0, ue1, [_detection(ue1, 0.0, 20.0, -60.0)]))
     first, second = tracker.histories
@@ -431,7 +432,7 @@ def test_a_far_detection_starts_a_new_track_and_the_unassociated_track_ends():
     np.testing.assert_allclose(out[0].position_m, [det.x, det.y], atol=1e-9)
     np.testing.assert_allclose(out[0].model_probabilities, [0.85, 0.15], atol=1e-12)
     # a one-location track smooths to its filtered estimate
-    (only,) = smooth_track(first, max_position_std_m=None)
+    (only,) = smooth_track(first, reliable_only=False)
     np.testing.assert_allclose(only.position_m, first.records[0].position_m, atol=0)
 
 
@@ -533,8 +534,13 @@ def test_smoothed_track_beats_raw_detections_and_picks_the_right_model(corridor_
     assert len(history) >= 0.8 * n  # one track follows the target through the run
     smoothed = smooth_track(history)
     assert len(smoothed) >= 0.6 * len(history)
-    assert all(e.position_std_m <= DEFAULT_MAX_POSITION_STD_M for e in smoothed)
-    by_loc = {r.location: r for r in history.records}
+    records = {r.location: r for r in history.records}
+    r_cov = history.measurement_cov
+    assert all(  # each kept point is better pinned down than one detection of it
+        e.position_std_m <= single_detection_std_m(records[e.location], e.position_m, r_cov)
+        for e in smoothed
+    )
+    by_loc = {r.location: r for r in history.records if r.detection is not None}
     raw_err = [
         np.hypot(r.detection.x - truth[(name, loc)][0], r.detection.y - truth[(name, loc)][1])
         for loc, r in by_loc.items()
@@ -554,7 +560,7 @@ def test_smoothed_track_beats_raw_detections_and_picks_the_right_model(corridor_
 def test_threshold_drops_only_unreliable_points(corridor_run):
     tracker, label, _, _ = corridor_run
     history = _main_track(tracker, label, "wall")
-    everything = smooth_track(history, max_position_std_m=None)
+    everything = smooth_track(history, reliable_only=False)
     kept = smooth_track(history, max_position_std_m=0.3)
     assert len(everything) == len(history)
     assert {e.location for e in kept} == {e.location for e in everything if e.position_std_m <= 0.3}
@@ -570,8 +576,8 @@ def test_pairwise_backward_step_handles_the_start_of_a_wall_track(corridor_run):
     tracker, label, truth, _ = corridor_run
     history = _main_track(tracker, label, "wall")
     first = history.records[0]
-    pair = smooth_track(history, max_position_std_m=None, backward="pairwise")[0]
-    per = smooth_track(history, max_position_std_m=None, backward="per_model")[0]
+    pair = smooth_track(history, reliable_only=False, backward="pairwise")[0]
+    per = smooth_track(history, reliable_only=False, backward="per_model")[0]
     err = {
         name: np.linalg.norm(e.position_m - truth[("wall", e.location)])
         for name, e in (("pairwise", pair), ("per_model", per))

@@ -441,14 +441,14 @@ def test_state_carries_over_from_location_to_location() -> None:
             _detection((0.0, 1.0), 0.0, 12.0, 0.0, rss_db=-95.0),
         ],
     )
-    windowed = MeasurementSelector(history_locations=1)
+    windowed = MeasurementSelector(history_locations=1, min_alpha_prime=None, one_sided=False)
     windowed.update(scans[0])
     alpha_before = windowed.alpha_prime
     windowed.update(sparse)
     assert windowed.history[-1].start.alpha_prime == alpha_before
     assert windowed.alpha_prime == alpha_before
     assert windowed.history[-1].n_em_measurements == 2
-    fresh = MeasurementSelector(history_locations=1)
+    fresh = MeasurementSelector(history_locations=1, min_alpha_prime=None, one_sided=False)
     fresh.update(sparse)
     assert fresh.alpha_prime == 2.0  # no previous estimate: the free-space default
     assert alpha_before != pytest.approx(2.0, abs=0.05)
