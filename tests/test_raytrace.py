@@ -286,3 +286,48 @@ def test_diffuse_aggregation_keeps_the_response_within_its_stated_bound() -> Non
     assert abs(h_agg[20] - h[20]) < 1e-9 * np.sum(np.abs(gain))
     bound = np.pi * 400e6 * DIFFUSE_DELAY_BIN_S * np.sum(np.abs(gain))
     assert np.max(np.abs(h_agg - h)) < bound
+
+
+def _check(tmp_path, channel: str, scenario: str | None = None) -> tuple[int, str, str]:
+    import contextlib
+    import io
+    from pathlib import Path
+
+    import yaml
+
+    import run_campaign
+
+    root = Path(__file__).resolve().parents[1]
+    data = yaml.safe_load((root / "configs" / "corridor_dry_run.yaml").read_text())
+    data["simulation"]["channel"] = channel
+    if scenario is not None:
+        data["scenario"] = scenario
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(yaml.safe_dump(data))
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = run_campaign.main(["check", str(cfg)])
+    return code, " ".join(out.getvalue().split()), err.getvalue()
+
+
+def test_check_says_which_channel_a_config_uses_and_whether_it_runs(tmp_path) -> None:
+    code, out, _ = _check(tmp_path, "image")
+    assert code == 0 and "image (2-D image method" in out
+    code, out, _ = _check(tmp_path, "raytrace")
+    assert code == 0
+    assert ("raytrace: available" in out) == AVAILABLE
+    assert ("NOT AVAILABLE" in out) == (not AVAILABLE)
+
+
+def test_check_rejects_a_raytrace_scenario_material_without_an_itu_type(tmp_path) -> None:
+    sc = load_scenario("tampere_corridor").model_dump(mode="json")
+    sc["materials"]["tile"] = {"reflection_loss_db": 5.0, "scattering": 0.2}
+    sc["walls"][0]["material"] = "tile"
+    import yaml
+
+    (tmp_path / "sc.yaml").write_text(yaml.safe_dump(sc))
+    code, _, err = _check(tmp_path, "raytrace", scenario=str(tmp_path / "sc.yaml"))
+    assert code == 2
+    assert "'tile' has no itu_type" in err
+    code, _, _ = _check(tmp_path, "image", scenario=str(tmp_path / "sc.yaml"))
+    assert code == 0  # the image method does not need one
