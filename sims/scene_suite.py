@@ -18,7 +18,8 @@ Bistatic scenes (:func:`bistatic_scene`): rooms and halls 6-20 m by 5-14 m, clos
 or open (three walls as the SLAM paper's hall, or two), concrete or drywall with glass
 sections, with furniture (tables, cabinets, pillars), the PA (the BS) near a wall, near a
 corner or inside the room, and a UE track on the paper's 0.8 m grid shaped as a line, an L, a
-U or a diagonal staircase, 8-14 points (two tracks in every fifth scene, for multi-UE mapping).
+U or a diagonal staircase, 8-14 points (two tracks of 8-11 points in every fifth scene, for
+multi-UE mapping); a track that does not fit the room is shortened, to 6 points at least.
 
 Objects. The ray-traced backend sees 3-D objects (:class:`~sims.scenario.Object3D`: boxes and
 vertical cylinders); the 2-D image method does not, so for it each object becomes a point
