@@ -350,11 +350,13 @@ def smooth_track(
     max_position_std_m: float | None = DEFAULT_MAX_POSITION_STD_M,
     backward: BackwardDynamics = "pairwise",
     reliable_only: bool = True,
+    reliability_factor: float = 1.0,
 ) -> list[SmoothedEstimate]:
     """Smoothed estimates of one track over its reported records, the reliable ones (IV-D).
 
     ``reliable_only=False`` returns every smoothed point; otherwise the relative test of the
-    module docstring (``max_position_std_m=None``) or the absolute one. The records smoothed
+    module docstring (``max_position_std_m=None``: std at most ``reliability_factor`` times a
+    single detection's, 1 by the rule's definition) or the absolute one. The records smoothed
     are :meth:`TrackHistory.reported_records` (up to the last detection); ``backward`` as
     :func:`smooth_imm`.
     """
@@ -383,7 +385,7 @@ def smooth_track(
                 "sensor geometry and the measurement covariance (tracks made by ImmTracker "
                 "carry both); pass max_position_std_m for an absolute threshold"
             )
-        elif est.position_std_m <= single_detection_std_m(rec, pos, r):
+        elif est.position_std_m <= reliability_factor * single_detection_std_m(rec, pos, r):
             out.append(est)
     return out
 
@@ -394,13 +396,19 @@ def smooth_tracks(
     max_position_std_m: float | None = DEFAULT_MAX_POSITION_STD_M,
     backward: BackwardDynamics = "pairwise",
     confirmed_only: bool = True,
+    reliability_factor: float = 1.0,
 ) -> list[SmoothedEstimate]:
     """:func:`smooth_track` over the confirmed tracks (all with ``confirmed_only=False``)."""
     return [
         est
         for history in histories
         if history.confirmed or not confirmed_only
-        for est in smooth_track(history, max_position_std_m=max_position_std_m, backward=backward)
+        for est in smooth_track(
+            history,
+            max_position_std_m=max_position_std_m,
+            backward=backward,
+            reliability_factor=reliability_factor,
+        )
     ]
 
 

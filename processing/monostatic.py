@@ -26,7 +26,7 @@ from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -48,8 +48,8 @@ from processing.detection import (
 )
 from processing.figures import chart_figure, gospa_figure, maps_figure
 from processing.floorplan import FloorPlan, load_floor_plan
-from processing.imm import ImmParams, ImmTracker
-from processing.imm_smoother import scatterer_rows, smooth_tracks
+from processing.imm import ImmParams, ImmTracker, TrackEstimate
+from processing.imm_smoother import SmoothedEstimate, scatterer_rows, smooth_tracks
 from processing.metrics import gospa
 from processing.range_angle import (
     RangeAngleGrid,
@@ -334,6 +334,46 @@ def _select(scans: Sequence[LocationScan], p: Any) -> list[LocationScan]:
     return out
 
 
+class TrackingResult(NamedTuple):
+    """What the tracking stages made of a trajectory's detections (:func:`map_by_tracking`)."""
+
+    selected: list[LocationScan]
+    tracker: ImmTracker
+    filtered: list[TrackEstimate]
+    smoothed: list[SmoothedEstimate]
+
+
+def map_by_tracking(
+    scans: Sequence[LocationScan], p: Any, *, reliability_factor: float = 1.0
+) -> TrackingResult:
+    """Measurement selection (eqs. 18-19), IMM-EKF tracking and IMM smoothing (IV-B..D).
+
+    ``p`` is the config's ``processing`` section; ``reliability_factor`` scales the smoother's
+    relative reliability test (1 by its definition; ``bench/sensitivity_monostatic.py``
+    varies it).
+    """
+    selected = _select(scans, p) if p.measurement_selection else list(scans)
+    tracker = ImmTracker(
+        ImmParams(
+            cwnv_psd_m2_s=p.cwnv_psd_m2_s,
+            cwna_psd_m2_s3=p.cwna_psd_m2_s3,
+            angle_std_deg=p.angle_std_deg,
+            range_std_m=p.range_std_m,
+            model_priors=tuple(p.model_priors),
+            gate_probability=p.gate_probability,
+            max_missed_steps=p.max_missed_steps,
+            confirmation_hits=p.confirmation_hits,
+        )
+    )
+    filtered = [est for scan in selected for est in tracker.step(scan)]
+    smoothed = smooth_tracks(
+        tracker.histories,
+        max_position_std_m=p.smoother_max_std_m,
+        reliability_factor=reliability_factor,
+    )
+    return TrackingResult(selected, tracker, filtered, smoothed)
+
+
 def process_run(
     run_path: str | Path, *, workers: int | None = None, figures: bool = True
 ) -> dict[str, Any]:
@@ -374,21 +414,7 @@ def process_run(
     timings["static_maps_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    selected = _select(scans, p) if p.measurement_selection else scans
-    tracker = ImmTracker(
-        ImmParams(
-            cwnv_psd_m2_s=p.cwnv_psd_m2_s,
-            cwna_psd_m2_s3=p.cwna_psd_m2_s3,
-            angle_std_deg=p.angle_std_deg,
-            range_std_m=p.range_std_m,
-            model_priors=tuple(p.model_priors),
-            gate_probability=p.gate_probability,
-            max_missed_steps=p.max_missed_steps,
-            confirmation_hits=p.confirmation_hits,
-        )
-    )
-    filtered = [est for scan in selected for est in tracker.step(scan)]
-    smoothed = smooth_tracks(tracker.histories, max_position_std_m=p.smoother_max_std_m)
+    selected, tracker, filtered, smoothed = map_by_tracking(scans, p)
     timings["tracking_s"] = time.perf_counter() - t
 
     rows = []

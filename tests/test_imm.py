@@ -46,6 +46,7 @@ from processing.imm_smoother import (
     single_detection_std_m,
     smooth_imm,
     smooth_track,
+    smooth_tracks,
     switch_transition,
 )
 from processing.range_angle import SPEED_OF_LIGHT_M_S, cells_to_xy, range_from_delay
@@ -637,3 +638,55 @@ def test_bad_smoother_input_is_rejected(corridor_run):
         smooth_track([1, 2, 3])
     with pytest.raises(ValueError, match="method"):
         scatterer_rows([], "ista")
+
+
+# ---------------------------------------------------------------------------------------
+# track management: birth, confirmation, deletion (module docstring of processing.imm)
+# ---------------------------------------------------------------------------------------
+
+
+def test_a_track_is_born_confirmed_at_its_third_detection_and_deleted_at_its_third_miss():
+    """A locker-like point at (5, 3) seen from a cart moving +x: detections at locations
+    0..2, none at 3..5; a clutter detection far away at location 1 only."""
+    point = np.array([5.0, 3.0])
+    tracker = ImmTracker()  # confirmation at 3 hits, deletion after 2 coasted misses
+    reported = []
+    for loc in range(7):
+        ue = (float(loc), 1.0)
+        rel = point - np.asarray(ue)
+        dets = []
+        if loc <= 2:
+            dets.append(
+                _detection(ue, 0.0, float(np.hypot(*rel)), math.degrees(math.atan2(rel[1], rel[0])))
+            )
+        if loc == 1:
+            dets.append(_detection(ue, 0.0, 12.0, -120.0))  # a one-off return
+        out = tracker.step(_scan(loc, float(loc), ue, dets))
+        reported.append({e.track_id for e in out})
+        live = tracker.live_track_ids
+        if loc == 4:
+            assert 0 in live  # coasting through two misses
+        if loc == 5:
+            assert 0 not in live  # deleted at the third consecutive miss
+    locker, clutter = tracker.histories
+    assert reported[:3] == [set(), set(), {0}]  # reported from its confirmation on
+    assert all(0 not in r for r in reported[3:])  # a coasting track reports nothing
+    assert locker.confirmed and locker.confirmed_location == 2 and locker.terminated
+    assert [r.location for r in locker.records] == [0, 1, 2, 3, 4]
+    assert [r.location for r in locker.reported_records()] == [0, 1, 2]
+    assert not clutter.confirmed and clutter.hits == 1
+    smoothed = smooth_tracks(tracker.histories, max_position_std_m=10.0)
+    assert sorted(e.location for e in smoothed) == [0, 1, 2]  # no tentative, no coasted tail
+    assert all(e.track_id == 0 for e in smoothed)
+    # the paper's literal rule, drop at the first miss, ends the track at location 3
+    literal = ImmTracker(ImmParams(max_missed_steps=0))
+    for loc in range(4):
+        ue = (float(loc), 1.0)
+        rel = point - np.asarray(ue)
+        dets = (
+            [_detection(ue, 0.0, float(np.hypot(*rel)), math.degrees(math.atan2(rel[1], rel[0])))]
+            if loc <= 2
+            else []
+        )
+        literal.step(_scan(loc, float(loc), ue, dets))
+    assert literal.histories[0].terminated and len(literal.histories[0]) == 3
