@@ -39,9 +39,20 @@ def chart_figure(
     title: str = "",
     floor_db: float = -60.0,
 ) -> Path:
-    """LS and sparse charts (dB relative to each chart's peak) with the detections."""
+    """LS and sparse charts (dB relative to each chart's peak) with the detections.
+
+    Cells are drawn centred on their angles; a full-circle chart (its cells close the circle)
+    spans exactly 360 deg with its seam at the edges, ticks every 90 deg.
+    """
     fig = Figure(figsize=(11, 4.2))
-    extent = (angles_deg[0], angles_deg[-1], ranges_m[0], ranges_m[-1])
+    step = float(angles_deg[1] - angles_deg[0]) if len(angles_deg) > 1 else 1.0
+    circular = float(angles_deg[-1] - angles_deg[0]) + step >= 360.0 - 1e-9
+    extent = (
+        angles_deg[0] - step / 2,
+        angles_deg[-1] + step / 2,
+        ranges_m[0],
+        ranges_m[-1],
+    )
     for k, (chart, name) in enumerate(
         ((ls_chart, "LS chart, eq. (34)"), (sparse_chart, "sparse chart (ISTA/FISTA), eq. (14)"))
     ):
@@ -54,7 +65,10 @@ def chart_figure(
         )
         for d in detections:
             ax.plot(d.angle_deg, d.range_m, "o", mfc="none", mec="red", ms=8)
-        ax.set_xlabel("angle relative to heading (deg)")
+        if circular:
+            lo = 90.0 * np.ceil(extent[0] / 90.0)
+            ax.set_xticks(np.arange(lo, extent[1] + 1e-9, 90.0))
+        ax.set_xlabel("angle relative to heading (deg)" + (", circular" if circular else ""))
         ax.set_ylabel("range (m)")
         ax.set_title(name, fontsize=9)
         fig.colorbar(im, ax=ax, label="dB")
