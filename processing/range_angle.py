@@ -449,22 +449,35 @@ def pattern_matrix(
 _TOEPLITZ_ROW_FRACTION = 0.5
 
 
-def _toeplitz_spectrum(gram: np.ndarray) -> np.ndarray | None:
-    """FFT of the circulant embedding of a Hermitian Toeplitz matrix, or None if not Toeplitz.
+def _is_delay_progression(c: np.ndarray) -> bool:
+    """Whether C[n, p] = a_n r_n^p with |r_n| = 1 (a uniform delay grid: r_n = exp(-j 2 pi f_n
+    dtau)), which makes C^H C Hermitian Toeplitz: sum_n |a_n|^2 r_n^(p' - p)."""
+    if c.shape[1] < 2 or np.any(c[:, 0] == 0):
+        return False
+    ratio = c[:, 1] / c[:, 0]
+    scale = np.max(np.abs(c))
+    return bool(
+        np.allclose(np.abs(ratio), 1.0, rtol=0.0, atol=1e-12)
+        and np.max(np.abs(c[:, 1:] - c[:, :-1] * ratio[:, None])) <= 1e-10 * scale
+    )
+
+
+def _toeplitz_from_column(col: np.ndarray) -> np.ndarray:
+    """The Hermitian Toeplitz matrix T[p, p'] = col[p - p'] (p >= p'), conj(col[p' - p])."""
+    idx = np.arange(col.size)
+    diff = idx[:, None] - idx[None, :]
+    return np.where(diff >= 0, col[np.abs(diff)], np.conj(col[np.abs(diff)]))
+
+
+def _toeplitz_spectrum(gram: np.ndarray) -> np.ndarray:
+    """FFT of the circulant embedding of a Hermitian Toeplitz matrix.
 
     T[p, p'] = r[p - p'] with r[k] = T[k, 0] and r[-k] = conj(r[k]); embedded in a circulant
     of length L >= 2 C_R - 1 (an FFT-friendly length), T x is the first C_R entries of the
     circular convolution of the embedding with x zero-padded to L.
     """
     n = gram.shape[0]
-    if n < 2:
-        return None
     col = gram[:, 0]
-    idx = np.arange(n)
-    diff = idx[:, None] - idx[None, :]
-    rebuilt = np.where(diff >= 0, col[np.abs(diff)], np.conj(col[np.abs(diff)]))
-    if np.max(np.abs(rebuilt - gram)) > 1e-10 * np.max(np.abs(gram)):
-        return None
     length = sp_fft.next_fast_len(2 * n - 1)
     circ = np.zeros(length, dtype=complex)
     circ[:n] = col
@@ -527,13 +540,15 @@ class RangeAngleModel:
                 f"pattern must be (C_phi, I) = ({self.grid.n_angle}, {self.scan_deg.size}), "
                 f"got {g.shape}"
             )
-        gram_range = c.conj().T @ c
+        toeplitz = _is_delay_progression(c)
+        gram_range = _toeplitz_from_column(c.conj().T @ c[:, 0]) if toeplitz else c.conj().T @ c
         gram_pattern = g @ g.conj().T
         object.__setattr__(self, "gram_range", gram_range)
         object.__setattr__(self, "gram_pattern", gram_pattern)
         object.__setattr__(self, "lmax_range", float(np.linalg.eigvalsh(gram_range)[-1]))
         object.__setattr__(self, "lmax_pattern", float(np.linalg.eigvalsh(gram_pattern)[-1]))
-        object.__setattr__(self, "_range_spectrum", _toeplitz_spectrum(gram_range))
+        spectrum = _toeplitz_spectrum(gram_range) if toeplitz else None
+        object.__setattr__(self, "_range_spectrum", spectrum)
 
     @classmethod
     def build(
@@ -1225,5 +1240,6 @@ def _fista_working_set(
         solved = state.stopped
         b = np.zeros(model.grid.shape, dtype=complex)
         b.ravel()[members] = state.x
+        members = members[state.x != 0]  # cells back at zero return only if they violate
         hb = model.normal_operator(b)
     return SparseChart(b, iterations, converged, np.asarray(history), prob.lam, prob.eta)

@@ -393,6 +393,9 @@ def test_structured_normal_operator_equals_the_dense_gram_product() -> None:
     dense = rng.standard_normal(model.grid.shape) + 1j * rng.standard_normal(model.grid.shape)
     sparse = dense * (rng.random(model.grid.shape) < 0.002)
     assert model._range_spectrum is not None
+    # C^H C from its first column (Toeplitz on the uniform delay grid) is the dense product
+    dense_gram = model.steering.conj().T @ model.steering
+    np.testing.assert_allclose(model.gram_range, dense_gram, atol=1e-12 * np.abs(dense_gram).max())
     for chart in (dense, sparse, np.zeros(model.grid.shape, dtype=complex)):
         ref = model.gram_range @ chart @ model.gram_pattern
         np.testing.assert_allclose(
