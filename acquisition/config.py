@@ -56,8 +56,9 @@ from instruments.validation import (
 #: Names (campaign, UE tracks) start file stems of the run directory and the captures.
 MAX_NAME_CHARS = 64
 MAX_DESCRIPTION_CHARS = 4000
-#: Instrument addresses, ports, device args, endpoints and scenario paths.
+#: Instrument addresses, ports, device args and endpoints; file paths (Linux PATH_MAX).
 MAX_ADDRESS_CHARS = 256
+MAX_PATH_CHARS = 4096
 MAX_LOCATIONS = 10_000
 #: 0.1 deg steps over a full circle.
 MAX_SCAN_DIRECTIONS = 3601
@@ -66,8 +67,11 @@ MAX_UE_TRACKS = 100
 MAX_ORIENTATION_PAIRS = 100
 #: About a day of captures at one per second: more than any lab booking.
 MAX_CAPTURES = 100_000
-#: 1 GiB of ci16 per capture file.
-MAX_SAMPLES_PER_CAPTURE = 2**28
+#: 256 MiB of ci16 per capture file (the papers': 0.5 MB and 4.9 MB); simulators and
+#: processing hold a capture in memory.
+MAX_SAMPLES_PER_CAPTURE = 2**26
+#: I/Q rates the radios reach: PXIe-5840 1.25 GS/s (1 GHz bandwidth); X310 / USRP-RIO 200 MS/s.
+SDR_MAX_SAMPLE_RATE_HZ = {"ni_vst": 1.25e9, "usrp": 200e6}
 #: 10 TB for the whole campaign.
 MAX_BYTES_ON_DISK = 10 * 10**12
 #: NR's largest FFT is 4096; 16 times oversampled at most.
@@ -83,6 +87,7 @@ MAX_COORDINATE_M = 1e5
 MAX_FAULT_INJECTIONS = 1000
 #: Range and angle cells of a chart (per axis), and particles of BP-SLAM (the paper: 1e5).
 MAX_CHART_CELLS_PER_AXIS = 10_000
+MAX_CHART_CELLS = 2**22  # range x angle cells of one chart (the paper's: 391 x 221)
 MAX_PARTICLES = 10_000_000
 SPEED_OF_LIGHT_M_S = 299_792_458.0
 #: A rotator slower than this needs an hour for a turn (wall-time estimates divide by it).
@@ -301,6 +306,20 @@ class RotatorConfig(StrictModel):
             raise ValueError(
                 f"the {info.data['driver']} protocol can only command azimuths in "
                 f"[{span[0]:g}, {span[1]:g}] deg; use mount_offset_deg to shift the range"
+            )
+        return v
+
+    @field_validator("mount_offset_deg")
+    @classmethod
+    def _offset_in_protocol_range(cls, v: float, info: ValidationInfo) -> float:
+        # the offset is a rotator azimuth (the antenna faces forward there): one the
+        # protocol can command
+        span = PROTOCOL_AZIMUTH_RANGE_DEG.get(info.data.get("driver", ""))
+        if span and not span[0] <= v <= span[1]:
+            raise ValueError(
+                f"the {info.data['driver']} protocol can only command azimuths in "
+                f"[{span[0]:g}, {span[1]:g}] deg; give the equivalent offset in that range "
+                f"(e.g. {v % 360:g})"
             )
         return v
 
@@ -898,7 +917,9 @@ class BistaticInstruments(StrictModel):
 class CampaignBase(StrictModel):
     name: Name = Field(description="names the run directory: letters, digits, '-' and '_'")
     description: Annotated[str, Field(max_length=MAX_DESCRIPTION_CHARS)] = ""
-    scenario: Address = Field(description="scenario name or path, used in dry runs")
+    scenario: Annotated[
+        str, Field(min_length=1, max_length=MAX_PATH_CHARS), AfterValidator(_one_line)
+    ] = Field(description="scenario name or path, used in dry runs")
     carrier_hz: Annotated[float, Field(gt=0.0, le=300e9)] = 28e9
     faults: FaultPolicy = FaultPolicy()
     simulation: SimulationConfig = SimulationConfig()
@@ -947,6 +968,14 @@ class MonostaticCampaign(CampaignBase):
                     True,
                 )
             )
+        if p.range_cells * p.angle_cells > MAX_CHART_CELLS:
+            problems.append(
+                Problem(
+                    "processing.range_cells",
+                    f"range_cells x angle_cells = {p.range_cells * p.angle_cells} chart cells; "
+                    f"expected at most {MAX_CHART_CELLS}",
+                )
+            )
         if p.min_range_m >= p.max_range_m:
             problems.append(
                 Problem(
@@ -956,6 +985,7 @@ class MonostaticCampaign(CampaignBase):
                     True,
                 )
             )
+        problems += _sample_rate_problems(w.sample_rate_hz, {"vst": self.instruments.vst.driver})
         from acquisition.nr.numerology import Numerology
         from acquisition.nr.ofdm import ofdm_symbol_layout
 
@@ -992,6 +1022,10 @@ class BistaticCampaign(CampaignBase):
         from acquisition.nr.numerology import Numerology
 
         w = self.waveform
+        inst = self.instruments
+        problems += _sample_rate_problems(
+            w.sample_rate_hz, {"bs_usrp": inst.bs_usrp.driver, "ue_usrp": inst.ue_usrp.driver}
+        )
         samples = w.frames_per_capture * Numerology(w.scs_khz, w.fft_size).samples_per_frame
         captures = 0
         for track in self.plan.ue_tracks:
@@ -1005,6 +1039,23 @@ class BistaticCampaign(CampaignBase):
             "plan (track points x orientation pairs)",
             "waveform.frames_per_capture",
         )
+
+
+def _sample_rate_problems(rate_hz: float, radios: dict[str, str]) -> list[Problem]:
+    """fft_size x scs is the I/Q rate each radio must run at."""
+    problems = []
+    for role, driver in radios.items():
+        top = SDR_MAX_SAMPLE_RATE_HZ.get(driver)
+        if top is not None and rate_hz > top:
+            problems.append(
+                Problem(
+                    "waveform.fft_size",
+                    f"fft_size x scs = {rate_hz / 1e6:g} MS/s, above the {top / 1e6:g} MS/s "
+                    f"the {driver} of instruments.{role} can sample at",
+                )
+            )
+            break
+    return problems
 
 
 def size_problems(

@@ -63,7 +63,7 @@ def _load_scenario(campaign: Campaign, config_path: Path) -> tuple[Path, Scenari
         path = candidate if candidate.is_file() else find_scenario(campaign.scenario)
     except ScenarioNotFoundError as exc:
         raise ConfigError(source, [Problem("scenario", str(exc))]) from None
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, RuntimeError) as exc:  # RuntimeError: a symlink loop
         raise ConfigError(
             source,
             [Problem("scenario", f"cannot resolve the path: {exc}", campaign.scenario, True)],

@@ -581,6 +581,24 @@ REFUSED = [
         "outside the scenario",
     ),
     (
+        "I/Q rate above the radio's",
+        _bi(lambda d: d["waveform"].update(fft_size=2048)),
+        "waveform.fft_size",
+        "245.76 MS/s, above the 200 MS/s",
+    ),
+    (
+        "a chart too big to hold",
+        _mono(lambda d: d["processing"].update(range_cells=5000, angle_cells=5000)),
+        "processing.range_cells",
+        "chart cells",
+    ),
+    (
+        "a GS-232B mount offset the protocol cannot command",
+        _mono(lambda d: d["instruments"]["rotator_rx"].update(mount_offset_deg=-180.0)),
+        "instruments.rotator_rx.mount_offset_deg",
+        "equivalent offset in that range (e.g. 180)",
+    ),
+    (
         "an unhashable kind",
         _mono(lambda d: d.update(kind=["monostatic"])),
         "kind",
@@ -662,6 +680,17 @@ def test_scenario_errors_name_the_config_and_its_scenario_key(tmp_path: Path) ->
     code, _, err = check_in_process(config)
     assert code == 2
     assert f"  {config}: scenario: {scenario}: walls[0].material: unknown material" in err
+
+
+def test_scenario_symlink_loop_is_a_clear_error(tmp_path: Path) -> None:
+    (tmp_path / "a").symlink_to(tmp_path / "b")
+    (tmp_path / "b").symlink_to(tmp_path / "a")
+    config = tmp_path / "cfg.yaml"
+    config.write_text(yaml.safe_dump(_mono(lambda d: d.update(scenario="a"))))
+    code, _, err = check_in_process(config)
+    assert code == 2 and f"{config}: scenario: cannot resolve the path" in err, err
+    code, _, err = check_in_process(tmp_path / "a")
+    assert code == 2 and "cannot read file" in err, err
 
 
 def test_scenario_without_walls_is_refused_with_its_key(tmp_path: Path) -> None:
