@@ -53,9 +53,10 @@ lost to the cross-polar port, as with a real single-polarised receiver.
 
 ``Paths.gain`` keeps the project's convention: Sionna's passband coefficient ``a`` (free
 space spreading λ/(4πL), reflection and scattering coefficients, no delay phase, patterns
-isotropic). Delays and lengths are recomputed in float64 from the interaction points
-(Sionna works in float32); by Fermat's principle the length is stationary in the points, so
-this is exact to well below 1 ps.
+isotropic). Sionna works in float32: the points of specular paths are recomputed in
+float64 by the image method over the planes of the triangles Sionna hit (the exact mirror
+points, so virtual anchors and truth are exact), and delays, lengths and the angles at both
+ends follow from them; diffuse points are Sionna's.
 
 Path kinds: depth 0 → ``los``; only specular bounces → ``reflection``; any diffuse bounce →
 ``diffuse``. ``order`` is the number of bounces, ``interactions`` their (x, y),
@@ -343,12 +344,14 @@ class RayTracer:
         params["vertex_positions"] = dr.ravel(mi.Point3f(np.asarray(verts, np.float32).T))
         params["faces"] = dr.ravel(mi.Vector3u(np.asarray(faces, np.uint32).T))
         params.update()
+        self._geometry[name] = (np.asarray(verts, dtype=float), np.asarray(faces, dtype=int))
         return rt.SceneObject(mi_mesh=mesh, name=name, radio_material=bsdf)
 
     def _build(self) -> None:
         rt, mi = self._s["rt"], self._s["mi"]
         sc = self.scenario
         self._materials: dict[str, Any] = {}
+        self._geometry: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         objs, surfaces = [], {}
         for i, wall in enumerate(sc.walls):
             objs.append(
@@ -393,6 +396,9 @@ class RayTracer:
         self._solver = rt.PathSolver(deterministic=True)
         self._surface_of_id = {
             int(o.object_id): surfaces[name] for name, o in scene.objects.items()
+        }
+        self._geometry_of_id = {
+            int(o.object_id): self._geometry[name] for name, o in scene.objects.items()
         }
 
     # -- tracing -----------------------------------------------------------------------
@@ -441,10 +447,32 @@ class RayTracer:
         order = np.lexsort((spec.delay_s, spec.order))
         return Paths.concatenate([spec.select(order), scat, diff])
 
+    def _plane(self, object_id: int, primitive: int) -> tuple[np.ndarray, np.ndarray]:
+        """(unit normal, point) of triangle ``primitive`` of a scene object, in float64."""
+        verts, faces = self._geometry_of_id[object_id]
+        v0, v1, v2 = verts[faces[primitive]]
+        normal = np.cross(v1 - v0, v2 - v0)
+        return normal / np.linalg.norm(normal), v0
+
     def _to_paths(self, raw: dict[str, np.ndarray], tx3: np.ndarray, rx3: np.ndarray) -> Paths:
         inter, objs, verts = raw["interactions"], raw["objects"], raw["vertices"]
         n = len(raw["a"])
         order = np.sum(inter != 0, axis=0)
+        diffuse = np.any(inter == _DIFFUSE, axis=0)
+        angles = {k: raw[k].copy() for k in ("phi_t", "theta_t", "phi_r", "theta_r")}
+        for p in np.flatnonzero((order > 0) & ~diffuse):
+            k = int(order[p])
+            planes = [
+                self._plane(int(o), int(t))
+                for o, t in zip(objs[:k, p], raw["primitives"][:k, p], strict=True)
+            ]
+            exact = _specular_points(tx3, rx3, planes)
+            if exact is not None and np.max(np.abs(exact - verts[:k, p])) < _REFINE_TOL_M:
+                verts[:k, p] = exact
+                for name, a, b in (("t", tx3, exact[0]), ("r", rx3, exact[-1])):
+                    d = b - a
+                    angles[f"phi_{name}"][p] = math.atan2(d[1], d[0])
+                    angles[f"theta_{name}"][p] = math.acos(d[2] / np.linalg.norm(d))
         # float64 lengths through the interaction points (module docstring)
         length = np.empty(n)
         los = order == 0
@@ -459,7 +487,6 @@ class RayTracer:
                 ]
             )
             length[sel] = np.linalg.norm(np.diff(pts, axis=0), axis=-1).sum(axis=0)
-        diffuse = np.any(inter == _DIFFUSE, axis=0)
         kind = np.where(los, "los", np.where(diffuse, "diffuse", "reflection"))
         surf_of = self._surface_of_id
         interactions, z, walls, surfaces = [], [], [], []
@@ -474,21 +501,45 @@ class RayTracer:
             kind=kind.astype("<U10"),
             order=order.astype(int),
             delay_s=length / SPEED_OF_LIGHT_M_S,
-            aod_deg=wrap_deg(np.degrees(raw["phi_t"])),
-            aoa_deg=wrap_deg(np.degrees(raw["phi_r"])),
+            aod_deg=wrap_deg(np.degrees(angles["phi_t"])),
+            aoa_deg=wrap_deg(np.degrees(angles["phi_r"])),
             gain=raw["a"],
             length_m=length,
             interactions=tuple(interactions),
             wall_index=tuple(walls),
             scatterer=np.full(n, "", dtype="<U64"),
-            zod_deg=90.0 - np.degrees(raw["theta_t"]),
-            zoa_deg=90.0 - np.degrees(raw["theta_r"]),
+            zod_deg=90.0 - np.degrees(angles["theta_t"]),
+            zoa_deg=90.0 - np.degrees(angles["theta_r"]),
             interaction_z_m=tuple(z),
             surfaces=tuple(surfaces),
         )
 
 
 _DIFFUSE = 2  # sionna.rt.constants.InteractionType.DIFFUSE
+#: A specular point recomputed in float64 replaces Sionna's (float32) only this close to it.
+_REFINE_TOL_M = 1e-3
+
+
+def _specular_points(
+    tx: np.ndarray, rx: np.ndarray, planes: list[tuple[np.ndarray, np.ndarray]]
+) -> np.ndarray | None:
+    """The image method in 3-D, in float64: the reflection points (k, 3) of the specular path
+    from ``tx`` to ``rx`` over the given planes (unit normal, point), or None if degenerate."""
+    images = [tx]
+    for normal, point in planes:
+        images.append(images[-1] - 2.0 * np.dot(images[-1] - point, normal) * normal)
+    q, points = rx, []
+    for j in range(len(planes) - 1, -1, -1):
+        normal, point = planes[j]
+        d = images[j + 1] - q
+        den = np.dot(d, normal)
+        if abs(den) < 1e-12:
+            return None
+        q = q + (np.dot(point - q, normal) / den) * d
+        points.append(q)
+    return np.array(points[::-1])
+
+
 _PLAIN_FIELDS = (
     "kind",
     "order",
@@ -519,10 +570,12 @@ def _raw_paths(sp: Any, max_depth: int) -> dict[str, np.ndarray]:
     if max_depth == 0 or n == 0:
         out["interactions"] = np.zeros((depth, valid.sum()), dtype=np.uint32)
         out["objects"] = np.zeros((depth, valid.sum()), dtype=np.uint32)
+        out["primitives"] = np.zeros((depth, valid.sum()), dtype=np.uint32)
         out["vertices"] = np.zeros((depth, valid.sum(), 3))
         return out
     out["interactions"] = sp.interactions.numpy().reshape(-1, n)[:, valid]
     out["objects"] = sp.objects.numpy().reshape(-1, n)[:, valid]
+    out["primitives"] = sp.primitives.numpy().reshape(-1, n)[:, valid]
     out["vertices"] = sp.vertices.numpy().astype(float).reshape(-1, n, 3)[:, valid]
     return out
 
