@@ -79,3 +79,4 @@ processing:
 simulation:
   noise_figure_db: 7.0
   seed: 11
+  channel: raytrace               # 3-D ray-traced world (sims.raytrace): floor, ceiling, ITU walls
