@@ -84,15 +84,15 @@ each rule with its reason:
   patches along a wall, whose strongest cell hops from patch to patch as the cart moves). Only
   confirmed tracks are reported: the filtered map holds a track's estimates from the location
   where it is confirmed on (a causal filter cannot know earlier), the smoother's from its birth.
-* Deletion after misses (``max_missed_steps``, default 2). A live track without a detection
-  coasts on its prediction; at the third consecutive miss it is deleted. Why: a scatterer is
-  missed at a location for reasons that are not its disappearance (the at-most-10 detections
-  rule of VI-A, a stronger return within the 2.3 m / 20 deg separation, a beam edge), and the
-  prediction bridges such a gap; three consecutive misses are as many locations as the
-  confirmation asks for, i.e. the evidence a new track would need has been lost, so a target
-  seen again after that is a new track. The paper drops a track at its first miss
-  (``max_missed_steps=0``); with at most 10 of the many returns of a full-circle scan reported
-  per location that breaks tracks at every location where a scatterer ranks eleventh.
+* Deletion at the first miss (``max_missed_steps``, default 0, the paper's IV-C: "We continue
+  the tracking process only for associated scatterers that fulfill this condition and all
+  others are dropped"). A positive value lets a track coast on its prediction through that
+  many consecutive misses (for the at-most-10 detections rule of VI-A, which can leave a
+  scatterer unreported at a location). Measured over the scene suite (image backend, 5 scenes,
+  ``bench/sensitivity_monostatic.py``): coasting through 1 or 2 misses gives *worse* maps
+  (median GOSPA ratio 0.92 / 0.96 against 0.85, fewer smoothed points on the floor plan),
+  because a coasting CWNA prediction with its grown covariance is the gate that takes the
+  next wrong return (a diffuse patch next to a specular point, the other wall after a turn).
 * The coasted records after a track's last detection are not estimates of anything seen
   (they exist only because deletion waits) and are dropped from both maps
   (:meth:`TrackHistory.reported_records`); coasted records between two detections stay: the
@@ -754,9 +754,9 @@ class ImmParams:
     )
     #: p of the p-percent confidence ellipse (the paper gives no value; mmsense's choice)
     gate_probability: float = 0.99
-    #: consecutive locations a track may go unassociated; deleted at the next miss (paper: 0;
-    #: see the module docstring, "Track management")
-    max_missed_steps: int = 2
+    #: consecutive locations a track may go unassociated; deleted at the next miss (the
+    #: paper's 0; module docstring, "Track management")
+    max_missed_steps: int = 0
     #: locations with an associated detection after which a track is confirmed (reported)
     confirmation_hits: int = 3
     #: the VI-B velocity initialisation at a track's second location

@@ -645,11 +645,12 @@ def test_bad_smoother_input_is_rejected(corridor_run):
 # ---------------------------------------------------------------------------------------
 
 
-def test_a_track_is_born_confirmed_at_its_third_detection_and_deleted_at_its_third_miss():
+def test_a_track_is_born_confirmed_at_its_third_detection_and_deleted_after_its_misses():
     """A locker-like point at (5, 3) seen from a cart moving +x: detections at locations
-    0..2, none at 3..5; a clutter detection far away at location 1 only."""
+    0..2, none at 3..5; a clutter detection far away at location 1 only. Allowed to coast
+    through 2 misses, the track is deleted at the third."""
     point = np.array([5.0, 3.0])
-    tracker = ImmTracker()  # confirmation at 3 hits, deletion after 2 coasted misses
+    tracker = ImmTracker(ImmParams(max_missed_steps=2))  # confirmation at 3 hits (default)
     reported = []
     for loc in range(7):
         ue = (float(loc), 1.0)
@@ -678,8 +679,8 @@ def test_a_track_is_born_confirmed_at_its_third_detection_and_deleted_at_its_thi
     smoothed = smooth_tracks(tracker.histories, max_position_std_m=10.0)
     assert sorted(e.location for e in smoothed) == [0, 1, 2]  # no tentative, no coasted tail
     assert all(e.track_id == 0 for e in smoothed)
-    # the paper's literal rule, drop at the first miss, ends the track at location 3
-    literal = ImmTracker(ImmParams(max_missed_steps=0))
+    # the default, the paper's drop at the first miss, ends the track at location 3
+    literal = ImmTracker()
     for loc in range(4):
         ue = (float(loc), 1.0)
         rel = point - np.asarray(ue)
