@@ -764,7 +764,9 @@ class MonostaticProcessing(StrictModel):
         3, description="locations with a detection that confirm a track (processing.imm)"
     )
     max_missed_steps: Annotated[int, Field(ge=0, le=1000)] = Field(
-        2, description="consecutive misses a track coasts through; deleted at the next one"
+        0,
+        description="consecutive misses a track coasts through; deleted at the next one "
+        "(the paper's 0: dropped at its first miss)",
     )
     smoother_max_std_m: PositiveFloat | None = Field(
         None,
