@@ -18,8 +18,8 @@ Parameters (each the value the chain uses and why, ``processing/imm.py``,
 ``processing/imm_smoother.py``):
 
 * ``confirmation_hits`` 3: the first detection a track's motion model predicted;
-* ``max_missed_steps`` 2: deleted at the third consecutive miss, the evidence a new track
-  needs;
+* ``max_missed_steps`` 0: the paper's, a track is dropped at its first miss (50 %/150 % of 0
+  are 0, so the table shows 0, 1 and 2 coasted misses);
 * ``reliability_factor`` 1: a smoothed point is kept when its position std is at most that
   of one detection;
 * ``gate_miss`` 0.01: the probability that a detection of the tracked scatterer falls
@@ -50,7 +50,7 @@ for path in (ROOT, ROOT / "bench"):
 #: (name, value the chain uses, minimum) of each parameter the table varies.
 PARAMETERS: tuple[tuple[str, float, float], ...] = (
     ("confirmation_hits", 3, 1),
-    ("max_missed_steps", 2, 0),
+    ("max_missed_steps", 0, 0),
     ("reliability_factor", 1.0, 0.0),
     ("gate_miss", 0.01, 0.0),
 )
@@ -119,6 +119,8 @@ def score(run: Path, scans: list[Any], smoothed: list[Any]) -> dict[str, float]:
 
 
 def _value(name: str, base: float, minimum: float, factor: float) -> float:
+    if isinstance(base, int) and base == 0:  # +-50 % of nothing: one and two steps instead
+        return {0.5: 0, 1.0: 1, 1.5: 2}[factor]
     v = base * factor
     if isinstance(base, int):
         return max(math.floor(v + 0.5), int(minimum))
