@@ -48,14 +48,6 @@ class CaptureState:
     verdicts: dict[str, CaptureVerdict] = field(default_factory=dict)  # acquisition.integrity
 
 
-def resolve_scenario_path(campaign: Campaign, config_path: Path) -> Path:
-    """The scenario a config names: a path relative to the config, or a shipped name."""
-    from sims.scenario import find_scenario
-
-    candidate = (config_path.parent / campaign.scenario).resolve()
-    return candidate if candidate.is_file() else find_scenario(campaign.scenario)
-
-
 def default_out_dir(campaign: Campaign) -> Path:
     return Path("runs") / f"{campaign.name}-{time.strftime('%Y%m%d-%H%M%S')}"
 

@@ -41,16 +41,19 @@ from typing import Annotated, Any, Literal, TypeVar, Union
 import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
 from pydantic_core import InitErrorDetails, PydanticCustomError
-from yaml.constructor import ConstructorError
+from yaml.composer import Composer
+from yaml.constructor import ConstructorError, SafeConstructor
+from yaml.resolver import Resolver
 
 M = TypeVar("M", bound=BaseModel)
 
-#: Largest file read as a config (1 MiB; the shipped configs and scenarios are 2-4 kB).
-MAX_DOCUMENT_BYTES = 1 << 20
+#: Largest file read as a config (256 KiB; the shipped configs and scenarios are 2-4 kB).
+MAX_DOCUMENT_BYTES = 1 << 18
 #: Deepest nesting of lists and mappings (the shipped documents nest 5 levels).
 MAX_DEPTH = 32
-#: Most values in one document, YAML aliases expanded.
-MAX_NODES = 100_000
+#: Most values in one document, YAML aliases expanded (a shipped one has about 400; this many
+#: parse in about a second).
+MAX_NODES = 50_000
 #: Longest string value or key.
 MAX_STRING_CHARS = 10_000
 #: Integers must fit in a signed 64-bit word.
@@ -347,16 +350,43 @@ def _string_problems(loc: tuple[Any, ...], text: str, *, key: bool = False) -> l
 _REFUSED_TAGS = ("binary", "timestamp", "omap", "pairs", "set")
 
 
-class _ConfigLoader(yaml.SafeLoader):
-    """``yaml.SafeLoader`` restricted to what a config needs (see the module docstring)."""
+if yaml.__with_libyaml__:
+    from yaml._yaml import CParser
+
+    class _Loader(Composer, SafeConstructor, Resolver, CParser):
+        """libyaml's scanner and parser (six times faster than PyYAML's own, and it bounds
+        flow nesting) under PyYAML's composer and safe constructor, which this module
+        restricts."""
+
+        def __init__(self, stream: str):
+            CParser.__init__(self, stream)
+            Composer.__init__(self)
+            SafeConstructor.__init__(self)
+            Resolver.__init__(self)
+
+else:  # pragma: no cover - PyYAML built without libyaml
+    _Loader = yaml.SafeLoader  # type: ignore[misc,assignment]
+
+
+class _ConfigLoader(_Loader):
+    """A safe YAML loader restricted to what a config needs (see the module docstring)."""
 
     def __init__(self, stream: str):
         super().__init__(stream)
         self._depth = 0
+        self._nodes = 0
 
     def compose_node(self, parent: Any, index: Any) -> Any:
         self._depth += 1
+        self._nodes += 1  # an alias counts once here; document_problems expands them
         try:
+            if self._nodes > MAX_NODES:
+                raise yaml.composer.ComposerError(
+                    None,
+                    None,
+                    f"the document holds more than {MAX_NODES} values; expected a smaller one",
+                    self.peek_event().start_mark,
+                )
             if self._depth > MAX_DEPTH:
                 raise yaml.composer.ComposerError(
                     None,
@@ -410,8 +440,8 @@ class _ConfigLoader(yaml.SafeLoader):
             )
         try:
             if node.tag.endswith(":int"):
-                return yaml.SafeLoader.construct_yaml_int(self, node)
-            return yaml.SafeLoader.construct_yaml_float(self, node)
+                return SafeConstructor.construct_yaml_int(self, node)
+            return SafeConstructor.construct_yaml_float(self, node)
         except (ValueError, OverflowError):
             raise ConstructorError(
                 None, None, f"{short_repr(node.value)} is not a number", node.start_mark
@@ -429,7 +459,7 @@ _ConfigLoader.yaml_implicit_resolvers = {
         for tag, regexp in resolvers
         if tag not in ("tag:yaml.org,2002:timestamp", "tag:yaml.org,2002:value")
     ]
-    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
+    for first, resolvers in Resolver.yaml_implicit_resolvers.items()
 }
 
 

@@ -373,8 +373,14 @@ REFUSED = [
     ),
     ("5000-character name", _mono(lambda d: d.update(name="x" * 5000)), "name", "at most 64"),
     ("NUL in a name", _mono(lambda d: d.update(name="a\x00b")), "name", "U+0000"),
-    ("alias bomb", ALIAS_BOMB, "f[0]", "more than 100000 values"),  # where the walk stopped
-    ("20 000 nested lists", "plan: " + "[" * 20_000 + "]" * 20_000 + "\n", "", "nested deeper"),
+    ("alias bomb", ALIAS_BOMB, "e[0]", "more than 50000 values"),  # where the walk stopped
+    ("20 000 nested lists", "plan: " + "[" * 20_000 + "]" * 20_000 + "\n", "", "nesting depth"),
+    (
+        "100 nested mappings",
+        "plan:\n" + "".join(f"{' ' * i}k:\n" for i in range(1, 100)),
+        "",
+        "nested deeper",
+    ),
     (
         "UE track ../../evil",
         _bi(lambda d: d["plan"]["ue_tracks"][0].update(name="../../evil")),

@@ -10,7 +10,7 @@ one to four mutations, writes the result and runs ``check`` in-process. The prop
 * an accepted config's derived sizes (captures, samples per capture, bytes on disk, wall
   time) are within the limits of :mod:`acquisition.config`;
 * each example finishes within :data:`EXAMPLE_TIMEOUT_S` (a hang detector, far above the
-  ~0.1 s an example takes) and the whole run grows the process's peak memory by less than
+  0.1-1 s an example takes) and the whole run grows the process's peak memory by less than
   :data:`MAX_RSS_GROWTH_MB`.
 
 Mutations act on the parsed document (a value replaced by one from a pool of hostile values or
