@@ -212,9 +212,12 @@ def _start(args: argparse.Namespace, observer) -> int:
         return EXIT_FAILED
     code = _report(run_dir, outcome)
     if code == EXIT_OK and args.command == "dry-run" and not args.no_process:
-        from acquisition.config import load_config
+        from acquisition.config import parse_config
+        from instruments.validation import read_yaml
 
-        return _process(run_dir, load_config(args.config), None)
+        # the campaign as run (the config file may have been edited since it started)
+        config_path = run_dir.config_path
+        return _process(run_dir, parse_config(read_yaml(config_path), str(config_path)), None)
     return code
 
 
