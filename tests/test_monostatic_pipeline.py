@@ -1,4 +1,11 @@
-"""End to end: the corridor dry run on simulated instruments, then its processing."""
+"""End to end over scenes of the suite: dry runs on simulated instruments, then processing.
+
+Figures of the processing are asserted over several scenes of ``sims.scene_suite`` (the first
+three of the shipped seed list, full-circle scans, the image backend), not on one scene: the
+median over the scenes of GOSPA(IMM smoothed) / GOSPA(ISTA), and the false points summed over
+them (truth: the dry run's physics truth, ``truth/targets.jsonl``). Each dry run is 6
+locations x 36 directions.
+"""
 
 from __future__ import annotations
 
@@ -11,27 +18,30 @@ import pytest
 
 from acquisition import session
 from acquisition.recorder import verify_capture
-from processing.floorplan import load_floor_plan
 from processing.monostatic import process_run
+from sims.scene_suite import MONOSTATIC_SEEDS, scene
 
-ROOT = Path(__file__).resolve().parents[1]
+SCENES = MONOSTATIC_SEEDS[:3]
 
 
 @pytest.fixture(scope="module")
-def corridor_run(tmp_path_factory) -> tuple[Path, dict]:
-    out = tmp_path_factory.mktemp("corridor") / "run"
-    run, outcome = session.start(
-        ROOT / "configs" / "corridor_dry_run.yaml", out, dry=True, live=False
-    )
-    assert not outcome.skipped and outcome.interrupted is None
-    return run.path, process_run(run.path, workers=2)
+def suite_runs(tmp_path_factory) -> list[tuple[Path, dict]]:
+    base = tmp_path_factory.mktemp("suite")
+    out = []
+    for k, seed in enumerate(SCENES):
+        sc = scene("monostatic", seed)
+        config = sc.write(base / "scenes", "image")
+        run, outcome = session.start(config, base / sc.name, dry=True, live=False)
+        assert not outcome.skipped and outcome.interrupted is None
+        out.append((run.path, process_run(run.path, workers=2, figures=k == 0)))
+    return out
 
 
 @pytest.mark.slow
-def test_corridor_dry_run_captures_and_outputs(corridor_run) -> None:
-    run, metrics = corridor_run
+def test_suite_dry_runs_capture_and_write_every_output(suite_runs) -> None:
+    run, metrics = suite_runs[0]
     metas = sorted((run / "captures").glob("*.sigmf-meta"))
-    assert len(metas) == 11 * 21
+    assert len(metas) == len(metrics["locations"]) * 36
     assert all(verify_capture(run / "captures", m.name.removesuffix(".sigmf-meta")) for m in metas)
     with open(run / "processed" / "detections.csv") as f:
         rows = list(csv.DictReader(f))
@@ -41,43 +51,22 @@ def test_corridor_dry_run_captures_and_outputs(corridor_run) -> None:
     assert methods == {"ista", "grid", "imm_filtered", "imm_smoothed"}
     for name in ("maps.png", "gospa.png"):
         assert (run / "processed" / "figures" / name).stat().st_size > 10_000
-    for method in ("ista", "imm_filtered", "imm_smoothed"):
-        assert len(metrics[f"gospa_{method}"]["per_location_m"]) == 11
     assert metrics["gospa"]["c_m"] == 1.0 and metrics["gospa"]["p"] == 2.0
-
-
-@pytest.mark.slow
-def test_lockers_are_detected_where_they_are(corridor_run) -> None:
-    """The three metal lockers (10 dBsm) appear in the detections within one range cell."""
-    run, _ = corridor_run
-    with open(run / "processed" / "detections.csv") as f:
-        det = np.array([[float(r["x"]), float(r["y"])] for r in csv.DictReader(f)])
-    plan = load_floor_plan(run / "truth" / "scenario.yaml")
-    range_cell_m = 299_792_458.0 / (2 * 3168 * 120e3)  # 0.39 m
-    for s in plan.scatterers:
-        d = np.min(np.linalg.norm(det - np.asarray(s.position), axis=1))
-        assert d < range_cell_m, f"{s.name}: nearest detection {d:.2f} m away"
-
-
-@pytest.mark.slow
-def test_smoothed_points_lie_on_walls_or_scatterers(corridor_run) -> None:
-    run, metrics = corridor_run
-    plan = load_floor_plan(run / "truth" / "scenario.yaml")
-    with open(run / "processed" / "scatterers.csv") as f:
-        pts = np.array(
-            [
-                [float(r["x"]), float(r["y"])]
-                for r in csv.DictReader(f)
-                if r["method"] == "imm_smoothed"
-            ]
-        )
-    assert len(pts) >= 5
-    to_walls = plan.distance_to_walls_m(pts)
-    to_scatterers = np.min(
-        np.linalg.norm(
-            pts[:, None, :] - np.array([s.position for s in plan.scatterers])[None], axis=2
-        ),
-        axis=1,
-    )
-    assert np.mean(np.minimum(to_walls, to_scatterers) <= 0.3) >= 0.9
     json.dumps(metrics)  # metrics.json content is plain JSON
+
+
+@pytest.mark.slow
+def test_tracking_and_smoothing_improve_on_the_ista_detections_over_the_suite(
+    suite_runs,
+) -> None:
+    """Over the scenes, the smoothed map scores better than the ISTA detections at the median
+    and holds fewer false points in total (what confirmation, deletion and the reliability
+    test remove); every scene's tracker confirmed some tracks and left tentative ones out."""
+    ratios = [m["gospa_smoothed_over_ista"] for _, m in suite_runs]
+    assert float(np.median(ratios)) < 1.0
+    false_ista = sum(m["gospa_ista"]["false"] for _, m in suite_runs)
+    false_smooth = sum(m["gospa_imm_smoothed"]["false"] for _, m in suite_runs)
+    assert false_smooth < false_ista
+    for _, m in suite_runs:
+        assert 0 < m["confirmed_tracks"] < m["tracks"]
+        assert m["smoothed_points"] > 0
