@@ -42,11 +42,18 @@ Bistatic figures (issue 12): ``ue_err``, the mean UE position error over every t
 ``truth/features.json`` (the paper's map), ``ospa_all`` against all orders the channel
 produced, and the counts of true and estimated features.
 
-Time. Each scene reports its wall and CPU seconds, the suite its total (the CPU figure does not
-depend on what else the machine runs). Measured on 2 cores shared with other jobs (load ~12):
-a monostatic scene takes about 5.5 min of wall time with ``--jobs 2``, half of it processing;
-the dry runs also wait for simulated rotators (time-compressed 20x), so ``--jobs`` above the
-core count still gains while they run. Re-processing kept dry runs skips the simulation.
+Time. Each scene reports its wall and CPU seconds, the suite its total (CPU seconds do not
+depend on what else the machine runs). Measured on 2 cores shared with other jobs (load
+15-25): a monostatic scene (6 locations x 36 directions) costs about 25-30 CPU s to process
+and some more to simulate, 5-10 min of wall time at that load; a bistatic scene (8-14 points x
+4 orientation pairs) 15-45 CPU s, 2-8 min. The dry runs also wait for simulated rotators
+(time-compressed 20x), so ``--jobs`` above the core count gains while they run. Keep the dry
+runs (the default) and re-process: that skips the simulation.
+
+Developing the processing: run the suite once, then after each change re-run the same command
+(it re-processes the kept dry runs with the processing section of the shipped configs and the
+defaults of ``acquisition.config`` as they are now) and diff the JSON summaries. Scores use
+only ``truth/`` and ``processed/``; the truth never depends on a processing parameter.
 """
 
 from __future__ import annotations
