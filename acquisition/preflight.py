@@ -49,6 +49,7 @@ def prepare(config_path: str | Path) -> Prepared:
     problems += [Problem(p.key or "plan", str(p)) for p in plan.check()]
     problems += fault_problems(campaign, len(plan.captures()))
     problems += channel_problems(campaign, scenario)
+    problems += tx_power_problems(campaign)
     if problems:
         raise ConfigError(source, problems)
     return Prepared(campaign, scenario_path, scenario, plan)
@@ -110,6 +111,34 @@ def scenario_fit_problems(campaign: Campaign, scenario: Scenario) -> list[Proble
             for i, p in enumerate(track.points_m):
                 check(f"plan.ue_tracks[{t}].points_m[{i}]", p)
     return problems
+
+
+def tx_power_problems(campaign: Campaign) -> list[Problem]:
+    """Bistatic: the SSB burst at ``waveform.tx_power_dbm`` must fit the BS DAC's full scale at
+    the configured TX gain (the check the BS station makes when it prepares, made here too)."""
+    if not isinstance(campaign, BistaticCampaign):
+        return []
+    from acquisition.bistatic import burst_tx_scale, tx_full_scale_dbm
+    from acquisition.nr import Numerology
+    from acquisition.schedule import sweep_from_config
+    from acquisition.ssb_waveform import ssb_burst_waveform
+
+    w, usrp = campaign.waveform, campaign.instruments.bs_usrp
+    try:
+        sweep = sweep_from_config(campaign)
+    except ValueError:
+        return []  # Plan.check reports the sweep
+    unit = ssb_burst_waveform(Numerology(w.scs_khz, w.fft_size), w.burst_pattern, w.n_id_cell)
+    try:
+        burst_tx_scale(
+            unit,
+            sweep,
+            tx_power_dbm=w.tx_power_dbm,
+            full_scale_dbm=tx_full_scale_dbm(usrp, usrp.tx_gain_db),
+        )
+    except ValueError as exc:
+        return [Problem("waveform.tx_power_dbm", str(exc).removeprefix("waveform.tx_power_dbm "))]
+    return []
 
 
 def channel_problems(campaign: Campaign, scenario: Scenario) -> list[Problem]:

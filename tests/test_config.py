@@ -605,6 +605,12 @@ REFUSED = [
         "equivalent offset in that range (e.g. 180)",
     ),
     (
+        "a TX power the BS DAC clips at the configured gain",
+        _bi(lambda d: d["instruments"]["bs_usrp"].update(tx_gain_db=1e-6)),
+        "waveform.tx_power_dbm",
+        "would clip the BS DAC",
+    ),
+    (
         "an unhashable kind",
         _mono(lambda d: d.update(kind=["monostatic"])),
         "kind",
