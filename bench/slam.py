@@ -9,7 +9,9 @@ measurements.
 Each case builds a filter in the empty hall (PA at (5.667, 6.290) m), gives it K − 1 VAs
 with broad particle clouds around mirror images of the PA, and times steps on M
 measurements (the K − 1 specular paths and LOS, padded with false alarms), restoring the
-filter's state before every timed step so that K stays fixed.
+filter's state before every timed step so that K stays fixed. The last row repeats the
+paper setting with a per-measurement angle standard deviation (the beam-pattern fit of
+``processing.angle_extract``), which the default Angle-Extract hands to the SLAM.
 
 Run: ``python bench/slam.py``
 """
@@ -66,19 +68,23 @@ def build(n_particles: int, n_features: int, n_measurements: int, rng: np.random
     return slam, z + 2.0 * rng.standard_normal(z.shape)
 
 
-def time_step(n_particles: int, n_features: int, n_measurements: int, repeats: int = 3):
+def time_step(
+    n_particles: int, n_features: int, n_measurements: int, repeats: int = 3, fit: bool = False
+):
     rng = np.random.default_rng(0)
     slam, z = build(n_particles, n_features, n_measurements, rng)
+    # fit: per-measurement angle std of the beam-pattern fit (processing.angle_extract)
+    std = rng.uniform(0.3, 3.0, z.shape) if fit else None
     state = copy.deepcopy(slam.__dict__)
     best = np.inf
     for _ in range(repeats):
         slam.__dict__.update(copy.deepcopy(state))
         t0 = time.perf_counter()
-        slam.step(z)
+        slam.step(z, angle_std_deg=std)
         best = min(best, time.perf_counter() - t0)
     slam.__dict__.update(copy.deepcopy(state))
     tracemalloc.start()
-    slam.step(z)
+    slam.step(z, angle_std_deg=std)
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     return best, peak
@@ -94,6 +100,8 @@ def main() -> None:
         t, peak = time_step(n, k, m)
         mark = "  <- paper setting (target < 150 ms)" if (n, k, m) == (100_000, 4, 5) else ""
         print(f"{n:>10} {k:>3} {m:>3} {1e3 * t:>10.1f} {peak / 1e6:>10.1f}{mark}")
+    t, peak = time_step(100_000, 4, 5, fit=True)
+    print(f"{100_000:>10} {4:>3} {5:>3} {1e3 * t:>10.1f} {peak / 1e6:>10.1f}  <- fit angle std")
 
 
 if __name__ == "__main__":

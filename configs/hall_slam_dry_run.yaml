@@ -63,15 +63,20 @@ plan:
     - {ue_deg: -45.0, bs_deg: 135.0, points: [1, 25]}
     - {ue_deg: 45.0, bs_deg: 225.0, points: [26, 50]}
   relocation_s: 10.0
-processing:
+processing:                         # BP-SLAM of scenario 1 [V-A1], but for births:
   n_particles: 100000
   driving_noise_var: 0.0711
   p_detect: 0.95
   p_survive: 0.999
   mu_false: 0.1
-  mu_new: 1.0e-6
+  # mu_new and the unreliability threshold are the paper's scenario-2 values [V-B1], for rooms
+  # whose walls come into view along the track (the scene suite is built on this config);
+  # scenario 1's 1e-6 / 1e-4 let no feature be born after the first three steps
+  mu_new: 1.0e-2
   detection_threshold: 0.5
-  unreliability_threshold: 1.0e-4
+  unreliability_threshold: 1.0e-2
+  angle_method: fit                 # sub-beam angles (beam-pattern fit); "dictionary": Alg. 1
+  heading_change_probability: 0.5   # UE may leave a grid point in any direction
 simulation:
   noise_figure_db: 7.0
   seed: 11

@@ -47,9 +47,37 @@ the paths already reported in its block is cancelled (its box removed by eq. (11
 reported. On the hall dry run this took the extracted paths from 77 to 46 over 10 points
 (4 physical paths each) and the BP-SLAM map from 6 VAs (OSPA 3.3 m) to 3 (0.45 m).
 
-Each detected path reports its global AoD and AoA (degrees, wrapped to (-180, 180]), its
-RSRP (the strongest element, as the paper's Fig. 7 quotes per path) and the energy of its
-support.
+Sub-beam angles (beyond the paper; ``angle_method="fit"``, the default). Algorithm 1 reports
+the dictionary angle of the strongest cell (``angle_method="dictionary"``, the paper as
+written), so every angle sits on the eq. (7) grid, up to half a cell (about 9 deg) from the
+path. The beams' patterns are known (eq. (7) and the array model of
+:mod:`instruments.codebook`): a single path at global AoA φ and AoD θ gives, in every
+measured cell, R(i, j) = P A_i(φ) B_j(θ), with A_i the power gain of row i's UE beam at the
+array angle φ - α_i (α_i the row's orientation) and B_j that of column j's BS beam at
+θ - α_j. Each path's (φ, θ, P) is the least-squares fit of that model to the cells of its
+support box (eqs. (9)-(10)), taken from R minus the model footprints of the paths found
+before it (clipped at zero), over the whole grouped matrix:
+
+    (φ̂, θ̂) = argmax (Σ R A B)² / Σ A² B²,   P̂ = Σ R A B / Σ A² B²,
+
+searched within one dictionary cell of each main lobe of the peak's beams (two for the beam
+whose progressive phase is 180 deg, which has twin lobes) on a 0.1 deg grid and refined to
+0.01 deg. With Gaussian cell errors this is the maximum-likelihood estimate; its covariance
+is s² (JᵀJ)⁻¹ (plus the grid's resolution, step² / 12), J the Jacobian of the model in
+(P, φ, θ) and s² the residual variance of the fit (RSS / (n - 3), n measured cells), so a
+path that the separable one-path model explains badly (two paths in one beam, interference,
+noise) gets a wide angle variance, which the SLAM measurement model uses
+(:mod:`processing.slam`). After detection every path is refitted twice on R minus all the
+other paths' footprints (space-alternating refinement), so a weaker neighbour found later no
+longer pulls it. The fitted footprints also replace the block-separable side-lobe rule below:
+they cover the whole grouped matrix, so the same path seen again through a neighbouring
+orientation's overlapping beams is cancelled too. A support of fewer than four cells, or a
+fit that ends on the edge of its search window, falls back to the dictionary angle with
+the variance of a uniform error over one cell (cell² / 12).
+
+Each detected path reports its global AoD and AoA (degrees, wrapped to (-180, 180]), their
+standard deviations, its RSRP (the strongest element, as the paper's Fig. 7 quotes per path)
+and the energy of its support.
 """
 
 from __future__ import annotations
@@ -62,23 +90,41 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from instruments.codebook import DftCodebook
 from processing.rsrp import RsrpMatrix
 
 __all__ = [
     "ANGLES_CSV_COLUMNS",
+    "ANGLE_METHODS",
     "DEFAULT_EPSILON_RE_FRACTION",
     "DEFAULT_EPSILON_SE",
     "DEFAULT_MAX_PATHS",
     "DEFAULT_SIDELOBE_MARGIN_DB",
     "ExtractedPath",
+    "PathFit",
     "SupportBox",
     "angle_extract",
+    "fit_path_angles",
     "paths_to_rows",
     "successive_cancellation",
 ]
 
 #: Columns of ``processed/angles.csv`` for bistatic runs (DESIGN.md, "Run directory").
-ANGLES_CSV_COLUMNS: tuple[str, ...] = ("ue", "step", "aod_deg", "aoa_deg", "rsrp_dbm")
+ANGLES_CSV_COLUMNS: tuple[str, ...] = (
+    "ue",
+    "step",
+    "aod_deg",
+    "aoa_deg",
+    "rsrp_dbm",
+    "aod_std_deg",
+    "aoa_std_deg",
+)
+ANGLE_METHODS: tuple[str, ...] = ("fit", "dictionary")
+"""Angle of a path: the fit of the beam patterns ("fit") or Algorithm 1's dictionary angle."""
+_COARSE_STEP_DEG = 0.1
+_FINE_STEP_DEG = 0.01
+_REFIT_PASSES = 2
+_OVER_PREDICTION_RATIO = 10.0 ** (3.0 / 10.0)  # the side-lobe margin, 3 dB
 
 DEFAULT_EPSILON_SE = 0.1
 """Rate threshold of the energy a support box ring may still add, ε_se (not in the paper)."""
@@ -177,11 +223,23 @@ def successive_cancellation(
     n_max = _check_count("max_paths", max_paths)
     floor = None if min_peak_mw is None else _check_positive("min_peak_mw", min_peak_mw)
 
-    shape: tuple[int, int] = power.shape  # type: ignore[assignment]
     sidelobe = None
     if sidelobe_margin_db is not None:
         margin = _check_positive("sidelobe_margin_db", sidelobe_margin_db, allow_zero=True)
         sidelobe = _SidelobeModel(power, row_block, col_block, 10.0 ** (margin / 10.0))
+    return _cancel(power, eps_se, eps_re, n_max, floor, sidelobe)
+
+
+def _cancel(
+    power: np.ndarray,
+    eps_se: float,
+    eps_re: float,
+    n_max: int,
+    floor: float | None,
+    sidelobe: _SidelobeModel | _ModelFootprints | None,
+) -> list[SupportBox]:
+    """The loop of Algorithm 1 on checked inputs; ``sidelobe`` predicts the known paths."""
+    shape: tuple[int, int] = power.shape  # type: ignore[assignment]
     residual = power.copy()
     supports: list[SupportBox] = []
     while residual.sum() > eps_re and len(supports) < n_max:
@@ -199,9 +257,10 @@ def successive_cancellation(
         residual[_box(shape, row, col, half)] = 0.0  # eqs. (11)-(12): R̃ - M ⊙ R̃
         if sidelobe is not None and sidelobe.explains(row, col):
             continue  # a side lobe of a path already found: cancelled, not reported
-        supports.append(SupportBox(row, col, half, peak, eta))
+        box = SupportBox(row, col, half, peak, eta)
+        supports.append(box)
         if sidelobe is not None:
-            sidelobe.add(row, col)
+            sidelobe.add(box)
     return supports
 
 
@@ -231,7 +290,8 @@ class _SidelobeModel:
         self._ratio = ratio
         self._predicted = np.zeros_like(power)
 
-    def add(self, row: int, col: int) -> None:
+    def add(self, box: SupportBox) -> None:
+        row, col = box.row, box.col
         in_rows = self._rows == self._rows[row]
         in_cols = self._cols == self._cols[col]
         footprint = np.outer(self._power[:, col] * in_rows, self._power[row, :] * in_cols)
@@ -251,6 +311,245 @@ def _block_labels(labels: ArrayLike | None, n: int, name: str) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class PathFit:
+    """A path's beam-pattern fit: global angles (deg), their standard deviations, power (mW)."""
+
+    aod_deg: float
+    aoa_deg: float
+    aod_std_deg: float
+    aoa_std_deg: float
+    power_mw: float
+    fitted: bool  # False: the dictionary fallback (module docstring)
+
+
+class _BeamGains:
+    """Power gain of every row's UE beam and every column's BS beam at global angles."""
+
+    def __init__(self, matrix: RsrpMatrix, ue_codebook: DftCodebook, bs_codebook: DftCodebook):
+        self.matrix = matrix
+        self.ue_cb, self.bs_cb = ue_codebook, bs_codebook
+        self.power = matrix.power_mw
+        self.measured = matrix.measured
+        self.cell_deg = {
+            "ue": float(np.max(np.diff(ue_codebook.dictionary_deg()))),
+            "bs": float(np.max(np.diff(bs_codebook.dictionary_deg()))),
+        }
+
+        self._lobes = {"ue": _lobe_centres_deg(ue_codebook), "bs": _lobe_centres_deg(bs_codebook)}
+
+    def row_lobes_deg(self, row: int) -> np.ndarray:
+        """Global AoAs of the main lobe(s) of row ``row``'s UE beam (beam 4 has a twin)."""
+        m = self.matrix
+        return self._lobes["ue"][int(m.ue_beam[row])] + float(m.ue_orientation_deg[row])
+
+    def col_lobes_deg(self, col: int) -> np.ndarray:
+        """Global AoDs of the main lobe(s) of column ``col``'s BS beam."""
+        m = self.matrix
+        return self._lobes["bs"][int(m.bs_beam[col])] + float(m.bs_orientation_deg[col])
+
+    def rows(self, rows: np.ndarray, phi_deg: np.ndarray) -> np.ndarray:
+        """A_i(φ) for the rows ``rows`` at global AoAs ``phi_deg``: (len(rows), len(phi))."""
+        m = self.matrix
+        out = np.empty((rows.size, phi_deg.size))
+        for k, i in enumerate(rows):
+            theta = phi_deg - m.ue_orientation_deg[i]
+            out[k] = np.abs(self.ue_cb.pattern(int(m.ue_beam[i]), theta)) ** 2
+        return out
+
+    def cols(self, cols: np.ndarray, theta_deg: np.ndarray) -> np.ndarray:
+        """B_j(θ) for the columns ``cols`` at global AoDs ``theta_deg``: (len(cols), len(θ))."""
+        m = self.matrix
+        out = np.empty((cols.size, theta_deg.size))
+        for k, j in enumerate(cols):
+            theta = theta_deg - m.bs_orientation_deg[j]
+            out[k] = np.abs(self.bs_cb.pattern(int(m.bs_beam[j]), theta)) ** 2
+        return out
+
+
+def _lobe_centres_deg(codebook: DftCodebook) -> list[np.ndarray]:
+    """Per beam, the array angles of its pattern's lobes within 3 dB of its peak.
+
+    One for every beam but the one whose progressive phase is 180 deg (beam 4 of the default
+    codebook), which has two equal lobes (:mod:`instruments.codebook`): a path seen at that
+    beam's peak may be at either, and the fit searches both.
+    """
+    grid = np.arange(-180.0, 180.0, _COARSE_STEP_DEG)
+    out = []
+    for b in range(codebook.n_beams):
+        g = np.abs(codebook.pattern(b, grid)) ** 2
+        left, right = np.roll(g, 1), np.roll(g, -1)
+        peaks = np.flatnonzero((g >= left) & (g > right) & (g >= 0.5 * g.max()))
+        out.append(grid[peaks])
+    return out
+
+
+def _window(centre_deg: float, half_deg: float, step_deg: float) -> np.ndarray:
+    n = math.ceil(half_deg / step_deg)
+    return centre_deg + step_deg * np.arange(-n, n + 1)
+
+
+def _best(
+    data: np.ndarray, weight: np.ndarray, a: np.ndarray, b: np.ndarray
+) -> tuple[int, int, float]:
+    """Grid indices maximising (Σ R A B)² / Σ A² B² over the cells (weight 1 where measured)."""
+    num = a.T @ (data * weight) @ b
+    den = (a * a).T @ weight @ (b * b)
+    score = np.where(den > 0, num * num / np.where(den > 0, den, 1.0), -np.inf)
+    i, j = np.unravel_index(int(np.argmax(score)), score.shape)
+    return int(i), int(j), float(num[i, j] / den[i, j]) if den[i, j] > 0 else 0.0
+
+
+def fit_path_angles(
+    residual_mw: np.ndarray,
+    measured: np.ndarray,
+    support: SupportBox,
+    gains: _BeamGains,
+) -> PathFit:
+    """Fit one path's AoA, AoD and power to its support box (module docstring, "Sub-beam")."""
+    m = gains.matrix
+    shape = residual_mw.shape
+    rs, cs = _box(shape, support.row, support.col, support.half_size)
+    rows = np.arange(shape[0])[rs]
+    cols = np.arange(shape[1])[cs]
+    data = residual_mw[rs, cs]
+    weight = measured[rs, cs].astype(float)
+    n = int(weight.sum())
+    phi0, theta0 = float(m.aoa_deg[support.row]), float(m.aod_deg[support.col])
+    cell_ue, cell_bs = gains.cell_deg["ue"], gains.cell_deg["bs"]
+    fallback = PathFit(
+        theta0, phi0, cell_bs / math.sqrt(12.0), cell_ue / math.sqrt(12.0), support.peak_mw, False
+    )
+    if n < 4:
+        return fallback
+    fits = []
+    for phi_c in gains.row_lobes_deg(support.row):
+        for theta_c in gains.col_lobes_deg(support.col):
+            phi = _window(float(phi_c), cell_ue, _COARSE_STEP_DEG)
+            theta = _window(float(theta_c), cell_bs, _COARSE_STEP_DEG)
+            i, j, _ = _best(data, weight, gains.rows(rows, phi), gains.cols(cols, theta))
+            if i in (0, phi.size - 1) or j in (0, theta.size - 1):
+                continue  # the optimum is not inside the window: not this lobe's path
+            fit = _refine(float(phi[i]), float(theta[j]), rows, cols, data, weight, gains)
+            if fit is not None:
+                fits.append(fit)
+    if not fits:
+        return fallback
+    # lobes that explain the support about as well as the best one (twin lobes: equally)
+    best_rss = min(f[0] for f in fits)
+    finalists = [f for f in fits if f[0] <= 2.0 * best_rss + 1e-12 * float(np.sum(data * data))]
+    choice = _front_or_back(finalists, rows, cols, data, weight, support, gains)
+    _, phi_hat, theta_hat, power, var_phi, var_theta = choice
+    return PathFit(
+        float(np.mod(theta_hat + 180.0, 360.0) - 180.0),
+        float(np.mod(phi_hat + 180.0, 360.0) - 180.0),
+        math.sqrt(max(var_theta, 0.0)),
+        math.sqrt(max(var_phi, 0.0)),
+        power,
+        True,
+    )
+
+
+_Fit = tuple[float, float, float, float, float, float]  # rss, φ, θ, P, var φ, var θ
+
+
+def _refine(
+    phi0: float,
+    theta0: float,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    data: np.ndarray,
+    weight: np.ndarray,
+    gains: _BeamGains,
+) -> _Fit | None:
+    """Fine-grid least squares around a coarse optimum, with its covariance s² (JᵀJ)⁻¹."""
+    n = int(weight.sum())
+    phi = _window(phi0, 2 * _COARSE_STEP_DEG, _FINE_STEP_DEG)
+    theta = _window(theta0, 2 * _COARSE_STEP_DEG, _FINE_STEP_DEG)
+    a_fine, b_fine = gains.rows(rows, phi), gains.cols(cols, theta)
+    i, j, power = _best(data, weight, a_fine, b_fine)
+    i = min(max(i, 1), phi.size - 2)
+    j = min(max(j, 1), theta.size - 2)
+    a, b = a_fine[:, i], b_fine[:, j]
+    da = (a_fine[:, i + 1] - a_fine[:, i - 1]) / (2 * _FINE_STEP_DEG)  # per degree
+    db = (b_fine[:, j + 1] - b_fine[:, j - 1]) / (2 * _FINE_STEP_DEG)
+    resid = (data - power * np.outer(a, b)) * weight
+    jac = np.stack([np.outer(a, b), power * np.outer(da, b), power * np.outer(a, db)], axis=-1)[
+        weight > 0
+    ]
+    rss = float(np.sum(resid * resid))
+    s2 = rss / (n - 3) if n > 3 else 0.0
+    try:
+        cov = s2 * np.linalg.inv(jac.T @ jac)
+    except np.linalg.LinAlgError:
+        return None
+    grid_var = _FINE_STEP_DEG**2 / 12.0  # the search grid's own resolution
+    var_phi, var_theta = float(cov[1, 1]) + grid_var, float(cov[2, 2]) + grid_var
+    if not (math.isfinite(var_phi) and math.isfinite(var_theta)) or power <= 0:
+        return None
+    return rss, float(phi[i]), float(theta[j]), power, var_phi, var_theta
+
+
+def _front_or_back(
+    fits: list[_Fit],
+    rows: np.ndarray,
+    cols: np.ndarray,
+    data: np.ndarray,
+    weight: np.ndarray,
+    support: SupportBox,
+    gains: _BeamGains,
+) -> _Fit:
+    """Resolve the twin-lobe and front/back ambiguities of the linear arrays: of the fits
+    (one per lobe that explains the support) and their mirror images, the one whose footprint
+    over the whole matrix over-predicts the measured RSRP least.
+
+    A ULA's array factor depends on cos(array angle) only, so a path behind the array
+    (array angle -a) gives the support the same shape as one in front (a), about 20 dB
+    weaker (the element's back lobe); the beam whose progressive phase is 180 deg has two
+    equal lobes. Within its support the hypotheses cannot be told apart; the other
+    orientations' blocks can: a wrong one puts the path in front of some other measured
+    orientation, where the model then predicts more power than was received. Each hypothesis
+    (each angle as fitted or mirrored about its array's axis) gets its least-squares power on
+    the support, and the one with the smallest sum of squared over-predictions,
+    max(P A_i B_j - g R_ij, 0), over all measured cells wins; ties keep the first (front)
+    one. g is the side-lobe margin (3 dB): a model within it of the measurement is no
+    evidence against the hypothesis (interference, noise), so with a single orientation pair,
+    where front and back predict the same block, the front is kept.
+    """
+    m = gains.matrix
+    alpha_ue = float(m.ue_orientation_deg[support.row])
+    alpha_bs = float(m.bs_orientation_deg[support.col])
+    all_rows = np.arange(m.shape[0])
+    all_cols = np.arange(m.shape[1])
+    best: tuple[float, _Fit] | None = None
+    for fit in fits:
+        rss, phi_f, theta_f, _, var_phi, var_theta = fit
+        for phi in (phi_f, 2.0 * alpha_ue - phi_f):
+            a_all = gains.rows(all_rows, np.array([phi]))[:, 0]
+            for theta in (theta_f, 2.0 * alpha_bs - theta_f):
+                b_all = gains.cols(all_cols, np.array([theta]))[:, 0]
+                model = np.outer(a_all[rows], b_all[cols])
+                den = float(np.sum(model * model * weight))
+                if den <= 0:
+                    continue
+                power = float(np.sum(data * model * weight)) / den
+                predicted = power * np.outer(a_all, b_all)
+                over = np.clip(predicted - _OVER_PREDICTION_RATIO * gains.power, 0.0, None)
+                penalty = float(np.sum((over * gains.measured) ** 2))
+                if best is None or penalty < best[0]:
+                    best = (penalty, (rss, phi, theta, power, var_phi, var_theta))
+    return fits[0] if best is None else best[1]
+
+
+def _footprint(gains: _BeamGains, fit: PathFit, measured: np.ndarray) -> np.ndarray:
+    """P A_i(φ) B_j(θ) of a fitted path over the whole matrix (zero where unmeasured)."""
+    rows = np.arange(measured.shape[0])
+    cols = np.arange(measured.shape[1])
+    a = gains.rows(rows, np.array([fit.aoa_deg]))[:, 0]
+    b = gains.cols(cols, np.array([fit.aod_deg]))[:, 0]
+    return fit.power_mw * np.outer(a, b) * measured
+
+
+@dataclass(frozen=True)
 class ExtractedPath:
     """One path found by Angle-Extract: global AoD/AoA and RSRP, with where it was found."""
 
@@ -258,6 +557,8 @@ class ExtractedPath:
     aoa_deg: float
     rsrp_dbm: float  # strongest element of the support
     support_rsrp_dbm: float  # energy of the whole support box
+    aod_std_deg: float  # standard deviation of the AoD (fit, or the dictionary's cell)
+    aoa_std_deg: float
     row: int
     col: int
     half_size: int
@@ -271,6 +572,71 @@ def _to_dbm(power_mw: float) -> float:
     return 10.0 * math.log10(power_mw) if power_mw > 0 else -math.inf
 
 
+class _ModelFootprints:
+    """Side lobes and duplicates predicted by the fitted beam patterns of the paths found so far.
+
+    The fitted model P A_i(φ) B_j(θ) of each path found (module docstring, "Sub-beam") covers
+    the whole grouped matrix: side lobes in its own orientation block, and the same path seen
+    through a neighbouring orientation whose beams overlap. A candidate peak at most ``ratio``
+    times the summed footprints is cancelled, not reported, as in :class:`_SidelobeModel`.
+    A path whose fit fell back to the dictionary angle predicts its footprint in its own block
+    by the separable rule of :class:`_SidelobeModel`.
+    """
+
+    def __init__(
+        self, power: np.ndarray, measured: np.ndarray, gains: _BeamGains, ratio: float
+    ) -> None:
+        self._power = power
+        self._measured = measured
+        self._gains = gains
+        self._ratio = ratio
+        m = gains.matrix
+        self._separable = _SidelobeModel(power, m.ue_orientation_deg, m.bs_orientation_deg, 1.0)
+        self.boxes: list[SupportBox] = []
+        self.fits: list[PathFit] = []
+        self._prints: list[np.ndarray] = []
+
+    def _print_of(self, box: SupportBox, fit: PathFit) -> np.ndarray:
+        if fit.fitted:
+            return _footprint(self._gains, fit, self._measured)
+        sep = _SidelobeModel(
+            self._power,
+            self._gains.matrix.ue_orientation_deg,
+            self._gains.matrix.bs_orientation_deg,
+            1.0,
+        )
+        sep.add(box)
+        return sep._predicted
+
+    def add(self, box: SupportBox) -> None:
+        explained = sum(self._prints, np.zeros_like(self._power))
+        residual = np.clip(self._power - explained, 0.0, None)
+        fit = fit_path_angles(residual, self._measured, box, self._gains)
+        self.boxes.append(box)
+        self.fits.append(fit)
+        self._prints.append(self._print_of(box, fit))
+
+    def explains(self, row: int, col: int) -> bool:
+        predicted = sum(p[row, col] for p in self._prints)
+        return bool(self._power[row, col] <= self._ratio * predicted)
+
+    def refine(self, passes: int) -> list[PathFit]:
+        """Refit each path on R minus all the others' latest footprints, ``passes`` times.
+
+        Space-alternating refinement of the joint least-squares fit: a weaker neighbour's
+        skirt, not yet known when a path was first fitted, no longer pulls its angles.
+        """
+        for _ in range(passes):
+            total = sum(self._prints, np.zeros_like(self._power))
+            for k, box in enumerate(self.boxes):
+                residual = np.clip(self._power - (total - self._prints[k]), 0.0, None)
+                fit = fit_path_angles(residual, self._measured, box, self._gains)
+                new = self._print_of(box, fit)
+                total += new - self._prints[k]
+                self.fits[k], self._prints[k] = fit, new
+        return self.fits
+
+
 def angle_extract(
     matrix: RsrpMatrix,
     *,
@@ -280,6 +646,9 @@ def angle_extract(
     max_paths: int = DEFAULT_MAX_PATHS,
     min_peak_rsrp_dbm: float | None = None,
     sidelobe_margin_db: float | None = DEFAULT_SIDELOBE_MARGIN_DB,
+    angle_method: str = "fit",
+    ue_codebook: DftCodebook | None = None,
+    bs_codebook: DftCodebook | None = None,
 ) -> list[ExtractedPath]:
     """Angle-Extract (Algorithm 1) on an RSRP matrix: z_t of eq. (6) with each path's RSRP.
 
@@ -287,10 +656,21 @@ def angle_extract(
     :func:`processing.rsrp.group_rsrp_matrices`. ``epsilon_re_mw`` is the paper's absolute
     remaining-energy threshold; without it ``epsilon_re_fraction`` of the matrix's total
     energy is used. ``min_peak_rsrp_dbm`` optionally stops at a residual peak below it.
-    The angles are the orientation-compensated dictionary angles of the strongest cell.
+    ``angle_method`` "fit" (default) fits the codebooks' beam patterns to each support
+    (module docstring; ``ue_codebook``/``bs_codebook`` default to :class:`DftCodebook`, and
+    must be the ones the matrix was measured with); "dictionary" reports the
+    orientation-compensated dictionary angles of the strongest cell (Algorithm 1 as written),
+    with the standard deviation of a uniform error over one dictionary cell.
     """
     if not isinstance(matrix, RsrpMatrix):
         raise TypeError(f"matrix must be a processing.rsrp.RsrpMatrix, got {type(matrix).__name__}")
+    if angle_method not in ANGLE_METHODS:
+        raise ValueError(f"angle_method must be one of {ANGLE_METHODS}, got {angle_method!r}")
+    ue_cb = DftCodebook() if ue_codebook is None else ue_codebook
+    bs_cb = DftCodebook() if bs_codebook is None else bs_codebook
+    for name, cb in (("ue_codebook", ue_cb), ("bs_codebook", bs_cb)):
+        if not isinstance(cb, DftCodebook):
+            raise TypeError(f"{name} must be an instruments.codebook.DftCodebook, got {cb!r}")
     power = matrix.power_mw
     if epsilon_re_mw is None:
         fraction = _check_positive("epsilon_re_fraction", epsilon_re_fraction)
@@ -308,32 +688,61 @@ def angle_extract(
         if not math.isfinite(float(min_peak_rsrp_dbm)):
             raise ValueError(f"min_peak_rsrp_dbm must be finite, got {min_peak_rsrp_dbm!r}")
         floor = 10.0 ** (float(min_peak_rsrp_dbm) / 10.0)
-    supports = successive_cancellation(
-        power,
-        epsilon_se=epsilon_se,
-        epsilon_re_mw=threshold,
-        max_paths=max_paths,
-        min_peak_mw=floor,
-        sidelobe_margin_db=sidelobe_margin_db,
-        row_block=matrix.ue_orientation_deg,
-        col_block=matrix.bs_orientation_deg,
-    )
-    return [
-        ExtractedPath(
-            aod_deg=float(matrix.aod_deg[s.col]),
-            aoa_deg=float(matrix.aoa_deg[s.row]),
-            rsrp_dbm=_to_dbm(s.peak_mw),
-            support_rsrp_dbm=_to_dbm(s.energy_mw),
-            row=s.row,
-            col=s.col,
-            half_size=s.half_size,
-            ue_beam=int(matrix.ue_beam[s.row]),
-            bs_beam=int(matrix.bs_beam[s.col]),
-            ue_orientation_deg=float(matrix.ue_orientation_deg[s.row]),
-            bs_orientation_deg=float(matrix.bs_orientation_deg[s.col]),
+    gains = _BeamGains(matrix, ue_cb, bs_cb)
+    fits: list[PathFit] = []
+    if angle_method == "fit":
+        eps_se = _check_positive("epsilon_se", epsilon_se)
+        n_max = _check_count("max_paths", max_paths)
+        ratio = 0.0  # no margin: nothing is explained, every peak is reported
+        if sidelobe_margin_db is not None:
+            margin = _check_positive("sidelobe_margin_db", sidelobe_margin_db, allow_zero=True)
+            ratio = 10.0 ** (margin / 10.0)
+        model = _ModelFootprints(power, matrix.measured, gains, ratio)
+        supports = _cancel(power, eps_se, threshold, n_max, floor, model)
+        fits = model.refine(_REFIT_PASSES)
+    else:
+        supports = successive_cancellation(
+            power,
+            epsilon_se=epsilon_se,
+            epsilon_re_mw=threshold,
+            max_paths=max_paths,
+            min_peak_mw=floor,
+            sidelobe_margin_db=sidelobe_margin_db,
+            row_block=matrix.ue_orientation_deg,
+            col_block=matrix.bs_orientation_deg,
         )
-        for s in supports
-    ]
+    out = []
+    for k, s in enumerate(supports):
+        if angle_method == "fit":
+            fit = fits[k]
+        else:
+            cell_bs, cell_ue = gains.cell_deg["bs"], gains.cell_deg["ue"]
+            fit = PathFit(
+                float(matrix.aod_deg[s.col]),
+                float(matrix.aoa_deg[s.row]),
+                cell_bs / math.sqrt(12.0),
+                cell_ue / math.sqrt(12.0),
+                s.peak_mw,
+                False,
+            )
+        out.append(
+            ExtractedPath(
+                aod_deg=fit.aod_deg,
+                aoa_deg=fit.aoa_deg,
+                rsrp_dbm=_to_dbm(s.peak_mw),
+                support_rsrp_dbm=_to_dbm(s.energy_mw),
+                aod_std_deg=fit.aod_std_deg,
+                aoa_std_deg=fit.aoa_std_deg,
+                row=s.row,
+                col=s.col,
+                half_size=s.half_size,
+                ue_beam=int(matrix.ue_beam[s.row]),
+                bs_beam=int(matrix.bs_beam[s.col]),
+                ue_orientation_deg=float(matrix.ue_orientation_deg[s.row]),
+                bs_orientation_deg=float(matrix.bs_orientation_deg[s.col]),
+            )
+        )
+    return out
 
 
 def paths_to_rows(paths: Iterable[ExtractedPath], *, ue: str, step: int) -> list[dict[str, Any]]:
@@ -353,6 +762,8 @@ def paths_to_rows(paths: Iterable[ExtractedPath], *, ue: str, step: int) -> list
                 "aod_deg": p.aod_deg,
                 "aoa_deg": p.aoa_deg,
                 "rsrp_dbm": p.rsrp_dbm,
+                "aod_std_deg": p.aod_std_deg,
+                "aoa_std_deg": p.aoa_std_deg,
             }
         )
     return rows

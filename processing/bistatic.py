@@ -283,6 +283,12 @@ class PointPaths:
         """z_t of eq. (6): (L, 2) of [AoD, AoA] in global degrees."""
         return np.array([[p.aod_deg, p.aoa_deg] for p in self.paths], dtype=float).reshape(-1, 2)
 
+    def angle_std_deg(self) -> np.ndarray:
+        """(L, 2) standard deviations of [AoD, AoA] that Angle-Extract reports, in degrees."""
+        return np.array([[p.aod_std_deg, p.aoa_std_deg] for p in self.paths], dtype=float).reshape(
+            -1, 2
+        )
+
 
 def extract_point_paths(
     track: str,
@@ -290,12 +296,16 @@ def extract_point_paths(
     results: Sequence[CaptureResult],
     *,
     dynamic_range_db: float | None = DEFAULT_PATH_DYNAMIC_RANGE_DB,
+    angle_method: str = "fit",
+    ue_codebook: DftCodebook | None = None,
+    bs_codebook: DftCodebook | None = None,
 ) -> PointPaths:
     """Group one point's orientation-pair matrices into R and run Angle-Extract on it.
 
     Extraction stops at a residual peak more than ``dynamic_range_db`` below the matrix's
     strongest element (Angle-Extract's peak floor; ``None``: no floor). A point whose
-    captures hold no usable SSB gives no paths (SLAM then only predicts).
+    captures hold no usable SSB gives no paths (SLAM then only predicts). ``angle_method``
+    and the codebooks: as for :func:`processing.angle_extract.angle_extract`.
     """
     if dynamic_range_db is not None and not (
         isinstance(dynamic_range_db, int | float) and math.isfinite(dynamic_range_db)
@@ -310,7 +320,13 @@ def extract_point_paths(
         floor = None
         if dynamic_range_db is not None:
             floor = 10.0 * math.log10(float(power.max())) - abs(float(dynamic_range_db))
-        paths = angle_extract(matrix, min_peak_rsrp_dbm=floor)
+        paths = angle_extract(
+            matrix,
+            min_peak_rsrp_dbm=floor,
+            angle_method=angle_method,
+            ue_codebook=ue_codebook,
+            bs_codebook=bs_codebook,
+        )
     return PointPaths(track=track, step=step, matrix=matrix, paths=paths)
 
 
@@ -423,8 +439,18 @@ def process_bistatic_run(
     by_point: dict[tuple[str, int], list[CaptureResult]] = defaultdict(list)
     for r in results:
         by_point[(r.track, r.point_index)].append(r)
+    ue_cb = codebook_for(campaign.instruments.ue_array)
+    bs_cb = codebook_for(campaign.instruments.bs_array)
     points = {
-        key: extract_point_paths(key[0], key[1], rs, dynamic_range_db=path_dynamic_range_db)
+        key: extract_point_paths(
+            key[0],
+            key[1],
+            rs,
+            dynamic_range_db=path_dynamic_range_db,
+            angle_method=p.angle_method,
+            ue_codebook=ue_cb,
+            bs_codebook=bs_cb,
+        )
         for key, rs in by_point.items()
     }
     timings["angle_extract_s"] = time.perf_counter() - t
@@ -446,13 +472,20 @@ def process_bistatic_run(
     slam_params = SlamParams.from_processing(p, **overrides)
     tracks = [tr for tr in campaign.plan.ue_tracks if any(k[0] == tr.name for k in points)]
     slam_inputs, steps_of = [], {}
+    floor_deg = _orientation_std_deg(campaign)
     for tr in tracks:
         steps = sorted(k[1] for k in points if k[0] == tr.name)
         steps_of[tr.name] = steps
+        stds = None
+        if p.angle_method == "fit":
+            stds = [
+                np.sqrt(points[(tr.name, s)].angle_std_deg() ** 2 + floor_deg**2) for s in steps
+            ]
         slam_inputs.append(
             UeTrack(
                 ue_initial_xy_m=tuple(tr.points_m[0]),
                 measurements=[points[(tr.name, s)].measurements_deg() for s in steps],
+                angle_std_deg=stds,
             )
         )
     slam_results = run_crowdsourced(slam_params, campaign.plan.bs_position_m, slam_inputs)
@@ -518,6 +551,18 @@ def process_bistatic_run(
     metrics["damaged_captures"] = damaged_captures(run_dir)  # left out: not intact
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return metrics
+
+
+def _orientation_std_deg(campaign: BistaticCampaign) -> np.ndarray:
+    """[AoD, AoA] std of the arrays' orientations: each rotator settles anywhere within its
+    ``tolerance_deg`` (uniform, std tol / sqrt(3)); a node without a rotator adds nothing.
+
+    The beam-pattern fit measures angles relative to the array; this is the error with which
+    the orientation compensation of eqs. (1)-(2) turns them into global angles.
+    """
+    inst = campaign.instruments
+    tol = [0.0 if r is None else float(r.tolerance_deg) for r in (inst.bs_rotator, inst.ue_rotator)]
+    return np.asarray(tol) / math.sqrt(3.0)
 
 
 def _track_rank(campaign: BistaticCampaign, name: str) -> int:

@@ -21,10 +21,30 @@ Geometry (eqs. 1-3, global angles, i.e. after the orientation compensation θ̃ 
   at the AoD and the ray from the UE at the AoA (eqs. 1-2), and p_va = p_rsp + ‖p_rsp −
   p_pa‖ [cos φ̃, sin φ̃] (eq. 3).
 
-Angle noise. Each angle error is von Mises with concentration κ = 1/σ² (σ = ``angle_std_deg``,
-6° by default: the smallest grid error of the paper's codebook, sec. III-B and V-B2), the
-circular counterpart of a Gaussian of standard deviation σ; AoD and AoA errors are
-independent. False alarms are uniform over both angles: f_false = 1/(2π)² rad⁻².
+Angle noise. Each angle error is von Mises with concentration κ = 1/σ², the circular
+counterpart of a Gaussian of standard deviation σ; AoD and AoA errors are independent. σ is
+either the same for all measurements (``angle_std_deg``, 6° by default: the smallest grid
+error of the paper's codebook, sec. III-B and V-B2, for the dictionary angles of Algorithm 1)
+or given per measurement and angle (the variance of the beam-pattern fit of
+:mod:`processing.angle_extract`), with ``angle_std_floor_deg`` added in quadrature. False
+alarms are uniform over both angles: f_false = 1/(2π)² rad⁻². Paths of higher order are left
+to that clutter (not modelled as second-order VAs, which would need the pair of walls, not a
+point): with sub-beam angles no single first-order VA explains a double bounce's (AoD, AoA)
+as the UE moves, so such a candidate is not confirmed (tests/test_slam.py).
+
+Motion. Eq. (19) (or (21) with an IMU) moves every UE particle. The UE of a measurement
+campaign is moved point to point on a grid (the paper's 0.8 m zone, V-A), and at a point it
+may leave in any direction: a 90 deg turn changes the velocity by √2 × 0.8 m/s in one step,
+about four standard deviations of the paper's driving noise (σ_a = 0.27 m/s²), so with sharp
+angles eq. (19) alone cannot follow the turn, the UE estimate drifts away, the PA's
+likelihood collapses and the map is lost. Without an IMU, a share
+``heading_change_probability`` of the particles therefore takes a new velocity from the same
+ring prior as the first step (speed ``step_m`` / ΔT, any heading) before eq. (19) is
+applied: the transition density is the mixture of "keep going" and "leave in a new
+direction", and the measurements decide. The default 0 is the paper's model, which the
+paper's 6 deg dictionary angles need (they cannot tell the two apart, and the hall test
+below loses 0.2 m of mean error with 0.5); the campaign config's default 0.5, for the
+sub-beam angles, says nothing about which is more likely.
 
 Statistical model (sec. IV-B, appendices A-B). Legacy features i = 1..K with existence r_i
 and particle clouds, new features (one potential new VA per measurement), false alarms
@@ -155,6 +175,8 @@ class SlamParams:
     detection_threshold: float = 0.5
     unreliability_threshold: float = 1e-4
     angle_std_deg: float = 6.0
+    angle_std_floor_deg: float = 0.0
+    heading_change_probability: float = 0.0
     step_period_s: float = 1.0
     step_m: float = 0.8
     initial_speed_std_mps: float = 0.2
@@ -191,6 +213,7 @@ class SlamParams:
             ("undetected_mean_initial", "features"),
             ("pa_prior_std_m", "metres"),
             ("feature_jitter_std_m", "metres"),
+            ("angle_std_floor_deg", "degrees"),
         )
         for name, unit in non_negative:
             v = getattr(self, name)
@@ -199,6 +222,9 @@ class SlamParams:
         v = self.imu_driving_noise_var_m2s4
         if v is not None and not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
             raise ValueError(f"imu_driving_noise_var_m2s4 must be None or positive, got {v!r}")
+        v = self.heading_change_probability
+        if not (isinstance(v, int | float) and 0 <= v <= 1):
+            raise ValueError(f"heading_change_probability must be in [0, 1], got {v!r}")
         for name in ("p_detect", "p_survive"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and 0 < v <= 1):
@@ -648,11 +674,7 @@ class AngleSlam:
             v0 = _point(ue_initial_velocity_mps, "ue_initial_velocity_mps")
             self._agent[:, 2:] = v0
         else:
-            speed = params.step_m / params.step_period_s
-            speed = speed + params.initial_speed_std_mps * rng.standard_normal(n)
-            heading = rng.uniform(-math.pi, math.pi, n)
-            self._agent[:, 2] = speed * np.cos(heading)
-            self._agent[:, 3] = speed * np.sin(heading)
+            self._agent[:, 2:] = self._ring_velocities(n)
         if prior_map is None:
             self._xy = self._pa_known[None, :, None] + params.pa_prior_std_m * rng.standard_normal(
                 (1, 2, n)
@@ -666,6 +688,13 @@ class AngleSlam:
             self._load_map(prior_map)
         self._pa_hat = self._pa_estimate()
         self._step = 0
+
+    def _ring_velocities(self, n: int) -> np.ndarray:
+        """n velocities (n, 2) of the ring prior: speed step_m / ΔT ± its spread, any heading."""
+        prm, rng = self.params, self._rng
+        speed = prm.step_m / prm.step_period_s + prm.initial_speed_std_mps * rng.standard_normal(n)
+        heading = rng.uniform(-math.pi, math.pi, n)
+        return np.stack([speed * np.cos(heading), speed * np.sin(heading)], axis=1)
 
     # -- map hand-over ------------------------------------------------------------------
 
@@ -742,13 +771,25 @@ class AngleSlam:
         var = prm.driving_noise_var_m2s4
         if imu_accel is not None and prm.imu_driving_noise_var_m2s4 is not None:
             var = prm.imu_driving_noise_var_m2s4
+        previous = self._agent
         self._agent = predict_states(
-            self._agent,
+            previous,
             prm.step_period_s,
             accel_mps2=imu_accel,
             driving_noise_var_m2s4=var,
             rng=rng,
         )
+        if prm.heading_change_probability > 0 and imu_accel is None:
+            # the UE may leave a track point in any direction (module docstring, "Motion"):
+            # that share of the particles takes a new velocity from the ring prior
+            turn = np.flatnonzero(rng.random(len(previous)) < prm.heading_change_probability)
+            v = self._ring_velocities(turn.size)
+            self._agent[turn] = predict_states(
+                np.concatenate([previous[turn, :2], v], axis=1),
+                prm.step_period_s,
+                driving_noise_var_m2s4=var,
+                rng=rng,
+            )
         self._existence = self._existence * prm.p_survive
         if prm.feature_jitter_std_m > 0 and len(self._existence):
             # uniform regularisation kernel of standard deviation feature_jitter_std_m
@@ -758,8 +799,12 @@ class AngleSlam:
             self._xy += jitter
         self._undetected = self._undetected * prm.p_survive + prm.mu_new
 
-    def _legacy_likelihoods(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _legacy_likelihoods(
+        self, z: np.ndarray, kappa: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """P_d(u_n, p_{i,n}) f(z_m | u_n, p_{i,n}) (K, M, N) in rad⁻², and P_d (K, N).
+
+        ``kappa`` (M, 2): von Mises concentrations of each measurement's AoD and AoA.
 
         The path directions are computed in float32 (unit vectors to ~1e-7, far below the
         angle noise); the likelihoods themselves in float64.
@@ -794,16 +839,26 @@ class AngleSlam:
             np.multiply(ax, inv, out=e[npa:, 2])
             np.multiply(ay, inv, out=e[npa:, 3])
             pd[npa:] = np.where(side < 0, prm.p_detect, 0.0)  # UE on the PA's side of the wall
-        zmat = np.stack([np.cos(z[:, 0]), np.sin(z[:, 0]), np.cos(z[:, 1]), np.sin(z[:, 1])])
-        kappa = prm.kappa
-        lik = np.matmul(zmat.T, e.astype(np.float64))  # cos(ΔAoD) + cos(ΔAoA), (K, M, N)
-        lik -= 2.0
-        lik *= kappa
+        k_d, k_a = kappa[:, 0], kappa[:, 1]
+        zmat = np.stack(
+            [
+                k_d * np.cos(z[:, 0]),
+                k_d * np.sin(z[:, 0]),
+                k_a * np.cos(z[:, 1]),
+                k_a * np.sin(z[:, 1]),
+            ]
+        )
+        lik = np.matmul(zmat.T, e.astype(np.float64))  # κ_d cos(ΔAoD) + κ_a cos(ΔAoA)
+        lik -= (k_d + k_a)[None, :, None]
         np.exp(lik, out=lik)
-        lik *= (pd / (2.0 * math.pi * i0e(kappa)) ** 2)[:, None, :]
+        norm = 1.0 / ((2.0 * math.pi) ** 2 * i0e(k_d) * i0e(k_a))
+        lik *= norm[None, :, None]
+        lik *= pd[:, None, :]
         return lik, pd
 
-    def _new_feature_samples(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _new_feature_samples(
+        self, z: np.ndarray, std_rad: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Samples (M, 2, N) of the potential new VAs, one per UE particle, and weights (M, N)
         f_new(p | u) f(z_m | u, p) / q(p | z_m, u), whose mean over the UE belief is the
         integral of eq. (34).
@@ -820,22 +875,24 @@ class AngleSlam:
         """
         prm, rng = self.params, self._rng
         n = prm.n_particles
-        kappa = prm.kappa
-        b = math.radians(prm.angle_std_deg) * math.sqrt(3.0) / math.pi  # logistic scale
+        kappa = 1.0 / std_rad**2  # (M, 2)
+        b = std_rad * (math.sqrt(3.0) / math.pi)  # logistic scales (M, 2)
         v = rng.random((2, n))
         np.clip(v, 1e-12, 1.0 - 1e-12, out=v)
-        g = b * np.log(v / (1.0 - v))
+        logit = np.log(v / (1.0 - v))
+        log_v = np.log(v * (1.0 - v))
+        g = b[:, :, None] * logit[None, :, :]  # (M, 2, N)
         g2 = g * g
         cos_off = 1.0 / np.sqrt(1.0 + g2)
-        log_ratio = np.sum(kappa * (cos_off - 1.0) - np.log(v * (1.0 - v) * (1.0 + g2)), axis=0)
-        log_ratio += 2.0 * (math.log(b) - math.log(2.0 * math.pi * i0e(kappa)))
+        log_ratio = np.sum(kappa[:, :, None] * (cos_off - 1.0) - log_v[None] - np.log1p(g2), axis=1)
+        log_ratio += np.sum(np.log(b) - np.log(2.0 * math.pi * i0e(kappa)), axis=1)[:, None]
         f32 = np.float32
         g, cos_off = g.astype(f32), cos_off.astype(f32)
         cz, sz = np.cos(z).astype(f32), np.sin(z).astype(f32)
-        ct = (cz[:, 0, None] - g[0] * sz[:, 0, None]) * cos_off[0]
-        st = (sz[:, 0, None] + g[0] * cz[:, 0, None]) * cos_off[0]
-        cp = (cz[:, 1, None] - g[1] * sz[:, 1, None]) * cos_off[1]
-        sp = (sz[:, 1, None] + g[1] * cz[:, 1, None]) * cos_off[1]
+        ct = (cz[:, 0, None] - g[:, 0] * sz[:, 0, None]) * cos_off[:, 0]
+        st = (sz[:, 0, None] + g[:, 0] * cz[:, 0, None]) * cos_off[:, 0]
+        cp = (cz[:, 1, None] - g[:, 1] * sz[:, 1, None]) * cos_off[:, 1]
+        sp = (sz[:, 1, None] + g[:, 1] * cz[:, 1, None]) * cos_off[:, 1]
         pa = self._pa_hat.astype(f32)
         dx = self._agent[:, 0].astype(f32) - pa[0]
         dy = self._agent[:, 1].astype(f32) - pa[1]
@@ -847,17 +904,44 @@ class AngleSlam:
             prior = jac.astype(np.float64) / (math.pi * prm.roi_radius_m**2)
         else:
             prior = np.full((1, n), _VALID_ANGLE_DENSITY_PER_RAD2)
-        w = np.where(keep, prior * np.exp(log_ratio)[None, :], 0.0)
+        w = np.where(keep, prior * np.exp(log_ratio), 0.0)
         return np.stack([vx, vy], axis=1).astype(np.float64), w
 
-    def step(self, measurements: ArrayLike, imu_accel: ArrayLike | None = None) -> SlamEstimate:
+    def _angle_std_rad(self, m: int, angle_std_deg: ArrayLike | None) -> np.ndarray:
+        """(M, 2) standard deviations in radians, the floor added in quadrature."""
+        prm = self.params
+        if angle_std_deg is None:
+            std = np.full((m, 2), prm.angle_std_deg)
+        else:
+            std = np.asarray(angle_std_deg, dtype=float).reshape(-1, 2) if m else np.zeros((0, 2))
+            if std.shape != (m, 2) or not np.all(np.isfinite(std)) or np.any(std < 0):
+                raise ValueError(
+                    f"angle_std_deg must be ({m}, 2) finite standard deviations >= 0 in "
+                    f"degrees, one [aod, aoa] pair per measurement, got shape {std.shape}"
+                )
+        std = np.sqrt(std**2 + prm.angle_std_floor_deg**2)
+        if np.any(std <= 0):
+            raise ValueError("angle standard deviations must be > 0 (set angle_std_floor_deg)")
+        return np.radians(std)
+
+    def step(
+        self,
+        measurements: ArrayLike,
+        imu_accel: ArrayLike | None = None,
+        angle_std_deg: ArrayLike | None = None,
+    ) -> SlamEstimate:
         """Process one sweep's measurements (L, 2) of [aod_deg, aoa_deg] (global angles).
 
         ``imu_accel``: the accelerometer reading ζ_{t-1} (m/s², global x, y) over the interval
         since the previous step, used in the prediction by eq. (21); ignored at the first
-        step, where the UE is at its known initial position.
+        step, where the UE is at its known initial position. ``angle_std_deg`` (L, 2): the
+        standard deviation of each measurement's AoD and AoA (e.g. from the beam-pattern fit
+        of :mod:`processing.angle_extract`); ``None``: ``params.angle_std_deg`` for all.
+        Either way ``params.angle_std_floor_deg`` is added in quadrature.
         """
         z = _measurements_rad(measurements)
+        std_rad = self._angle_std_rad(z.shape[0], angle_std_deg)
+        kappa = 1.0 / std_rad**2
         accel = None
         if imu_accel is not None:
             accel = np.asarray(imu_accel, dtype=float)
@@ -872,11 +956,11 @@ class AngleSlam:
         clutter = prm.mu_false * FALSE_ALARM_DENSITY_PER_RAD2
 
         if k_feat:
-            pd_lik, pd = self._legacy_likelihoods(z)
+            pd_lik, pd = self._legacy_likelihoods(z, kappa)
         else:
             pd_lik, pd = np.zeros((0, m, n)), np.zeros((0, n))
         if m:
-            new_xy, new_w = self._new_feature_samples(z)
+            new_xy, new_w = self._new_feature_samples(z, std_rad)
         else:
             new_xy, new_w = np.zeros((0, 2, n)), np.zeros((0, n))
 
@@ -967,12 +1051,14 @@ class AngleSlam:
 @dataclass(frozen=True)
 class UeTrack:
     """One UE's input: known start, per-step measurements, optional accelerometer readings
-    (T-1, 2), ``imu_accel_mps2[t-1]`` being the interval ending at step t."""
+    (T-1, 2), ``imu_accel_mps2[t-1]`` being the interval ending at step t, and optional
+    per-step (L_t, 2) angle standard deviations (:meth:`AngleSlam.step`)."""
 
     ue_initial_xy_m: tuple[float, float]
     measurements: Sequence[np.ndarray]
     imu_accel_mps2: np.ndarray | None = None
     ue_initial_velocity_mps: tuple[float, float] | None = None
+    angle_std_deg: Sequence[np.ndarray] | None = None
 
 
 @dataclass(frozen=True)
@@ -1000,15 +1086,22 @@ def run_track(
     prior_map: FeatureMap | None = None,
     ue_initial_velocity_mps: ArrayLike | None = None,
     seed: int | None = None,
+    angle_std_deg: Sequence[ArrayLike] | None = None,
 ) -> TrackResult:
     """Run :class:`AngleSlam` over a whole track (one (L_t, 2) measurement array per step).
 
     ``imu_accel_mps2`` (T-1, 2): accelerometer readings, row t-1 for the interval ending at
     step t. ``prior_map``, ``ue_initial_velocity_mps``, ``seed``: as for :class:`AngleSlam`.
+    ``angle_std_deg``: one (L_t, 2) array of angle standard deviations per step, or ``None``.
     """
     if isinstance(measurements, np.ndarray) and measurements.ndim == 2:
         raise TypeError("measurements must be a sequence of (L_t, 2) arrays, one per step")
     steps = list(measurements)
+    stds = None if angle_std_deg is None else list(angle_std_deg)
+    if stds is not None and len(stds) != len(steps):
+        raise ValueError(
+            f"angle_std_deg must hold one array per step ({len(steps)}), got {len(stds)}"
+        )
     accel = None
     if imu_accel_mps2 is not None:
         accel = np.asarray(imu_accel_mps2, dtype=float)
@@ -1028,7 +1121,8 @@ def run_track(
     estimates = []
     for t, z in enumerate(steps):
         zeta = accel[t - 1] if (accel is not None and t > 0) else None
-        estimates.append(slam.step(z, imu_accel=zeta))
+        std = None if stds is None else stds[t]
+        estimates.append(slam.step(z, imu_accel=zeta, angle_std_deg=std))
     return TrackResult(
         estimates=estimates,
         ue_xy_m=np.array([e.ue_xy for e in estimates]).reshape(-1, 2),
@@ -1059,6 +1153,7 @@ def run_crowdsourced(
             prior_map=prior,
             ue_initial_velocity_mps=track.ue_initial_velocity_mps,
             seed=seed,
+            angle_std_deg=track.angle_std_deg,
         )
         results.append(res)
         prior = res.final_map

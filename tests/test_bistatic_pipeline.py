@@ -4,7 +4,8 @@ Angle-Extract (Algorithm 1) -> BP-SLAM, written as DESIGN.md's processed/ files.
 The fast test records the hall SLAM dry run cut to its first 5 UE points with the orientation
 pairs of Table I that apply there (4 pairs, 20 captures) and checks the files, the SSB
 bookkeeping and that every point's strongest path is the LOS at the true geometry's angles.
-The slow test runs the whole hall config and reports the SLAM headline figures.
+The slow test runs a few scenes of the scene suite (sims.scene_suite), not the hall the
+pipeline was built on, and asserts figures over them.
 """
 
 from __future__ import annotations
@@ -60,7 +61,8 @@ def test_processed_files_have_the_design_columns(small_run) -> None:
     run, metrics = small_run
     out = run / "processed"
     cols, angles = _read_csv(out / "angles.csv")
-    assert cols == ["ue", "step", "aod_deg", "aoa_deg", "rsrp_dbm"]
+    assert cols == ["ue", "step", "aod_deg", "aoa_deg", "rsrp_dbm", "aod_std_deg", "aoa_std_deg"]
+    assert all(float(r["aod_std_deg"]) > 0 and float(r["aoa_std_deg"]) > 0 for r in angles)
     assert sorted({int(r["step"]) for r in angles}) == list(range(N_POINTS))
     assert {r["ue"] for r in angles} == {"a"}
     cols, traj = _read_csv(out / "trajectory.csv")
@@ -131,23 +133,39 @@ def test_unprocessable_runs_are_clear_errors(small_run, tmp_path: Path) -> None:
         process_bistatic_run(run, n_particles=3)
 
 
+#: Suite scenes of the slow test (sims.scene_suite seeds), 8-13 track points each, none of
+#: them the hall the pipeline was first built on.
+SLOW_SCENE_SEEDS = (101, 105, 107)
+
+
 @pytest.mark.slow
-def test_full_hall_dry_run_slam_headline_figures(tmp_path: Path) -> None:
-    run, outcome = session.start(HALL, tmp_path / "run", dry=True, live=False)
-    assert outcome.faults == 0 and not outcome.skipped
-    metrics = process_bistatic_run(run.path, workers=2)  # the config's 1e5 particles
-    mean_error = metrics["mean_position_error_m"]
-    feature_ospa = metrics["feature_ospa_m"]
+def test_suite_scenes_slam_figures(tmp_path: Path) -> None:
+    """Dry runs of a few suite scenes (image backend), processed with the configs' defaults
+    (sub-beam angles, 1e5 particles): suite-level figures, median over the scenes."""
+    from sims.scene_suite import scene
+
+    errors, ospas, pa_kept = [], [], []
+    for seed in SLOW_SCENE_SEEDS:
+        sc = scene("bistatic", seed)
+        cfg = sc.write(tmp_path / sc.name)
+        run, outcome = session.start(cfg, tmp_path / f"run-{seed}", dry=True, live=False)
+        assert outcome.faults == 0 and not outcome.skipped
+        metrics = process_bistatic_run(run.path, workers=2, figures=False)
+        errors.append(metrics["mean_position_error_m"])
+        ospas.append(metrics["feature_ospa_m"])
+        pa_kept.append(metrics["map"]["n_pa"] == 1)
     print(
-        f"\nhall dry run: mean UE position error {mean_error:.3f} m, feature OSPA "
-        f"{feature_ospa:.3f} m (c = {metrics['features']['c_m']} m), VA MAE "
-        f"{metrics['features']['va_mae_m']}, map {metrics['map']}, SSBs missing "
-        f"{metrics['ssb']['missing']} / {metrics['ssb']['total']}, "
-        f"SLAM {metrics['seconds']['slam_s']:.1f} s"
+        f"\nsuite scenes {SLOW_SCENE_SEEDS}: mean UE error {np.round(errors, 3)} m "
+        f"(median {np.median(errors):.3f}), map OSPA {np.round(ospas, 3)} m "
+        f"(median {np.median(ospas):.3f}), PA kept {pa_kept}"
     )
-    assert len(metrics["position_error"]["a"]["error_per_step_m"]) == 10
-    # the paper reports about 0.5 m and 0.6 m on real measurements; this deterministic dry
-    # run gave 0.49 m and 0.45 m (with margin here for floating-point differences between
-    # machines, which can change particle resampling)
-    assert mean_error < 0.65
-    assert feature_ospa < 0.9
+    assert all(pa_kept)
+    assert np.median(errors) < SLOW_MEDIAN_UE_ERROR_M
+    assert np.median(ospas) < SLOW_MEDIAN_OSPA_M
+
+
+#: Bounds of the slow test: the figures these scenes gave (see the test's print and the
+#: issue-12 report) with margin for floating-point differences between machines; they are
+#: not the paper's 0.5 m / 0.6 m, which this suite does not reach yet (the report says why).
+SLOW_MEDIAN_UE_ERROR_M = 1.0
+SLOW_MEDIAN_OSPA_M = 4.5

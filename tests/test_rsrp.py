@@ -379,7 +379,7 @@ def blob_matrix(
 def test_angle_extract_recovers_three_separable_paths() -> None:
     centres = [(3, 17), (12, 5), (20, 21)]
     peaks = [-40.5, -44.5, -47.8]  # LOS, NLOS 1, NLOS 2 of the paper's Fig. 7
-    found = angle_extract(blob_matrix(centres, peaks))
+    found = angle_extract(blob_matrix(centres, peaks), angle_method="dictionary")
     assert abs(len(found) - 3) <= 1
     assert [(p.row, p.col) for p in found[:3]] == centres
     for path, (r0, c0), p_dbm in zip(found, centres, peaks, strict=False):

@@ -476,3 +476,79 @@ def test_imu_lowers_the_error_at_6_deg() -> None:
         with_imu.append(mean_error_m(b, track))
     print("mean error without / with IMU:", np.round(without, 2), np.round(with_imu, 2))
     assert np.mean(with_imu) < 0.75 * np.mean(without)
+
+
+# ----------------------------------------------------------------------------- sub-beam angles
+
+
+def _two_wall_paths_deg(ue: np.ndarray, pa: np.ndarray, order: int) -> np.ndarray:
+    """(AoD, AoA) of the paths of at most ``order`` bounces between walls y = 0 and y = 6."""
+    rows = [[direction_deg(ue - pa), direction_deg(pa - ue)]]
+    walls = (("y", 0.0), ("y", 6.0))
+    for seq in itertools.chain.from_iterable(
+        itertools.product(range(2), repeat=k) for k in range(1, order + 1)
+    ):
+        if any(a == b for a, b in itertools.pairwise(seq)):
+            continue  # the same wall twice in a row is no path
+        images = [pa]
+        for w in seq:
+            images.append(mirror(images[-1], walls[w]))
+        point, hits = ue, []
+        for w, image in zip(reversed(seq), reversed(images[1:]), strict=True):
+            point = wall_hit(point, image, walls[w])
+            hits.append(point)
+        rows.append([direction_deg(hits[-1] - pa), direction_deg(hits[0] - ue)])
+    return np.array(rows)
+
+
+def test_a_second_order_path_does_not_become_a_first_order_va() -> None:
+    """Second-order paths are left to the clutter of the association: with the fit's sub-beam
+    angle variance, no single first-order VA explains their (AoD, AoA) as the UE moves."""
+    pa = np.array([3.0, 4.5])
+    track = np.array([[1.0 + 0.8 * k, 2.0] for k in range(10)])
+    first = np.array([mirror(pa, ("y", 0.0)), mirror(pa, ("y", 6.0))])
+    second = np.array([mirror(first[1], ("y", 0.0)), mirror(first[0], ("y", 6.0))])
+    rng = np.random.default_rng(5)
+    meas = []
+    for ue in track:
+        z = _two_wall_paths_deg(ue, pa, 2)
+        assert len(z) == 5  # LOS, two single and two double bounces
+        meas.append(z + 0.5 * rng.standard_normal(z.shape))
+    stds = [np.full(z.shape, 0.5) for z in meas]
+    res = run_track(SlamParams(n_particles=20_000, seed=1), pa, track[0], meas, angle_std_deg=stds)
+    vas = np.array([f.xy for f in res.features if f.kind == "va"]).reshape(-1, 2)
+    assert len(vas) == 2
+    assert np.all(np.min(np.linalg.norm(vas[:, None] - first[None], axis=2), axis=1) < 0.5)
+    assert np.min(np.linalg.norm(vas[:, None] - second[None], axis=2)) > 1.0
+    assert mean_error_m(res, track) < 0.2
+
+
+def test_the_pa_of_a_short_clean_track_with_a_turn_is_kept() -> None:
+    """An L-shaped grid track (a 90 deg turn) with sub-beam angles (0.5 deg): the UE follows
+    the turn, the PA stays in the map, the track keeps its scale. With the paper's motion
+    model alone (no heading change) the turn is four driving-noise deviations away."""
+    track = grid_track([(i, 0) for i in range(5)] + [(4, j) for j in range(1, 5)])
+    rng = np.random.default_rng(8)
+    meas = [true_paths_deg(ue) + 0.5 * rng.standard_normal((4, 2)) for ue in track]
+    stds = [np.full((4, 2), 0.5) for _ in track]
+    errors = {}
+    for p_turn in (0.5, 0.0):
+        prm = SlamParams(n_particles=20_000, seed=2, heading_change_probability=p_turn)
+        res = run_track(prm, PA, track[0], meas, angle_std_deg=stds)
+        errors[p_turn] = mean_error_m(res, track)
+        if p_turn:
+            pa = [f for f in res.features if f.kind == "pa"]
+            assert len(pa) == 1 and np.linalg.norm(np.subtract(pa[0].xy, PA)) < 0.2
+            span = np.linalg.norm(res.ue_xy_m[-1] - res.ue_xy_m[0])
+            assert span == pytest.approx(np.linalg.norm(track[-1] - track[0]), abs=0.3)
+    print("L track, mean error with / without heading change:", errors)
+    assert errors[0.5] < 0.15
+    assert errors[0.0] > 2 * errors[0.5]
+
+
+def test_per_measurement_angle_std_is_checked() -> None:
+    slam = AngleSlam(SlamParams(n_particles=100), PA, [2.0, 2.0])
+    with pytest.raises(ValueError, match="angle_std_deg"):
+        slam.step(np.zeros((2, 2)), angle_std_deg=np.ones((3, 2)))
+    with pytest.raises(ValueError, match="angle_std_floor_deg"):
+        slam.step(np.zeros((1, 2)), angle_std_deg=np.zeros((1, 2)))

@@ -1,0 +1,93 @@
+"""Sub-beam angles: the beam-pattern fit of processing.angle_extract on noiseless RSRP matrices.
+
+The matrices are built from the codebook's own patterns (eq. (7) and the array model of
+instruments.codebook): a path at global AoD θ and AoA φ gives R(i, j) = P A_i(φ) B_j(θ) in
+every measured cell. Three orientations 120 deg apart on both sides (the paper's 24 x 24 R).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from instruments.codebook import DftCodebook
+from processing.angle_extract import angle_extract
+from processing.rsrp import RsrpMatrix, group_rsrp_matrices, rsrp_matrix
+
+CODEBOOK = DftCodebook()
+ALPHAS_DEG = (0.0, 120.0, 240.0)
+
+
+def _wrap(a: float) -> float:
+    return (a + 180.0) % 360.0 - 180.0
+
+
+def noiseless_matrix(
+    paths: list[tuple[float, float, float]], pairs: list[tuple[float, float]] | None = None
+) -> RsrpMatrix:
+    """Grouped R of paths (aod_deg, aoa_deg, power_mw) over the orientation pairs (UE, BS)."""
+    pairs = pairs or [(u, b) for u in ALPHAS_DEG for b in ALPHAS_DEG]
+    mats = []
+    for ue_deg, bs_deg in pairs:
+        pair = np.full((8, 8), 1e-20)
+        for aod, aoa, p in paths:
+            gb = np.abs([CODEBOOK.pattern(i, aod - bs_deg) for i in range(8)]) ** 2
+            gu = np.abs([CODEBOOK.pattern(j, aoa - ue_deg) for j in range(8)]) ** 2
+            pair += p * np.outer(gb, gu)
+        mats.append(
+            rsrp_matrix(10 * np.log10(pair), ue_orientation_deg=ue_deg, bs_orientation_deg=bs_deg)
+        )
+    return group_rsrp_matrices(mats)
+
+
+@pytest.mark.parametrize(
+    ("aod_deg", "aoa_deg"),
+    [(96.1, -71.3), (-155.0, 35.0), (-40.0, 60.0), (30.0, 150.0)],
+)
+def test_a_path_between_two_beams_gets_its_angle_within_one_degree(
+    aod_deg: float, aoa_deg: float
+) -> None:
+    # between the dictionary angles, so Algorithm 1 as written is several degrees off;
+    # (30, 150) sits at the twin lobe of beam 4 (psi = 180 deg) of the orientation-0 arrays
+    m = noiseless_matrix([(aod_deg, aoa_deg, 1e-8)])
+    (fit,) = angle_extract(m)  # one path, reported once: no side lobes, no twin, no duplicate
+    assert abs(_wrap(fit.aod_deg - aod_deg)) < 1.0
+    assert abs(_wrap(fit.aoa_deg - aoa_deg)) < 1.0
+    assert 0.0 < fit.aod_std_deg < 0.1 and 0.0 < fit.aoa_std_deg < 0.1  # a perfect fit
+    dictionary = angle_extract(m, angle_method="dictionary")[0]
+    worst = max(abs(_wrap(dictionary.aod_deg - aod_deg)), abs(_wrap(dictionary.aoa_deg - aoa_deg)))
+    assert worst > 1.5
+
+
+def test_two_paths_in_neighbouring_beams_are_both_resolved() -> None:
+    truth = [(100.0, -80.0, 1e-8), (-20.0, 25.0, 2e-9)]
+    found = angle_extract(noiseless_matrix(truth))
+    assert len(found) == 2
+    for (aod, aoa, _), fit in zip(truth, found, strict=True):
+        assert abs(_wrap(fit.aod_deg - aod)) < 1.0
+        assert abs(_wrap(fit.aoa_deg - aoa)) < 1.0
+
+
+def test_a_badly_explained_support_gets_a_wide_variance() -> None:
+    # two paths of equal power 8 deg apart in both angles: one support, a poor one-path fit
+    blend = angle_extract(noiseless_matrix([(95.0, -75.0, 1e-8), (103.0, -67.0, 1e-8)]))
+    clean = angle_extract(noiseless_matrix([(95.0, -75.0, 1e-8)]))
+    assert max(blend[0].aod_std_deg, blend[0].aoa_std_deg) > 10 * clean[0].aod_std_deg
+
+
+def test_angle_method_is_checked() -> None:
+    with pytest.raises(ValueError, match="angle_method"):
+        angle_extract(noiseless_matrix([(96.1, -71.3, 1e-8)]), angle_method="peak")
+
+
+def test_a_path_behind_the_arrays_is_not_reported_at_its_mirror_image() -> None:
+    # AoD -100 deg is behind the BS array in both measured orientations (0 and 10 deg); its
+    # mirror image about the first array's axis (+100 deg) is broadside to the second one,
+    # which would then have received about 20 dB more than it did
+    m = noiseless_matrix([(-100.0, 90.0, 1e-8)], pairs=[(0.0, 0.0), (0.0, 10.0)])
+    fit = angle_extract(m)[0]
+    assert abs(_wrap(fit.aod_deg + 100.0)) < 1.0
+    assert abs(_wrap(fit.aoa_deg - 90.0)) < 1.0
+    # one orientation pair alone cannot tell front from back: the front is kept
+    (front,) = angle_extract(noiseless_matrix([(100.0, 90.0, 1e-8)], pairs=[(0.0, 0.0)]))
+    assert abs(_wrap(front.aod_deg - 100.0)) < 1.0
