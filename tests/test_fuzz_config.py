@@ -33,6 +33,7 @@ import os
 import re
 import resource
 import signal
+import time
 from pathlib import Path
 from typing import Any
 from unittest import mock
@@ -314,8 +315,10 @@ def run_check(path: Path) -> tuple[int, str, str, Prepared | None]:
         seen.append(prepare(config_path))
         return seen[-1]
 
+    # a per-example alarm that keeps (and then restores) pytest-timeout's own timer
     old = signal.signal(signal.SIGALRM, _alarm)
-    signal.alarm(EXAMPLE_TIMEOUT_S)
+    outer_s, outer_interval_s = signal.setitimer(signal.ITIMER_REAL, EXAMPLE_TIMEOUT_S)
+    started = time.monotonic()
     try:
         with (
             mock.patch.object(preflight, "prepare", spy),
@@ -324,8 +327,11 @@ def run_check(path: Path) -> tuple[int, str, str, Prepared | None]:
         ):
             code = run_campaign.main(["check", str(path)])
     finally:
-        signal.alarm(0)
+        signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, old)
+        if outer_s:
+            left_s = max(outer_s - (time.monotonic() - started), 1e-3)
+            signal.setitimer(signal.ITIMER_REAL, left_s, outer_interval_s)
     return code, out.getvalue(), err.getvalue(), (seen[-1] if seen else None)
 
 
