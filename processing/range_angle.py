@@ -1206,6 +1206,9 @@ def _fista_working_set(
         grad = np.abs(2.0 * (hb - prob.q)).ravel()
         grad[members] = 0.0
         violators = np.flatnonzero(grad > prob.lam)  # off W, 0 not in the subdifferential
+        if violators.size == 0 and members.size == 0:
+            converged = True  # the all-zero chart is optimal: lambda empties it
+            break
         if violators.size == 0 and solved:
             if tol_w <= prob.tol:
                 converged = True

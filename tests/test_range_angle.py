@@ -594,3 +594,19 @@ def test_bad_inputs_are_named() -> None:
         range_from_delay(1e-8, 0.0, -0.6)
     with pytest.raises(ValueError, match="dynamic_range_db"):
         detect_targets(np.zeros(TEST_GRID.shape), TEST_GRID, d_ant_m=D_ANT_M, dynamic_range_db=60)
+
+
+def test_working_set_solver_returns_the_empty_chart_when_lambda_empties_it(
+    one_scatterer: Processed,
+) -> None:
+    # B = 0 is optimal iff max |2 C^H Z G^H| <= lambda: above that bound both solvers must
+    # return the all-zero chart, converged (the working set then never holds a cell)
+    z, model = one_scatterer.z, one_scatterer.model
+    bound = 2.0 * float(np.max(np.abs(model.back_projection(z))))
+    for working_set in (True, False):
+        chart = fista_chart(z, model, lam=1.01 * bound, lam_scale="absolute", tol=1e-3,
+                            max_iter=50, working_set=working_set)  # fmt: skip
+        assert chart.converged and not np.any(chart.chart)
+    # just below it, the strongest cell enters and the chart is no longer empty
+    below = fista_chart(z, model, lam=0.9 * bound, lam_scale="absolute", tol=1e-3, max_iter=50)
+    assert np.any(below.chart)
