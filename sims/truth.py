@@ -29,8 +29,10 @@ single-bounce radio paths"), per cart location, :func:`monostatic_truth`:
 * **diffuse** (not GOSPA truth, kept for the wall-coverage metric of issue 11): seen diffuse
   returns off walls, binned along each wall into cells of one range
   resolution c / (2B) (the smallest wall length a chart resolves); a cell is kept when the
-  power summed over its paths is above the noise as above. Each cell is one record, so the
-  visible wall length of a run is (number of distinct cells) x c / (2B).
+  power summed over its paths is above the noise as above. Each cell is one record (``wall``,
+  ``cell``: the interval [cell, cell + 1) x ``cell_m`` along the wall from its ``a`` end);
+  specular wall targets carry their ``cell`` too. The visible wall of a run is the union of
+  the cells of both over its locations.
 
 Bistatic (the SLAM paper's map, sec. II-A), :func:`bistatic_features`: the PA and one virtual
 anchor per sequence of vertical surfaces (walls, object faces) that a specular path between the
@@ -179,14 +181,15 @@ def monostatic_truth(
             w = int(sname)
             rec["wall"] = w
             rec["wall_name"] = scenario.walls[w].name
+            t = wall_coordinate_m(scenario, w, point)
+            rec["cell"] = math.floor(t / link.range_resolution_m)
         if skind in ("object", "scatterer"):
             objects[surface].append(rec)
         elif kind == "reflection":
             if rec["snr_db"] >= 0.0:
                 specular.append(rec)
         elif kind == "diffuse" and skind == "wall":
-            t = wall_coordinate_m(scenario, int(sname), point)
-            cells[(surface, math.floor(t / link.range_resolution_m))].append(rec)
+            cells[(surface, rec["cell"])].append(rec)
 
     targets = list(specular)
     for surface, recs in objects.items():
@@ -214,6 +217,7 @@ def monostatic_truth(
                 **{k: best[k] for k in ("surface", "wall", "wall_name")},
                 "kind": "diffuse",
                 "cell": cell,
+                "cell_m": link.range_resolution_m,
                 "x": float(cx),
                 "y": float(cy),
                 "range_m": best["range_m"],
