@@ -88,6 +88,11 @@ def test_one_wall_and_one_scatterer_give_exactly_their_interaction_points() -> N
     # diffuse cells are one range resolution long: distinct cells along the wall
     cells = [d["cell"] for d in seen["diffuse"]]
     assert len(cells) == len(set(cells))
+    assert all(
+        d["cell"] * 0.375 <= d["x"] + 10.0 < (d["cell"] + 1) * 0.375 for d in seen["diffuse"]
+    )
+    wall_point = next(t for t in seen["targets"] if t["kind"] == "reflection")
+    assert wall_point["cell"] == 26  # 10 m from the wall's a end, cells of 0.375 m
 
 
 def test_scan_sector_and_range_bound_the_truth() -> None:
