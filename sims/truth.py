@@ -39,12 +39,14 @@ anchor per sequence of vertical surfaces (walls, object faces) that a specular p
 BS and some UE position actually took, of every order the channel produced. A VA's position is
 read off the path itself, VA = UE + L_h (cos φ_A, sin φ_A) with L_h = L cos θ_A the horizontal
 unfolded length (exact for specular paths, any backend, any surface), averaged over the UE
-positions that saw it. Floor and ceiling bounces do not move a path's horizontal image, so they
-are left out of the sequence: a floor-bounced LOS path belongs to the PA, a wall-then-floor
-path to the wall's VA. A feature is kept when its path is above the noise at some UE position:
-SNR = P_tx + |a|² + both arrays' peak gains - N + 10 log10(N_sc M) >= 0 dB, with N_sc x M the
-SSB's resource elements (:class:`BistaticLink`). ``features`` holds the PA and the first-order
-VAs (what the paper's SLAM maps and OSPA scores); ``higher_order_features`` the rest.
+positions that saw it; the images of collinear pieces of one wall coincide and are one VA
+(``merged`` lists the pieces). Floor and ceiling bounces do not move a path's horizontal
+image, so they are left out of the sequence: a floor-bounced LOS path belongs to the PA, a
+wall-then-floor path to the wall's VA. A feature is kept when its path is above the noise at
+some UE position: SNR = P_tx + |a|² + both arrays' peak gains - N + 10 log10(N_sc M) >= 0 dB,
+with N_sc x M the SSB's resource elements (:class:`BistaticLink`). ``features`` holds the PA
+and the first-order VAs (what the paper's SLAM maps and OSPA scores); ``higher_order_features``
+the rest.
 """
 
 from __future__ import annotations
@@ -115,6 +117,11 @@ class BistaticLink:
 
     gains_dbi: float
     link_db: float
+
+
+#: Virtual anchors closer than this are one anchor: the images of collinear pieces of one wall
+#: (split by a glass section or a door) coincide exactly, up to the tracer's float precision.
+SAME_ANCHOR_M = 0.01
 
 
 def _surface_kind(surface: str) -> tuple[str, str]:
@@ -298,6 +305,22 @@ def bistatic_features(
         }
         if len(seq) == 1:
             rec["wall"] = names[0]
+        same = next(
+            (
+                g
+                for g in (features if len(seq) == 1 else higher)
+                if g["kind"] == "va"
+                and g["order"] == len(seq)
+                and math.hypot(g["x"] - rec["x"], g["y"] - rec["y"]) <= SAME_ANCHOR_M
+            ),
+            None,
+        )
+        if same is not None:
+            # collinear pieces of one wall (a glass section, a door) mirror into one anchor
+            same.setdefault("merged", [same["walls"]]).append(names)
+            same["n_points"] += rec["n_points"]
+            same["snr_db"] = max(same["snr_db"], rec["snr_db"])
+        elif len(seq) == 1:
             features.append(rec)
         else:
             higher.append(rec)

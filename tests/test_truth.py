@@ -310,3 +310,26 @@ def test_reflection_order_beyond_the_tracer_is_a_config_error() -> None:
     with pytest.raises(ConfigError) as err:
         parse_config(data, "corridor.yaml")
     assert "simulation.max_reflection_order" in str(err.value)
+
+
+def test_collinear_pieces_of_one_wall_are_one_virtual_anchor() -> None:
+    """A wall split by a glass section mirrors the PA into one point: one VA, both pieces."""
+    scenario = Scenario.model_validate(
+        {
+            "name": "split",
+            "walls": [
+                {"name": "s-0", "a": [-5.0, 0.0], "b": [4.0, 0.0], "material": "concrete"},
+                {"name": "s-glass", "a": [4.0, 0.0], "b": [20.0, 0.0], "material": "glass"},
+            ],
+        }
+    )
+    pa = (4.0, 3.0)
+    obs = [
+        (ue, trace_paths(scenario, pa, ue, carrier_hz=CARRIER_HZ, max_reflection_order=1))
+        for ue in [(0.0, 2.0), (12.0, 2.0)]  # one reflects on each piece
+    ]
+    truth = bistatic_features(scenario, pa, obs, BistaticLink(gains_dbi=20.0, link_db=120.0))
+    vas = [f for f in truth["features"] if f["kind"] == "va"]
+    assert len(vas) == 1
+    assert (vas[0]["x"], vas[0]["y"]) == pytest.approx((4.0, -3.0))
+    assert sorted(map(tuple, vas[0]["merged"])) == [("s-0",), ("s-glass",)]
