@@ -164,8 +164,9 @@ def test_suite_scenes_slam_figures(tmp_path: Path) -> None:
     assert np.median(ospas) < SLOW_MEDIAN_OSPA_M
 
 
-#: Bounds of the slow test: the figures these scenes gave (see the test's print and the
-#: issue-12 report) with margin for floating-point differences between machines; they are
-#: not the paper's 0.5 m / 0.6 m, which this suite does not reach yet (the report says why).
-SLOW_MEDIAN_UE_ERROR_M = 1.0
-SLOW_MEDIAN_OSPA_M = 4.5
+#: Bounds of the slow test: these scenes gave median 0.38 m (2.26, 0.38, 0.09) and OSPA
+#: 3.54 m (3.29, 3.54, 3.54), bounded here with margin for floating-point differences between
+#: machines (particle resampling). Not the paper's 0.5 m / 0.6 m for the map: most suite VAs
+#: are seen only through side and back lobes of the configs' four orientation pairs.
+SLOW_MEDIAN_UE_ERROR_M = 0.8
+SLOW_MEDIAN_OSPA_M = 4.0
