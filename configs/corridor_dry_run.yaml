@@ -59,3 +59,6 @@ processing:
 simulation:
   noise_figure_db: 8.0
   seed: 7
+  # the 3-D ray-traced world (Sionna RT): the rehearsal sees floor, ceiling and diffuse returns
+  # at every bounce; a dry run's wall time is set by the instruments, not the channel
+  channel: raytrace

@@ -59,3 +59,6 @@ processing:
 simulation:
   noise_figure_db: 8.0
   seed: 7
+  # the 3-D ray-traced world (Sionna RT): traced once per cart location, so the 61 locations add
+  # about 3 minutes to a dry run whose wall time is set by the 6161 captures and the rotators
+  channel: raytrace

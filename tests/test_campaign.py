@@ -33,6 +33,7 @@ def small_config(tmp_path: Path, *, faults: list[dict] | None = None, name: str 
     data["plan"]["locations"] = {"start_m": [40.0, 1.0], "step_m": [1.0, 0.0], "count": 2}
     data["plan"]["scan"] = {"start_deg": -10.0, "stop_deg": 10.0, "step_deg": 10.0}
     data["simulation"]["inject_faults"] = faults or []
+    data["simulation"]["channel"] = "image"  # the runner is under test, not the channel
     path = tmp_path / f"{name}.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path

@@ -46,6 +46,7 @@ def monitor_config(
     data["plan"]["scan"] = {"start_deg": -half, "stop_deg": half, "step_deg": 10.0}
     data["processing"].update({"range_cells": 131, "angle_cells": 41})
     data["simulation"]["inject_faults"] = [FAULT]
+    data["simulation"]["channel"] = "image"  # the runner is under test, not the channel
     path = tmp_path / f"{name}.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
