@@ -1,6 +1,6 @@
 """A simulated lab for dry runs: the world, and a simulator behind every instrument's protocol.
 
-This is the one place outside the tests that imports :mod:`sims` (DESIGN.md: "nothing imports
+This is the one place outside the tests that imports :mod:`sims` (ARCHITECTURE.md: "nothing imports
 sims except the place where a dry run swaps real backends for simulated ones").
 
 :class:`SimulatedLab` builds the :class:`~sims.world.World` of the config's scenario, starts a

@@ -1,6 +1,6 @@
 """SigMF I/Q recorder: stream an SDR to disk, and never call a capture complete that is not.
 
-A run directory's ``captures/`` holds one SigMF recording per capture (DESIGN.md, "Run
+A run directory's ``captures/`` holds one SigMF recording per capture (ARCHITECTURE.md, "Run
 directory"): ``<id>.sigmf-data`` (the samples, nothing else) and ``<id>.sigmf-meta`` (JSON,
 SigMF 1.2 core plus the ``mmsense`` extension namespace). A capture without ``.sigmf-meta`` is
 incomplete by definition, so the metadata is written last and atomically, only when every

@@ -1,4 +1,4 @@
-"""The run directory and its manifest: what a campaign leaves on disk (DESIGN.md, "Run directory").
+"""The run directory and its manifest: what a campaign leaves on disk (ARCHITECTURE.md, "Run directory").
 
 ::
 

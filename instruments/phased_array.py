@@ -18,7 +18,7 @@ Two paths, two transports
   timed words to the USRP driver (``usrp.schedule_gpio_words(words, mask)``), so the beam changes
   on a known sample.
 
-Simulation hook (DESIGN.md, "simulation principle"). pyftdi finds devices through pyusb; its
+Simulation hook (ARCHITECTURE.md, "simulation principle"). pyftdi finds devices through pyusb; its
 own hook is the class attribute ``pyftdi.usbtools.UsbTools.BACKENDS`` (module names whose
 ``get_backend()`` is called, the mechanism pyftdi's test suite uses with its virtual backend).
 That is process-wide, so :class:`PhasedArray` also takes a ``backend`` (any

@@ -1,7 +1,7 @@
 """Azimuth rotators and positioners: Yaesu GS-232B, FLIR PTU, Hamlib rotctld.
 
 The monostatic mapping campaign (``mmwave-mobile-sensing-and-mapping``) turns its two horns
-on mechanical rotators; the drivers here share one surface (DESIGN.md, "A few driver
+on mechanical rotators; the drivers here share one surface (ARCHITECTURE.md, "A few driver
 surfaces")::
 
     rot = open_rotator("gs232b", "/dev/ttyUSB0", limits_deg=(0, 450))

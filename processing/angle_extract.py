@@ -109,7 +109,7 @@ __all__ = [
     "successive_cancellation",
 ]
 
-#: Columns of ``processed/angles.csv`` for bistatic runs (DESIGN.md, "Run directory").
+#: Columns of ``processed/angles.csv`` for bistatic runs (ARCHITECTURE.md, "Run directory").
 ANGLES_CSV_COLUMNS: tuple[str, ...] = (
     "ue",
     "step",

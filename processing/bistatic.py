@@ -13,7 +13,7 @@ The chain of ``papers/angle-based-slam-5g-mmwave.txt`` (sec. II-IV), for ``bista
 3. per UE track: BP-SLAM (IV-B, IV-C, :mod:`processing.slam`) with the paths' angles as
    measurements, from the track's known first point (sec. II-C) and the PA at the BS
    position; later tracks start from the map the earlier ones left (crowdsourcing, V-A4);
-4. the run directory's ``processed/`` files (DESIGN.md "Run directory"): ``angles.csv``,
+4. the run directory's ``processed/`` files (ARCHITECTURE.md "Run directory"): ``angles.csv``,
    ``trajectory.csv``, ``features.csv``, ``metrics.json`` and ``figures/*.png`` in the
    manner of the paper's Figs. 7, 10, 11 and 13.
 

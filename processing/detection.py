@@ -88,7 +88,7 @@ __all__ = [
     "noise_lambda",
 ]
 
-#: Columns of ``processed/detections.csv`` for monostatic runs (DESIGN.md, "Run directory").
+#: Columns of ``processed/detections.csv`` for monostatic runs (ARCHITECTURE.md, "Run directory").
 DETECTIONS_CSV_COLUMNS: tuple[str, ...] = ("location", "range_m", "angle_deg", "x", "y", "rss_db")
 
 #: Default SNR floor on the LS chart (see the module docstring: 2e-9 false alarms per cell).

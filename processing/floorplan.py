@@ -2,7 +2,7 @@
 
 Processing reads the scenario YAML (``truth/scenario.yaml`` of a dry run, or the floor plan a
 lab config names) with this light reader rather than the simulator's models, so processing a
-lab run never imports the simulator. The format is DESIGN.md's "Scenario files".
+lab run never imports the simulator. The format is ARCHITECTURE.md's "Scenario files".
 """
 
 from __future__ import annotations

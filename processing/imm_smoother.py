@@ -417,7 +417,7 @@ def scatterer_rows(
 ) -> list[dict[str, float | int | str]]:
     """Rows of ``processed/scatterers.csv``: method,location,x,y,var_x,var_y,cov_xy,track.
 
-    ``method`` is ``"imm_filtered"`` or ``"imm_smoothed"`` (DESIGN.md, "Run directory").
+    ``method`` is ``"imm_filtered"`` or ``"imm_smoothed"`` (ARCHITECTURE.md, "Run directory").
     """
     if method not in ("imm_filtered", "imm_smoothed"):
         raise ValueError(f"method must be 'imm_filtered' or 'imm_smoothed', got {method!r}")

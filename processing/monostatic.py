@@ -9,7 +9,7 @@ Stages (sections III, IV and VI of the mapping paper):
 2. over the trajectory (:func:`process_run`): the ISTA-based and grid-based static maps,
    measurement selection, IMM-EKF tracking and IMM smoothing, GOSPA against the simulator's
    ground truth when the run has one, and the figures;
-3. the run directory's ``processed/`` files (DESIGN.md): ``detections.csv``,
+3. the run directory's ``processed/`` files (ARCHITECTURE.md): ``detections.csv``,
    ``scatterers.csv``, ``metrics.json``, ``figures/*.png``.
 """
 

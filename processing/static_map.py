@@ -40,7 +40,7 @@ Both static reference methods of mmwave-mobile-sensing-and-mapping, sec. VI-B (F
      thick with its ridge on the wall. The threshold is relative because the chart's units (and
      the transmit power) are arbitrary; pick ``threshold_abs`` when the scale is calibrated.
 
-Rows of ``processed/scatterers.csv`` (DESIGN.md: method,location,x,y,var_x,var_y,cov_xy,track)
+Rows of ``processed/scatterers.csv`` (ARCHITECTURE.md: method,location,x,y,var_x,var_y,cov_xy,track)
 come from :func:`map_rows`.
 """
 
@@ -78,7 +78,7 @@ __all__ = [
     "map_rows",
 ]
 
-#: Columns of ``processed/scatterers.csv`` (DESIGN.md, "Run directory").
+#: Columns of ``processed/scatterers.csv`` (ARCHITECTURE.md, "Run directory").
 SCATTERERS_CSV_COLUMNS: tuple[str, ...] = (
     "method",
     "location",
@@ -90,7 +90,7 @@ SCATTERERS_CSV_COLUMNS: tuple[str, ...] = (
     "track",
 )
 
-#: Values of the ``method`` column (DESIGN.md).
+#: Values of the ``method`` column (ARCHITECTURE.md).
 MAP_METHODS: tuple[str, ...] = ("ista", "grid", "imm_filtered", "imm_smoothed")
 
 #: Map cell size of the grid-based map (sec. VI-B: 0.2 x 0.2 m^2).

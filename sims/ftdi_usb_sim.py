@@ -1,6 +1,6 @@
 """Simulated FT232H USB-SPI bridge with an mmPSA-1808-class beamformer, as a pyusb backend.
 
-Per the simulation principle (DESIGN.md), a dry run drives the array with the unchanged driver
+Per the simulation principle (ARCHITECTURE.md), a dry run drives the array with the unchanged driver
 stack: :class:`instruments.phased_array.PhasedArray` -> pyftdi ``SpiController`` -> pyusb ->
 :class:`FtdiUsbBackend` (a ``usb.backend.IBackend``). Everything pyftdi sends is decoded the way
 the chip would:

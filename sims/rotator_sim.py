@@ -1,6 +1,6 @@
 """Simulated rotators behind the real protocols: Yaesu GS-232B, FLIR PTU, Hamlib rotctld.
 
-Per the simulation principle (DESIGN.md), a dry run drives these with the unchanged drivers
+Per the simulation principle (ARCHITECTURE.md), a dry run drives these with the unchanged drivers
 of :mod:`instruments.rotator`: GS-232B and PTU simulators sit on a pseudo-terminal
 (``os.openpty``; ``.port`` is a stable link to the slave device that ``serial.serial_for_url``
 opens),

@@ -6,7 +6,7 @@ optionally named anchor points (e.g. the physical anchor, PA, of the angle-SLAM 
 antennas are assumed to be at the same height, so propagation is traced in this plane by
 :mod:`sims.channel`.
 
-The file format is the contract in DESIGN.md ("Scenario files")::
+The file format is the contract in ARCHITECTURE.md ("Scenario files")::
 
     name: tampere-corridor
     units: m

@@ -1,6 +1,6 @@
 """A seeded suite of varied scenes: the development benchmark of both processing chains.
 
-Every figure of the processing is reported over many scenes, never one (DESIGN.md). This
+Every figure of the processing is reported over many scenes, never one (ARCHITECTURE.md). This
 module generates them: each :class:`Scene` is a :class:`~sims.scenario.Scenario` plus a campaign
 config, built from one integer seed, deterministically (the same seed gives the same files
 byte for byte). The suite is shipped as fixed seed lists, :data:`MONOSTATIC_SEEDS` and

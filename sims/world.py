@@ -1,6 +1,6 @@
 """The simulated world that every simulated instrument shares.
 
-Simulated instruments sit behind the real instruments' protocols (DESIGN.md, "The simulation
+Simulated instruments sit behind the real instruments' protocols (ARCHITECTURE.md, "The simulation
 principle"); this module is what they have in common: the scenario's geometry, the nodes
 (antennas or phased arrays with their poses), the beam each array holds at each instant,
 and every waveform the simulated transmitters were actually given. A simulated receiver asks

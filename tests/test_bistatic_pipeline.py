@@ -1,5 +1,5 @@
 """The bistatic processing pipeline on dry runs: SSB captures -> RSRP matrices (eq. (8)) ->
-Angle-Extract (Algorithm 1) -> BP-SLAM, written as DESIGN.md's processed/ files.
+Angle-Extract (Algorithm 1) -> BP-SLAM, written as ARCHITECTURE.md's processed/ files.
 
 The fast test records the hall SLAM dry run cut to its first 5 UE points with the orientation
 pairs of Table I that apply there (4 pairs, 20 captures) and checks the files, the SSB

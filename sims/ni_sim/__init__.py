@@ -1,7 +1,7 @@
 """Simulated NI VST: drop-in ``nirfsa`` / ``nirfsg`` modules over the simulated world.
 
 The VST driver takes its NI packages as arguments, so a dry run hands it these instead of
-the real ones and runs the driver's code unchanged (DESIGN.md, "The simulation principle")::
+the real ones and runs the driver's code unchanged (ARCHITECTURE.md, "The simulation principle")::
 
     from sims import ni_sim
     vst_sim = ni_sim.register_vst(
