@@ -1,4 +1,5 @@
-"""The run directory and its manifest: what a campaign leaves on disk (ARCHITECTURE.md, "Run directory").
+"""The run directory and its manifest: what a campaign leaves on disk (ARCHITECTURE.md,
+"Contracts").
 
 ::
 

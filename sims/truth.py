@@ -1,6 +1,6 @@
 """Ground truth the processing is scored against, from the paths the simulator's channel produced.
 
-Truth is physics, not processing (ARCHITECTURE.md, "The world, its truth, and the scene suite"): it is
+Truth is physics, not processing (ARCHITECTURE.md, "The simulation principle"): it is
 computed from the :class:`~sims.channel.Paths` the simulated world actually used (either
 backend, the 2-D image method or the ray tracer) and from physical parameters of the
 measurement (scan sector, the chart's range, the horns' gain and 3 dB beamwidth, transmit power,
