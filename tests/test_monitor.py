@@ -18,6 +18,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import test_campaign
 import yaml
 import zmq
 
@@ -36,18 +37,14 @@ FAULT = {"instrument": "lo_tx", "fault": "no_reply", "at_capture": 1}
 def monitor_config(
     tmp_path: Path, *, locations: int = 2, directions: int = 3, name: str = "mon"
 ) -> Path:
-    """The corridor dry run cut to ``locations`` x ``directions`` captures (10 deg apart), a
-    VISA timeout of the TX LO injected at capture 1, and charts of a coarser grid."""
-    data = yaml.safe_load((ROOT / "configs" / "corridor_dry_run.yaml").read_text())
-    data["name"] = name
-    data["scenario"] = "tampere_corridor"
-    data["plan"]["locations"] = {"start_m": [40.0, 1.0], "step_m": [1.0, 0.0], "count": locations}
+    """The runner tests' small corridor dry run cut to ``locations`` x ``directions`` captures
+    (10 deg apart), a VISA timeout of the TX LO injected at capture 1, and coarser charts."""
+    path = test_campaign.small_config(tmp_path, faults=[FAULT], name=name)
+    data = yaml.safe_load(path.read_text())
+    data["plan"]["locations"]["count"] = locations
     half = 5.0 * (directions - 1)
     data["plan"]["scan"] = {"start_deg": -half, "stop_deg": half, "step_deg": 10.0}
     data["processing"].update({"range_cells": 131, "angle_cells": 41})
-    data["simulation"]["inject_faults"] = [FAULT]
-    data["simulation"]["channel"] = "image"  # the runner is under test, not the channel
-    path = tmp_path / f"{name}.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
 
