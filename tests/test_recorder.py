@@ -303,7 +303,9 @@ def test_cf32_recordings_keep_float_samples_exactly(captures: Path) -> None:
 
 def test_continuous_stream_until_stop(captures: Path) -> None:
     source = CounterPatternSource(10e6, start_time_s=1.0, real_time=True)
-    rec = Recorder(source, captures, buffer_samples=BUF, n_buffers=16)
+    # 1024 x 4096 samples = 0.42 s of buffering at 10 MS/s: a loaded machine's pause in the
+    # writer must not overrun a test of stream-until-stop (16 buffers were 6.6 ms)
+    rec = Recorder(source, captures, buffer_samples=BUF, n_buffers=1024)
     rec.start_stream("long", frequency_hz=F_RF_HZ, annotations=[Annotation(0, 10, label="start")])
     assert rec.busy and rec.stream_active
     with pytest.raises(RecorderBusyError):

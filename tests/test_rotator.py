@@ -121,12 +121,22 @@ def moves_received(sim: RotatorSimulator, driver: str) -> list[str]:
 # =========================================================================== moving
 
 
+def _wait_until_still(sim, timeout_s: float = 5.0) -> None:
+    """Until the simulated rotor has finished its commanded move (or ``timeout_s``)."""
+    deadline = time.monotonic() + timeout_s
+    while sim.rotor.moving and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert not sim.rotor.moving, "the simulated rotor never finished its move"
+
+
 @pytest.mark.parametrize("driver", DRIVERS)
 def test_move_lands_within_tolerance_on_the_rotator(rig, driver):
     sim, rot = rig(driver)
     rot.move_to(37.0, tolerance_deg=0.5)
-    assert not sim.rotor.moving
+    # move_to returns once the read-back is within tolerance (the rotor may finish the last
+    # fraction of a degree after that, on a loaded machine)
     assert abs(sim.azimuth_deg - 37.0) <= 0.5
+    _wait_until_still(sim)
     # and the rotor really is where the driver says (read-back, not a cache)
     assert abs(rot.azimuth_deg - sim.azimuth_deg) <= QUANTUM_DEG[driver] + 1e-9
 
@@ -322,6 +332,9 @@ def test_ptu_positions_follow_the_reported_resolution(rig, resolution_arcsec):
     n = round(45.0 * 3600.0 / resolution_arcsec)  # 875 at 185.1428"/pos, 3500 at 46.2857"
     assert moves_received(sim, "ptu") == [f"PP{n}"]
     assert target == pytest.approx(n * deg_per_position, abs=1e-12)
+    # move_to returns once within its tolerance: the rotor then finishes the commanded move
+    assert sim.rotor.targets_deg[-1] == pytest.approx(n * deg_per_position, abs=1e-12)
+    _wait_until_still(sim)
     assert sim.azimuth_deg == pytest.approx(n * deg_per_position, abs=1e-12)
     assert rot.azimuth_deg == pytest.approx(n * deg_per_position, abs=1e-12)
 
