@@ -373,8 +373,8 @@ class GS232Rotator(Rotator):
     def identify(self) -> str:
         return f"Yaesu GS-232B (no identification command) on {self.transport.resource}"
 
-    def _transaction(self, command: str) -> str:
-        reply = self.query(command)
+    def _refuse_rejected(self, command: str, reply: str) -> None:
+        """GS-232B answers a command it does not accept with '?' (e.g. '?>')."""
         if reply.startswith("?"):
             raise CommandRejected(
                 "GS-232B did not accept the command",
@@ -382,6 +382,10 @@ class GS232Rotator(Rotator):
                 command=command,
                 reply=reply,
             )
+
+    def _transaction(self, command: str) -> str:
+        reply = self.query(command)
+        self._refuse_rejected(command, reply)
         return reply
 
     def _read_azimuth_deg(self) -> float:
@@ -405,13 +409,7 @@ class GS232Rotator(Rotator):
             reply = self._link(self.transport.read_until, lambda line: True, timeout_s=window)[0]
         except InstrumentTimeout:
             return  # a controller that answers settings with nothing (as Hamlib expects)
-        if reply.startswith("?"):
-            raise CommandRejected(
-                "GS-232B did not accept the command",
-                instrument=self.name,
-                command=command,
-                reply=reply,
-            )
+        self._refuse_rejected(command, reply)
         if reply:
             raise BadReply(
                 "expected an empty acknowledgement",
