@@ -17,12 +17,11 @@ from acquisition.config import (
     BistaticCampaign,
     Campaign,
     MonostaticCampaign,
-    PhasedArrayConfig,
     RotatorConfig,
     SignalGeneratorConfig,
 )
 from instruments.base import Instrument, InstrumentError
-from instruments.codebook import DftCodebook
+from instruments.codebook import codebook_for
 
 log = logging.getLogger("mmsense.lab")
 
@@ -64,17 +63,6 @@ def open_rotator_for(role: str, cfg: RotatorConfig, backends: Backends) -> Any:
     if cfg.driver != "rotctld":
         kwargs["baudrate"] = cfg.baudrate
     return open_rotator(cfg.driver, backends.address(role, cfg.port), **kwargs)
-
-
-def codebook_for(cfg: PhasedArrayConfig) -> DftCodebook:
-    return DftCodebook(
-        n_elements=cfg.n_elements,
-        active=cfg.active,
-        phase_bits=cfg.phase_bits,
-        spacing_wl=cfg.spacing_wl,
-        n_beams=cfg.n_beams,
-        index_step=cfg.index_step,
-    )
 
 
 class Lab:

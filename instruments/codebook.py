@@ -62,6 +62,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -459,3 +460,28 @@ class ArrayBeam:
     def gain_dbi(self, theta_deg: ArrayLike, elevation_deg: ArrayLike | None = None) -> np.ndarray:
         """Power gain in dBi at local angles ``theta_deg``."""
         return self.codebook.gain_dbi(self.index, local_to_array_deg(theta_deg), elevation_deg)
+
+
+class CodebookConfig(Protocol):
+    """The fields of a phased array's config that fix its codebook
+    (``acquisition.config.PhasedArrayConfig`` has them)."""
+
+    n_elements: int
+    active: int
+    phase_bits: int
+    spacing_wl: float
+    n_beams: int
+    index_step: int
+
+
+def codebook_for(cfg: CodebookConfig) -> DftCodebook:
+    """The codebook of a phased array's config: what the driver, its simulator and the
+    processing all use (instruments sit below acquisition and processing)."""
+    return DftCodebook(
+        n_elements=cfg.n_elements,
+        active=cfg.active,
+        phase_bits=cfg.phase_bits,
+        spacing_wl=cfg.spacing_wl,
+        n_beams=cfg.n_beams,
+        index_step=cfg.index_step,
+    )
