@@ -34,10 +34,12 @@ Configs are the shipped ones with only the scene-dependent fields changed: ``nam
 ``description``, ``scenario`` and ``plan`` (and ``simulation.channel`` when the config model
 has it), from ``configs/corridor_ray_tracing_dry_run.yaml`` (the paper's VI-B setting: a
 full-circle scan) and ``configs/hall_slam_dry_run.yaml``. Bistatic orientation pairs follow
-the scene: with φ the azimuth from the track's centre to the BS, four pairs turn the arrays'
-broadsides to (UE φ, BS φ + 180°) facing each other, (φ + 90°, φ + 90°) and (φ − 90°, φ − 90°)
-facing each side wall, and (φ + 180°, φ) facing away, so every direction around both nodes is
-swept at every point (Table I's pairs serve the paper's one geometry in the same way).
+the scene as the paper's IV-A measures them: one array covers about 120°, so each node takes
+three orientations 120° apart (the UE's broadsides φ, φ + 120°, φ + 240° with φ the azimuth
+from the track's centre to the BS, the BS's φ + 180°, φ + 300°, φ + 60°: the first pair faces
+each other) and every UE orientation is swept with every BS orientation, the nine pairs of the
+grouped matrix R = [R_{p,q}], p, q = 1, 2, 3. A path is then measured whichever directions it
+leaves and arrives from, through the main lobes of both arrays.
 
 Command line::
 
@@ -95,6 +97,9 @@ HORN_HALF_SEPARATION_M = 0.3
 CLEARANCE_M = 0.3
 #: The SLAM paper's UE grid step.
 UE_GRID_M = 0.8
+#: Orientations per node in a bistatic campaign: the SLAM paper's three, 120 deg apart, one
+#: array covering about 120 deg (IV-A); all their UE x BS pairs are measured.
+ARRAY_ORIENTATIONS = 3
 #: Point-scatterer RCS of a metal locker (the shipped Tampere corridor's value).
 LOCKER_RCS_DBSM = 10.0
 
@@ -554,10 +559,8 @@ def bistatic_scene(seed: int) -> Scene:
     centre = np.mean(np.array([p for tr in tracks for p in tr["points_m"]], float), axis=0)
     phi = math.degrees(math.atan2(bs[1] - centre[1], bs[0] - centre[0]))
     pairs = [
-        (phi, phi + 180.0),
-        (phi + 90.0, phi + 90.0),
-        (phi - 90.0, phi - 90.0),
-        (phi + 180.0, phi),
+        (phi + 120.0 * p, phi + 180.0 + 120.0 * q)
+        for p, q in itertools.product(range(ARRAY_ORIENTATIONS), repeat=2)
     ]
     orientations = [
         {"ue_deg": _alpha(ue_broadside), "bs_deg": _alpha(bs_broadside)}
