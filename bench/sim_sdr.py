@@ -13,12 +13,16 @@ Two cases at one location, through the same path as a dry run (``World.receive``
 
 Prints MS/s and, as baselines measured in the same process, the rate of just drawing the
 receiver noise for the same number of samples (the floor any simulator must pay): as complex128
-from two float64 draws, and as the 2n float32 draws the world makes.
+from two float64 draws, and as the 2n float32 draws the world makes. The simulator and its
+floors are timed in turn, round after round (best of 9 each), so they see the same load.
 """
 
 from __future__ import annotations
 
+import math
+import os
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -31,26 +35,30 @@ from sims.scenario import load_scenario
 from sims.world import World
 
 
-def best_of(fn, repeats: int = 3) -> float:
-    times = []
+def interleaved_best(cases: dict[str, Callable[[], object]], repeats: int = 9) -> dict[str, float]:
+    """Best time of each case over ``repeats`` rounds, the cases taken in turn in every round:
+    on a shared machine the simulator and its floors then see the same load."""
+    best = dict.fromkeys(cases, math.inf)
     for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return min(times)
+        for name, fn in cases.items():
+            t = time.perf_counter()
+            fn()
+            best[name] = min(best[name], time.perf_counter() - t)
+    return best
 
 
-def noise_baseline(n: int) -> tuple[float, float]:
+def noise_floors(n: int) -> dict[str, Callable[[], object]]:
     """The noise floor two ways: complex128 from two float64 draws (the floor this benchmark
     printed before the world drew float32), and the 2n float32 Gaussians the world draws
-    now (``World.receive``), without the scaling and the add."""
+    (``World.receive``), without the scaling."""
     rng = np.random.default_rng(0)
-    f64 = best_of(lambda: rng.standard_normal(n) + 1j * rng.standard_normal(n))
-    f32 = best_of(lambda: rng.standard_normal(2 * n, dtype=np.float32))
-    return f64, f32
+    return {
+        "f64": lambda: rng.standard_normal(n) + 1j * rng.standard_normal(n),
+        "f32": lambda: rng.standard_normal(2 * n, dtype=np.float32),
+    }
 
 
-def monostatic() -> tuple[int, float]:
+def monostatic() -> tuple[int, Callable[[], object]]:
     w = UplinkRadarWaveform()
     world = World(load_scenario("tampere_corridor"), seed=1)
     tx, rx = cart_antenna_positions((31.0, 1.0), 0.0, 0.6)
@@ -62,10 +70,10 @@ def monostatic() -> tuple[int, float]:
     n = w.n_samples
     t_s = n / w.sample_rate_hz  # one loop after the TX started: the steady state of a scan
     world.receive("rx", t_s, 1000, w.sample_rate_hz, 28e9)  # trace and cache the paths
-    return n, best_of(lambda: world.receive("rx", t_s, n, w.sample_rate_hz, 28e9))
+    return n, lambda: world.receive("rx", t_s, n, w.sample_rate_hz, 28e9)
 
 
-def ssb() -> tuple[int, float]:
+def ssb() -> tuple[int, Callable[[], object]]:
     num = Numerology(120, 1024)
     world = World(load_scenario("empty_hall"), seed=1)
     world.add_node("bs", (5.667, 6.290), 270.0, codebook=DftCodebook())
@@ -78,7 +86,7 @@ def ssb() -> tuple[int, float]:
     world.transmit("bs", 0.0, frame, num.sample_rate_hz, 28e9)
     n = num.samples_per_frame
     world.receive("ue", 0.0, 1000, num.sample_rate_hz, 28e9)
-    return n, best_of(lambda: world.receive("ue", 0.0, n, num.sample_rate_hz, 28e9))
+    return n, lambda: world.receive("ue", 0.0, n, num.sample_rate_hz, 28e9)
 
 
 def main() -> None:
@@ -86,13 +94,15 @@ def main() -> None:
         ("monostatic OFDM radar, 491.52 MS/s", monostatic),
         ("SSB sweep frame, 122.88 MS/s", ssb),
     ):
-        n, seconds = case()
-        f64, f32 = noise_baseline(n)
+        n, receive = case()
+        best = interleaved_best({"sim": receive, **noise_floors(n)})
+        seconds, f64, f32 = best["sim"], best["f64"], best["f32"]
+        load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
         print(
             f"{name}: {n:,} samples in {seconds * 1e3:.1f} ms = {n / seconds / 1e6:.1f} MS/s "
             f"simulated; noise alone {n / f64 / 1e6:.1f} MS/s complex128 (ratio "
             f"{seconds / f64:.1f}x), {n / f32 / 1e6:.1f} MS/s as float32 draws (ratio "
-            f"{seconds / f32:.1f}x)"
+            f"{seconds / f32:.1f}x); load average {load}"
         )
 
 

@@ -36,6 +36,7 @@ switch changes the received power exactly at its sample.
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 import time
@@ -47,7 +48,6 @@ from typing import Any
 import numpy as np
 import scipy.fft as sp_fft
 from scipy import special
-from scipy.signal import oaconvolve
 
 from instruments.antennas import Antenna, cart_antenna_positions
 from instruments.codebook import DftCodebook
@@ -84,6 +84,47 @@ def _apply_kernel(w: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     (``w @ kernel`` would first copy the kernel to complex)."""
     pairs = np.ascontiguousarray(w, dtype=complex).view(np.float64).reshape(-1, 2)
     return np.ascontiguousarray(kernel.T @ pairs).view(complex)[:, 0]
+
+
+@functools.lru_cache(maxsize=64)
+def _fft_length(m: int) -> int:
+    """The smallest 2^a 3^b 5^c >= m: the lengths pocketfft transforms fastest (lengths with
+    factors 7 or 11, which ``scipy.fft.next_fast_len`` also returns, run 1.4-2x slower)."""
+    best = 1 << max(m - 1, 0).bit_length()
+    five = 1
+    while five < best:
+        three = five
+        while three < best:
+            two = three << max(0, math.ceil(math.log2(m / three)))
+            while two // 2 >= m:
+                two //= 2
+            while two < m:
+                two *= 2
+            best = min(best, two)
+            three *= 3
+        five *= 5
+    return best
+
+
+#: Below this many multiply-adds a piece is convolved directly (np.convolve), above by FFT.
+_DIRECT_CONVOLUTION_MACS = 20_000
+
+
+def _convolve(
+    x: np.ndarray, h: np.ndarray, spectra: dict[tuple[int, int, int], np.ndarray], key: tuple
+) -> np.ndarray:
+    """The full linear convolution x * h (complex128): directly when short, else by FFT at a
+    :func:`_fft_length`, the spectrum of h kept in ``spectra`` under (key, length) for the
+    other pieces of the same taps."""
+    if x.size * h.size <= _DIRECT_CONVOLUTION_MACS:
+        return np.convolve(x, h)
+    length = _fft_length(x.size + h.size - 1)
+    h_spectrum = spectra.get((*key, length))
+    if h_spectrum is None:
+        h_spectrum = spectra[(*key, length)] = sp_fft.fft(h, length)
+    spectrum = sp_fft.fft(x, length)
+    spectrum *= h_spectrum
+    return sp_fft.ifft(spectrum, overwrite_x=True)[: x.size + h.size - 1]
 
 
 @dataclass
@@ -150,22 +191,27 @@ class Transmission:
     periodic: bool = False
     until_s: float | None = None
     _spectrum: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
+    _support: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     def circular_response(self, h: np.ndarray) -> np.ndarray:
         """One period of a periodic transmission through taps h: c[r] = sum_j x[(r - j) mod N] h[j].
 
         The linear convolution by FFT at an FFT-friendly length >= N + len(h) - 1 (a period's
-        own length may have large prime factors), its tail folded back onto the period; the
-        spectrum of the period is kept (a looped waveform is received many times).
+        own length may have large prime factors; :func:`_fft_length`), its tail folded back onto
+        the period; the
+        spectrum of the period is kept (a looped waveform is received many times). In complex64:
+        the transforms are over twice as fast, and their relative error (about 1e-7 of the
+        strongest sample) is far below the receiver noise and the sc16 grid (3e-5 of full
+        scale) the samples are quantised to. Returns complex64.
         """
         n, taps = len(self.samples), len(h)
         if taps > n:  # taps longer than the period wrap around it
             h = np.add.reduceat(np.pad(h, (0, -taps % n)).reshape(-1, n), [0], axis=0)[0]
             taps = n
-        length = sp_fft.next_fast_len(n + taps - 1)
+        length = _fft_length(n + taps - 1)
         if self._spectrum is None or self._spectrum.size != length:
-            self._spectrum = sp_fft.fft(self.samples, length)
-        spectrum = sp_fft.fft(h, length)
+            self._spectrum = sp_fft.fft(self.samples.astype(np.complex64), length)
+        spectrum = sp_fft.fft(h.astype(np.complex64), length)
         spectrum *= self._spectrum
         linear = sp_fft.ifft(spectrum, overwrite_x=True)
         c = linear[:n]
@@ -178,6 +224,27 @@ class Transmission:
             return math.inf if self.until_s is None else self.until_s
         end = self.t0_s + len(self.samples) / self.sample_rate_hz
         return end if self.until_s is None else min(end, self.until_s)
+
+    def sounding(self, i0: int, i1: int, fs: float) -> tuple[int, np.ndarray]:
+        """The samples at absolute indices [i0, i1) of the fs grid from the first non-zero one
+        to the last, as (offset from i0, samples); (0, empty) when none sounds there.
+
+        A view of the waveform when it is not looped (its non-zero samples are located once
+        per transmission), so a frame that is mostly silence is never copied or scanned again.
+        """
+        if self.periodic:
+            x = self.window(i0, i1, fs)
+            nz = np.flatnonzero(x)
+            return (int(nz[0]), x[nz[0] : nz[-1] + 1]) if nz.size else (0, x[:0])
+        a0, n = round(self.t0_s * fs), len(self.samples)
+        lo, hi = max(i0, a0) - a0, min(i1, round(self.end_s * fs), a0 + n) - a0
+        if self._support is None:
+            self._support = np.flatnonzero(self.samples)
+        j0, j1 = np.searchsorted(self._support, (lo, hi)) if hi > lo else (0, 0)
+        if j1 <= j0:
+            return 0, self.samples[:0]
+        first, last = int(self._support[j0]), int(self._support[j1 - 1])
+        return first + a0 - i0, self.samples[first : last + 1]
 
     def window(self, i0: int, i1: int, fs: float) -> np.ndarray:
         """Samples at absolute indices [i0, i1) of the fs grid (zeros where it is silent)."""
@@ -243,6 +310,7 @@ class World:
         self.nodes: dict[str, Node] = {}
         self.transmissions: list[Transmission] = []
         self._lock = threading.RLock()
+        self._draws = threading.local()  # per thread: the float32 buffer of the noise draws
         self._paths_cache: dict[tuple, Paths] = {}
         self._t_start = time.monotonic()
         self._virtual_s = 0.0
@@ -478,7 +546,7 @@ class World:
         if n <= 0:
             raise SimulationError(f"node {name!r}: n_samples must be positive, got {n}")
         n0 = round(t0_s * fs)  # first output sample on the fs grid
-        y = np.zeros(n, dtype=complex)
+        y = self._noise(name, n0, n, fs) if noise else np.zeros(n, dtype=complex)
         with self._lock:
             rx = self.node(name)
             rx_runs = rx.beam_runs(n0 / fs, n, fs)
@@ -486,15 +554,26 @@ class World:
                 if tr.node == name:
                     continue
                 self._contribution(tr, rx, n0, n, fs, float(rf_center_hz), rx_runs, y)
-        if noise:
-            sigma = math.sqrt(self.noise_power_mw(name, fs) / 2)
-            key = [self.seed, zlib.crc32(name.encode()), n0 & 0xFFFFFFFF, (n0 >> 32) & 0xFFFF, n]
-            rng = np.random.default_rng(key)
-            # 2n float32 Gaussians (I, Q interleaved) scaled and added in place: the float32
-            # ziggurat is the cheapest draw, and 24-bit draws are far finer than the noise
-            draws = rng.standard_normal(2 * n, dtype=np.float32)
-            draws *= np.float32(sigma)
-            y.view(np.float64)[:] += draws
+        return y
+
+    def _noise(self, name: str, n0: int, n: int, fs: float) -> np.ndarray:
+        """n samples of node ``name``'s receiver noise from sample n0 (complex128, sqrt(mW)).
+
+        Seeded from (world seed, node, start sample, length), so a capture repeats byte for
+        byte. 2n float32 Gaussians (I, Q interleaved; the float32 ziggurat is the cheapest
+        draw, and 24-bit draws are far finer than the noise) drawn into a buffer kept per
+        thread and scaled straight into the complex128 output, which the transmissions are
+        then added to: no zeroed output, no temporaries.
+        """
+        sigma = math.sqrt(self.noise_power_mw(name, fs) / 2)
+        key = [self.seed, zlib.crc32(name.encode()), n0 & 0xFFFFFFFF, (n0 >> 32) & 0xFFFF, n]
+        buffer = getattr(self._draws, "buffer", None)
+        if buffer is None or buffer.size < 2 * n:
+            buffer = self._draws.buffer = np.empty(2 * n, dtype=np.float32)
+        draws = buffer[: 2 * n]
+        np.random.default_rng(key).standard_normal(dtype=np.float32, out=draws)
+        y = np.empty(n, dtype=complex)
+        np.multiply(draws, np.float32(sigma), out=y.view(np.float64))
         return y
 
     def _contribution(
@@ -574,10 +653,40 @@ class World:
         out: np.ndarray,
     ) -> None:
         """Add each (TX run, RX run) piece of the transmission, convolved with its taps, to out."""
-        x = tr.window(i0, i1, fs)
-        if not np.any(x):
-            return
         n_taps = k_hi - k_lo + 1
+        pair_taps = self._beam_pair_taps(tr, tx, rx, paths, fs, k_lo, k_hi, tx_runs, rx_runs)
+        spectra: dict[tuple[int, int, int], np.ndarray] = {}
+        for s, e, tb in tx_runs:
+            offset, seg = tr.sounding(i0 + s, i0 + e, fs)  # its silence adds nothing
+            if seg.size == 0:
+                continue
+            s, e = s + offset, s + offset + seg.size
+            # this TX run reaches output indices [s + i0 + k_lo - n0, e - 1 + i0 + k_hi - n0]
+            reach_lo = s + i0 + k_lo - n0
+            reach_hi = e + i0 + k_hi - n0
+            for rs, re_, rb in rx_runs:
+                lo, hi = max(rs, reach_lo), min(re_, reach_hi)
+                if hi <= lo:
+                    continue
+                # output (reach_lo + q) = sum_j seg[q - j] h[j]: only seg[a:b] reaches [lo, hi)
+                q0 = lo - reach_lo
+                a, b = max(0, q0 - n_taps + 1), min(len(seg), q0 + (hi - lo))
+                full = _convolve(seg[a:b], pair_taps(tb, rb), spectra, (tb, rb))
+                out[lo:hi] += full[q0 - a : q0 - a + (hi - lo)]
+
+    def _beam_pair_taps(
+        self,
+        tr: Transmission,
+        tx: Node,
+        rx: Node,
+        paths: Paths,
+        fs: float,
+        k_lo: int,
+        k_hi: int,
+        tx_runs: list[tuple[int, int, int]],
+        rx_runs: list[tuple[int, int, int]],
+    ) -> Callable[[int, int], np.ndarray]:
+        """taps(tx beam, rx beam): the impulse response of each beam pair, computed once."""
         taps: dict[tuple[int, int], np.ndarray] = {}
         # many beam pairs: each beam's pattern at the paths' angles once, not once per pair;
         # (gain g_tx) g_rx is path_amplitudes' own product, so the taps are the same bits
@@ -586,44 +695,29 @@ class World:
         headings = {"tx_heading_deg": tx.heading_deg(), "rx_heading_deg": rx.heading_deg()}
         tx_part: dict[int, np.ndarray] = {}
         rx_part: dict[int, np.ndarray] = {}
-        for s, e, tb in tx_runs:
-            sounding = np.flatnonzero(x[s:e])
-            if sounding.size == 0:
-                continue
-            s, e = s + int(sounding[0]), s + int(sounding[-1]) + 1  # its silence adds nothing
-            seg = x[s:e]
-            # this TX run reaches output indices [s + i0 + k_lo - n0, e - 1 + i0 + k_hi - n0]
-            reach_lo = s + i0 + k_lo - n0
-            reach_hi = e + i0 + k_hi - n0
-            for rs, re_, rb in rx_runs:
-                lo, hi = max(rs, reach_lo), min(re_, reach_hi)
-                if hi <= lo:
-                    continue
-                h = taps.get((tb, rb))
-                if h is None:
-                    amplitudes = None
-                    if unit is not None:
-                        if tb not in tx_part:
-                            tx_part[tb] = path_amplitudes(
-                                paths, tx_field=tx.field_for_beam(tb), rx_field=_isotropic,
-                                **headings,
-                            )  # fmt: skip
-                        if rb not in rx_part:
-                            rx_part[rb] = path_amplitudes(
-                                unit, tx_field=_isotropic, rx_field=rx.field_for_beam(rb),
-                                **headings,
-                            )  # fmt: skip
-                        amplitudes = tx_part[tb] * rx_part[rb]
-                    h = self._impulse_response(
-                        paths, tx, rx, tb, rb, fs, tr.rf_center_hz, k_lo, k_hi, amplitudes
+
+        def pair(tb: int, rb: int) -> np.ndarray:
+            h = taps.get((tb, rb))
+            if h is not None:
+                return h
+            amplitudes = None
+            if unit is not None:
+                if tb not in tx_part:
+                    tx_part[tb] = path_amplitudes(
+                        paths, tx_field=tx.field_for_beam(tb), rx_field=_isotropic, **headings
                     )
-                    taps[(tb, rb)] = h
-                # output (reach_lo + q) = sum_j seg[q - j] h[j]: only seg[a:b] reaches [lo, hi)
-                q0 = lo - reach_lo
-                a, b = max(0, q0 - n_taps + 1), min(len(seg), q0 + (hi - lo))
-                part = seg[a:b]
-                full = oaconvolve(part, h) if len(part) > 4096 else np.convolve(part, h)
-                out[lo:hi] += full[q0 - a : q0 - a + (hi - lo)]
+                if rb not in rx_part:
+                    rx_part[rb] = path_amplitudes(
+                        unit, tx_field=_isotropic, rx_field=rx.field_for_beam(rb), **headings
+                    )
+                amplitudes = tx_part[tb] * rx_part[rb]
+            h = self._impulse_response(
+                paths, tx, rx, tb, rb, fs, tr.rf_center_hz, k_lo, k_hi, amplitudes
+            )
+            taps[(tb, rb)] = h
+            return h
+
+        return pair
 
     # ------------------------------------------------------------------ truth
     def truth(self) -> dict[str, Any]:
