@@ -1327,19 +1327,36 @@ def read_capture(
         if not isinstance(full_scale, (int, float)) or not full_scale > 0:
             raise CaptureCorruptError(f"{meta_path.name}: bad mmsense:full_scale {full_scale!r}")
         np.divide(samples, np.float32(full_scale), out=samples)
-    metadata = {
-        "global": dict(g),
+    return samples, _metadata_dict(meta)
+
+
+def read_metadata(
+    directory: str | os.PathLike[str], capture_id: str, *, validate: bool = True
+) -> dict[str, Any]:
+    """A complete recording's metadata, read (and unless ``validate`` is False, validated
+    against the SigMF schema) by the sigmf package, the data file not read: ``global``,
+    ``captures`` and ``annotations`` as :func:`read_capture` gives them. Skip the validation
+    (4 ms a file) only for captures just verified (``acquisition.integrity``)."""
+    _, meta_path, _ = _paths(directory, capture_id)
+    if not meta_path.is_file():
+        raise FileNotFoundError(f"{meta_path} missing: capture {capture_id!r} is incomplete")
+    return _metadata_dict(_load_metadata(meta_path, autoscale=False, validate=validate))
+
+
+def _metadata_dict(meta: SigMFFile) -> dict[str, Any]:
+    return {
+        "global": dict(meta.get_global_info()),
         "captures": [dict(x) for x in meta.get_captures()],
         "annotations": [dict(x) for x in meta.get_annotations()],
     }
-    return samples, metadata
 
 
-def _load_metadata(meta_path: Path, *, autoscale: bool = True) -> SigMFFile:
+def _load_metadata(meta_path: Path, *, autoscale: bool = True, validate: bool = True) -> SigMFFile:
     """Open and validate a recording's metadata with the sigmf package (no hashing)."""
     try:
         meta = fromfile(meta_path, skip_checksum=True, autoscale=autoscale)
-        _validate_sigmf(meta)
+        if validate:
+            _validate_sigmf(meta)
     except (SigMFError, jsonschema.exceptions.ValidationError, json.JSONDecodeError) as exc:
         raise CaptureCorruptError(f"{meta_path.name}: invalid SigMF metadata: {exc}") from None
     if not isinstance(meta, SigMFFile):

@@ -1,29 +1,37 @@
 """Monostatic processing of a run directory: captures -> charts -> detections -> maps -> scores.
 
-Stages (sections III, IV and VI of the mapping paper):
+The pipeline (:data:`PIPELINE`, :mod:`processing.pipeline`; sections III, IV and VI of the
+mapping paper), each stage a function that runs alone:
 
-1. per location, a pure function (:func:`process_location`, mapped over a process pool): read
-   the location's SigMF captures and the transmitted reference, OFDM-demodulate each direction's
-   record, coherently integrate against X_m, form the LS chart (eq. 34) and the sparse chart
-   (eq. 14, by the accelerated solver), and detect targets;
-2. over the trajectory (:func:`process_run`): the ISTA-based and grid-based static maps,
-   measurement selection, IMM-EKF tracking and IMM smoothing, GOSPA against the simulator's
-   ground truth when the run has one, and the figures;
-3. the run directory's ``processed/`` files (ARCHITECTURE.md): ``detections.csv``,
-   ``scatterers.csv``, ``metrics.json``, ``figures/*.png``.
+=====================  =============================================  ========================
+stage                  function: inputs -> outputs                    runs
+=====================  =============================================  ========================
+plan                   :func:`plan_run`: run dir -> MonostaticPlan     once, on the caller
+                       (a :class:`LocationJob` per location)
+charts + detections    :func:`process_location`: LocationJob ->        per location, parallel
+                       LocationResult (OFDM demodulation, coherent     (a Dask task each)
+                       integration, LS chart eq. 34, sparse chart
+                       eq. 14, detection)
+static maps            :func:`static_maps`: results -> StaticMaps      in ``finish``, one task
+                       (ISTA and grid-based maps)                      per run
+tracking               :func:`map_by_tracking`: scans -> selection     in ``finish``
+                       (eqs. 18-19), IMM-EKF, IMM smoothing (IV-B..D)
+scores                 :func:`gospa_scores`, :func:`wall_distance`     in ``finish``
+outputs                :func:`write_tables`, :func:`write_figures`     in ``finish``
+=====================  =============================================  ========================
+
+``finish`` (:func:`finish_run`) writes the run directory's ``processed/`` files
+(ARCHITECTURE.md): ``detections.csv``, ``scatterers.csv``, ``metrics.json``, ``figures/*.png``.
 """
 
 from __future__ import annotations
 
-import csv
 import json
 import logging
 import math
-import os
 import time
 from collections import defaultdict
-from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -31,14 +39,14 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from acquisition.config import MonostaticCampaign, parse_config
-from acquisition.integrity import damaged_captures, intact_meta_paths
+from acquisition.integrity import damaged_captures
 from acquisition.nr import Numerology, ofdm_demodulate
 from acquisition.recorder import read_capture, read_reference
 from acquisition.run_dir import RunDirectory
 from instruments.antennas import HornAntenna, cart_antenna_positions
 from instruments.validation import read_yaml
+from processing.captures import intact_captures
 from processing.detection import (
-    Detection,
     LocationScan,
     detect_targets,
     detections_to_rows,
@@ -51,6 +59,8 @@ from processing.floorplan import FloorPlan, load_floor_plan
 from processing.imm import ImmParams, ImmTracker, TrackEstimate
 from processing.imm_smoother import SmoothedEstimate, scatterer_rows, smooth_tracks
 from processing.metrics import gospa
+from processing.outputs import StageClock, write_csv
+from processing.pipeline import Pipeline, process
 from processing.range_angle import (
     RangeAngleGrid,
     RangeAngleModel,
@@ -62,21 +72,35 @@ from processing.range_angle import (
     ls_noise_std,
 )
 from processing.selection import MeasurementSelector
-from processing.static_map import grid_static_map, ista_map_points, location_chart, map_rows
+from processing.static_map import (
+    GridMap,
+    IstaMapPoints,
+    grid_static_map,
+    ista_map_points,
+    location_chart,
+    map_rows,
+)
 
 log = logging.getLogger("mmsense.processing")
 
 LOAD_OHM = 50.0
 LOCATION_PERIOD_S = 1.0  # nominal time between sensing locations (the tracking time step)
 
+DETECTION_COLUMNS = ("location", "range_m", "angle_deg", "x", "y", "rss_db")
+SCATTERER_COLUMNS = ("method", "location", "x", "y", "var_x", "var_y", "cov_xy", "track")
+
 
 class ProcessingError(ValueError):
     """A run directory cannot be processed (missing captures, reference or config)."""
 
 
+# ----------------------------------------------------------------------------- per location
+
+
 @dataclass(frozen=True)
 class LocationJob:
-    """Everything :func:`process_location` needs, picklable for a process pool."""
+    """One location's captures and the campaign: what :func:`process_location` needs
+    (picklable: the config is the run's pydantic model)."""
 
     run_dir: str
     location: int
@@ -84,28 +108,7 @@ class LocationJob:
     heading_deg: float
     capture_ids: tuple[str, ...]  # one per scan direction, in direction order
     directions_deg: tuple[float, ...]
-    antenna_separation_m: float
-    horn_gain_dbi: float
-    horn_beamwidth_deg: float
-    scs_khz: int
-    fft_size: int
-    n_symbols: int
-    n_active: int
-    max_range_m: float
-    range_cells: int
-    angle_cells: int
-    ista_lambda: float
-    ista_lambda_policy: str
-    ista_beta: float
-    sparse_solver: str
-    ista_max_iter: int
-    ista_tol: float
-    window: str
-    min_separation_m: float
-    min_separation_deg: float
-    max_targets: int
-    dynamic_range_db: float
-    min_range_m: float
+    campaign: MonostaticCampaign = field(repr=False)
 
 
 @dataclass
@@ -131,61 +134,88 @@ def _sector(job: LocationJob) -> tuple[float, float]:
     (cells uniform around it, so the angle axis is circular: processing.detection)."""
     lo, hi = min(job.directions_deg), max(job.directions_deg)
     if is_full_circle(job.directions_deg):
-        return full_circle_sector_deg(lo, job.angle_cells)
+        return full_circle_sector_deg(lo, job.campaign.processing.angle_cells)
     return (lo, hi)
 
 
-def process_location(job: LocationJob) -> LocationResult:
-    """Charts and detections of one location (a pure function of the captures on disk)."""
-    started = time.perf_counter()
-    run = Path(job.run_dir)
+def read_location(job: LocationJob) -> tuple[np.ndarray, np.ndarray]:
+    """(y, X): every direction's demodulated record y (directions, M, N) in sqrt(mW) and the
+    transmitted symbols X_m (M, N) of the run's reference."""
+    run, w = Path(job.run_dir), job.campaign.waveform
     _, symbols, _ = read_reference(run / "tx", "uplink_ofdm")
-    numerology = Numerology(job.scs_khz, job.fft_size)
-    y = np.empty((len(job.capture_ids), job.n_symbols, job.n_active), dtype=complex)
+    numerology = Numerology(w.scs_khz, w.fft_size)
+    y = np.empty((len(job.capture_ids), w.n_symbols, w.n_active), dtype=complex)
     for d, cid in enumerate(job.capture_ids):
         samples, meta = read_capture(run / "captures", cid)
         full_scale_v = float(meta["captures"][0].get("mmsense:full_scale_v", 1.0))
         x = _volts_to_sqrt_mw(samples.astype(complex) * full_scale_v)
-        y[d] = ofdm_demodulate(x, numerology, job.n_symbols, job.n_active)
-    offsets = (np.arange(job.n_active) - job.n_active // 2) * job.scs_khz * 1e3
-    grid = RangeAngleGrid(job.max_range_m, job.range_cells, job.angle_cells, _sector(job))
-    horn = HornAntenna(job.horn_gain_dbi, job.horn_beamwidth_deg)
-    model = RangeAngleModel.build(grid, offsets, np.asarray(job.directions_deg), horn, horn)
+        y[d] = ofdm_demodulate(x, numerology, w.n_symbols, w.n_active)
+    return y, symbols
+
+
+def location_model(job: LocationJob) -> RangeAngleModel:
+    """The range-angle model of the location's scan (eq. 11) on the configured grid."""
+    c, p, w = job.campaign, job.campaign.processing, job.campaign.waveform
+    offsets = (np.arange(w.n_active) - w.n_active // 2) * w.scs_khz * 1e3
+    grid = RangeAngleGrid(p.max_range_m, p.range_cells, p.angle_cells, _sector(job))
+    horn = HornAntenna(c.horn_gain_dbi, c.horn_beamwidth_deg)
+    return RangeAngleModel.build(grid, offsets, np.asarray(job.directions_deg), horn, horn)
+
+
+class Charts(NamedTuple):
+    """The LS chart (eq. 34), the sparse chart (eq. 14) and the LS chart's noise level."""
+
+    ls: np.ndarray
+    sparse: Any  # processing.range_angle's solver result (chart, iterations, ...)
+    noise_std: np.ndarray
+
+
+def charts(y: np.ndarray, symbols: np.ndarray, model: RangeAngleModel, p: Any) -> Charts:
+    """Coherent integration against X_m, the LS chart and the sparse chart of one location
+    (``p``: the config's ``processing`` section)."""
     z = coherent_integration(y, symbols)
-    ls = ls_chart(z, model, window=job.window)
+    ls = ls_chart(z, model, window=p.window)
     noise_variance = estimate_noise_variance(y, symbols)
-    noise_std = ls_noise_std(model, noise_variance, symbols, window=job.window)
-    solver = fista_chart if job.sparse_solver == "fista" else ista_chart
-    if job.ista_lambda_policy == "noise":
+    noise_std = ls_noise_std(model, noise_variance, symbols, window=p.window)
+    solver = fista_chart if p.sparse_solver == "fista" else ista_chart
+    if p.ista_lambda_policy == "noise":
         lam, lam_scale = noise_lambda(model, noise_variance, symbols), "absolute"
     else:
-        lam, lam_scale = job.ista_lambda, "relative"
+        lam, lam_scale = p.ista_lambda, "relative"
     sparse = solver(
         z,
         model,
         lam=lam,
         lam_scale=lam_scale,
-        beta=job.ista_beta,
-        tol=job.ista_tol,
-        max_iter=job.ista_max_iter,
+        beta=min(p.ista_beta, 0.5) if p.sparse_solver == "fista" else p.ista_beta,
+        tol=p.ista_tol,
+        max_iter=p.ista_max_iter,
     )
+    return Charts(ls, sparse, noise_std)
+
+
+def location_scan(job: LocationJob, model: RangeAngleModel, c: Charts) -> LocationScan:
+    """The location's detections (processing.detection) and where the UE and its horns were."""
+    campaign, p = job.campaign, job.campaign.processing
     detections = detect_targets(
-        sparse.chart,
-        grid,
-        d_ant_m=job.antenna_separation_m,
+        c.sparse.chart,
+        model.grid,
+        d_ant_m=campaign.antenna_separation_m,
         ue_xy_m=job.position_m,
         ue_heading_deg=job.heading_deg,
-        reference_chart=ls,
-        noise_std=noise_std,
+        reference_chart=c.ls,
+        noise_std=c.noise_std,
         rss_offset_db=20 * math.log10(model.boresight_gain),
-        min_separation_m=job.min_separation_m,
-        min_separation_deg=job.min_separation_deg,
-        max_targets=job.max_targets,
-        dynamic_range_db=job.dynamic_range_db,
-        min_range_m=job.min_range_m,
+        min_separation_m=p.min_separation_m,
+        min_separation_deg=p.min_separation_deg,
+        max_targets=p.max_targets,
+        dynamic_range_db=p.dynamic_range_db,
+        min_range_m=p.min_range_m,
     )
-    tx_xy, rx_xy = cart_antenna_positions(job.position_m, job.heading_deg, job.antenna_separation_m)
-    scan = LocationScan(
+    tx_xy, rx_xy = cart_antenna_positions(
+        job.position_m, job.heading_deg, campaign.antenna_separation_m
+    )
+    return LocationScan(
         location=job.location,
         time_s=job.location * LOCATION_PERIOD_S,
         ue_xy_m=tuple(job.position_m),
@@ -194,33 +224,41 @@ def process_location(job: LocationJob) -> LocationResult:
         rx_xy_m=(float(rx_xy[0]), float(rx_xy[1])),
         detections=tuple(detections),
     )
+
+
+def process_location(job: LocationJob) -> LocationResult:
+    """Charts and detections of one location (a pure function of the captures on disk)."""
+    started = time.perf_counter()
+    y, symbols = read_location(job)
+    model = location_model(job)
+    c = charts(y, symbols, model, job.campaign.processing)
     return LocationResult(
-        scan=scan,
-        ls_chart=np.abs(ls).astype(np.float32),
-        sparse_chart=np.abs(sparse.chart).astype(np.float32),
-        iterations=sparse.iterations,
-        noise_std=float(np.median(noise_std)),
+        scan=location_scan(job, model, c),
+        ls_chart=np.abs(c.ls).astype(np.float32),
+        sparse_chart=np.abs(c.sparse.chart).astype(np.float32),
+        iterations=c.sparse.iterations,
+        noise_std=float(np.median(c.noise_std)),
         seconds=time.perf_counter() - started,
-        grid=grid,
+        grid=model.grid,
     )
 
 
+# ----------------------------------------------------------------------------- plan
+
+
 def location_jobs(run_dir: RunDirectory, campaign: MonostaticCampaign) -> list[LocationJob]:
-    """One job per location from the run's captures (their metadata says where they were)."""
-    by_location: dict[int, list[tuple[int, str, dict[str, Any]]]] = defaultdict(list)
-    for meta_path in intact_meta_paths(run_dir):  # sha512 verified (acquisition.integrity)
-        meta = json.loads(meta_path.read_text())
-        cap = meta["captures"][0]
-        cid = meta_path.name.removesuffix(".sigmf-meta")
+    """One job per location from the run's intact captures (their metadata says where)."""
+    by_location: dict[int, list[tuple[int, str, Mapping[str, Any]]]] = defaultdict(list)
+    for capture in intact_captures(run_dir):  # sha512 verified, read by sigmf
+        cap = capture.segment
         by_location[int(cap["mmsense:location"])].append(
-            (int(cap["mmsense:direction_index"]), cid, cap)
+            (int(cap["mmsense:direction_index"]), capture.capture_id, cap)
         )
     if not by_location:
         raise ProcessingError(f"{run_dir.captures}: no complete captures to process")
-    p, w = campaign.processing, campaign.waveform
     jobs = []
     for loc in sorted(by_location):
-        entries = sorted(by_location[loc])
+        entries = sorted(by_location[loc], key=lambda e: e[:2])
         first = entries[0][2]
         jobs.append(
             LocationJob(
@@ -230,52 +268,10 @@ def location_jobs(run_dir: RunDirectory, campaign: MonostaticCampaign) -> list[L
                 heading_deg=float(first["mmsense:orientation_deg"]),
                 capture_ids=tuple(cid for _, cid, _ in entries),
                 directions_deg=tuple(float(c["mmsense:direction_deg"]) for _, _, c in entries),
-                antenna_separation_m=campaign.antenna_separation_m,
-                horn_gain_dbi=campaign.horn_gain_dbi,
-                horn_beamwidth_deg=campaign.horn_beamwidth_deg,
-                scs_khz=w.scs_khz,
-                fft_size=w.fft_size,
-                n_symbols=w.n_symbols,
-                n_active=w.n_active,
-                max_range_m=p.max_range_m,
-                range_cells=p.range_cells,
-                angle_cells=p.angle_cells,
-                ista_lambda=p.ista_lambda,
-                ista_lambda_policy=p.ista_lambda_policy,
-                ista_beta=min(p.ista_beta, 0.5) if p.sparse_solver == "fista" else p.ista_beta,
-                sparse_solver=p.sparse_solver,
-                ista_max_iter=p.ista_max_iter,
-                ista_tol=p.ista_tol,
-                window=p.window,
-                min_separation_m=p.min_separation_m,
-                min_separation_deg=p.min_separation_deg,
-                max_targets=p.max_targets,
-                dynamic_range_db=p.dynamic_range_db,
-                min_range_m=p.min_range_m,
+                campaign=campaign,
             )
         )
     return jobs
-
-
-def map_locations(jobs: Sequence[LocationJob], workers: int | None) -> list[LocationResult]:
-    """Run :func:`process_location` for every job, in parallel over ``workers`` processes."""
-    workers = workers or os.cpu_count() or 1
-    if workers == 1 or len(jobs) == 1:
-        return [process_location(j) for j in jobs]
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
-        return list(pool.map(process_location, jobs))
-
-
-def write_csv(path: Path, rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> None:
-    with open(path, "w", newline="", encoding="utf-8") as f:
-        writer = csv.DictWriter(f, fieldnames=list(columns))
-        writer.writeheader()
-        for row in rows:
-            writer.writerow({k: row.get(k, "") for k in columns})
-
-
-DETECTION_COLUMNS = ("location", "range_m", "angle_deg", "x", "y", "rss_db")
-SCATTERER_COLUMNS = ("method", "location", "x", "y", "var_x", "var_y", "cov_xy", "track")
 
 
 def load_monostatic(run_path: str | Path) -> tuple[RunDirectory, MonostaticCampaign]:
@@ -286,11 +282,33 @@ def load_monostatic(run_path: str | Path) -> tuple[RunDirectory, MonostaticCampa
     return run_dir, campaign
 
 
-def detections_of(results: Sequence[LocationResult]) -> list[tuple[int, Detection]]:
-    return [(r.scan.location, d) for r in results for d in r.scan.detections]
+@dataclass(frozen=True)
+class MonostaticPlan:
+    """A monostatic run's processing, planned (:mod:`processing.pipeline`'s ``RunPlan``)."""
+
+    run_path: str
+    campaign: MonostaticCampaign = field(repr=False)
+    parts: tuple[LocationJob, ...] = field(repr=False)
+    damaged: tuple[dict[str, Any], ...]  # captures left out, for metrics.json
+    figures: bool
+    planned_unix_s: float  # the parts' wall time is measured from here to the finish
 
 
-# ----------------------------------------------------------------------------- the run
+def plan_run(run_path: str | Path, *, figures: bool = True) -> MonostaticPlan:
+    """The jobs of a monostatic run (reads the captures' metadata, not their samples)."""
+    run_dir, campaign = load_monostatic(run_path)
+    jobs = location_jobs(run_dir, campaign)
+    return MonostaticPlan(
+        str(run_dir.path),
+        campaign,
+        tuple(jobs),
+        tuple(damaged_captures(run_dir)),
+        figures,
+        time.time(),
+    )
+
+
+# ----------------------------------------------------------------------------- over the run
 
 
 def _truth_targets(run_dir: RunDirectory) -> dict[int, np.ndarray] | None:
@@ -312,6 +330,31 @@ def _floor_plan(run_dir: RunDirectory, campaign: MonostaticCampaign) -> FloorPla
         if candidate.is_file():
             return load_floor_plan(candidate)
     return None
+
+
+class StaticMaps(NamedTuple):
+    """The ISTA-based static map (detections in world coordinates) and the grid-based one."""
+
+    ista: IstaMapPoints
+    grid: GridMap
+
+
+def static_maps(results: Sequence[LocationResult], campaign: MonostaticCampaign) -> StaticMaps:
+    """Both static maps of section VI from the locations' detections and sparse charts."""
+    grid = grid_static_map(
+        [
+            location_chart(
+                r.sparse_chart,
+                r.grid,
+                d_ant_m=campaign.antenna_separation_m,
+                ue_xy_m=r.scan.ue_xy_m,
+                ue_heading_deg=r.scan.ue_heading_deg,
+            )
+            for r in results
+        ],
+        cell_m=campaign.processing.grid_cell_m,
+    )
+    return StaticMaps(ista_map_points([r.scan for r in results]), grid)
 
 
 def _select(scans: Sequence[LocationScan], p: Any) -> list[LocationScan]:
@@ -374,153 +417,176 @@ def map_by_tracking(
     return TrackingResult(selected, tracker, filtered, smoothed)
 
 
-def process_run(
-    run_path: str | Path, *, workers: int | None = None, figures: bool = True
-) -> dict[str, Any]:
-    """Process a monostatic run directory into ``processed/`` and return its metrics."""
-    run_dir, campaign = load_monostatic(run_path)
-    p = campaign.processing
-    out = run_dir.processed
-    out.mkdir(exist_ok=True)
-    timings: dict[str, float] = {}
-
-    t = time.perf_counter()
-    jobs = location_jobs(run_dir, campaign)
-    results = map_locations(jobs, workers)
-    timings["charts_and_detections_s"] = time.perf_counter() - t
-    scans = [r.scan for r in results]
-
+def write_tables(
+    out: Path, scans: Sequence[LocationScan], maps: StaticMaps, tracking: TrackingResult
+) -> None:
+    """``detections.csv`` (every location's detections) and ``scatterers.csv`` (the maps)."""
     write_csv(
         out / "detections.csv",
         [row for s in scans for row in detections_to_rows(s.location, s.detections)],
         DETECTION_COLUMNS,
     )
-
-    t = time.perf_counter()
-    ista = ista_map_points(scans)
-    grid = grid_static_map(
-        [
-            location_chart(
-                r.sparse_chart,
-                r.grid,
-                d_ant_m=campaign.antenna_separation_m,
-                ue_xy_m=r.scan.ue_xy_m,
-                ue_heading_deg=r.scan.ue_heading_deg,
-            )
-            for r in results
-        ],
-        cell_m=p.grid_cell_m,
-    )
-    timings["static_maps_s"] = time.perf_counter() - t
-
-    t = time.perf_counter()
-    selected, tracker, filtered, smoothed = map_by_tracking(scans, p)
-    timings["tracking_s"] = time.perf_counter() - t
-
+    ista = maps.ista
     rows = []
     for loc in sorted({int(v) for v in ista.location}):
         rows += map_rows("ista", loc, ista.xy_m[ista.location == loc])
-    rows += map_rows("grid", None, grid.points())
-    rows += scatterer_rows(filtered, "imm_filtered")
-    rows += scatterer_rows(smoothed, "imm_smoothed")
+    rows += map_rows("grid", None, maps.grid.points())
+    rows += scatterer_rows(tracking.filtered, "imm_filtered")
+    rows += scatterer_rows(tracking.smoothed, "imm_smoothed")
     write_csv(out / "scatterers.csv", rows, SCATTERER_COLUMNS)
 
-    per_method_points = {
+
+def method_points(
+    scans: Sequence[LocationScan], maps: StaticMaps, tracking: TrackingResult
+) -> dict[str, dict[int, np.ndarray]]:
+    """Per mapping method, the points it put at each location (what GOSPA scores)."""
+    ista = maps.ista
+    return {
         "ista": {loc: ista.xy_m[ista.location == loc] for loc in range(len(scans))},
-        "imm_filtered": _by_location(filtered),
-        "imm_smoothed": _by_location(smoothed),
+        "imm_filtered": _by_location(tracking.filtered),
+        "imm_smoothed": _by_location(tracking.smoothed),
     }
+
+
+def gospa_scores(
+    truth: Mapping[int, np.ndarray],
+    scans: Sequence[LocationScan],
+    points: Mapping[str, Mapping[int, np.ndarray]],
+    p: Any,
+) -> tuple[dict[str, Any], dict[str, list[float]]]:
+    """GOSPA of every method's points against the truth, per location (metrics.json entries
+    ``gospa_<method>``, ``gospa``, ``gospa_smoothed_over_ista``) and the per-location values."""
+    metrics: dict[str, Any] = {}
+    per_method: dict[str, list[float]] = {}
+    for method, by_loc in points.items():
+        values, parts = [], []
+        for s in scans:
+            g = gospa(
+                truth.get(s.location, np.zeros((0, 2))),
+                by_loc.get(s.location, np.zeros((0, 2))),
+                c_m=p.gospa_c_m,
+                p=p.gospa_p,
+            )
+            values.append(g.distance_m)
+            parts.append(g.to_dict())
+        per_method[method] = values
+        metrics[f"gospa_{method}"] = {
+            "mean_m": float(np.mean(values)),
+            "per_location_m": [round(v, 4) for v in values],
+            "mean_localisation_m": float(np.mean([q["localisation_m"] for q in parts])),
+            "missed": int(sum(q["n_missed"] for q in parts)),
+            "false": int(sum(q["n_false"] for q in parts)),
+        }
+    metrics["gospa"] = {
+        "alpha": 2,
+        "c_m": p.gospa_c_m,
+        "p": p.gospa_p,
+        "truth": "single-bounce points and scatterers in sector and range",
+    }
+    ista_mean = metrics["gospa_ista"]["mean_m"]
+    if ista_mean > 0:
+        metrics["gospa_smoothed_over_ista"] = metrics["gospa_imm_smoothed"]["mean_m"] / ista_mean
+    return metrics, per_method
+
+
+def wall_distance(plan: FloorPlan | None, smoothed: Sequence[SmoothedEstimate]) -> dict[str, Any]:
+    """How far the smoothed points are from the floor plan's walls (metrics.json entry)."""
+    if plan is None or not smoothed:
+        return {}
+    d = plan.distance_to_walls_m(np.array([e.position_m for e in smoothed]))
+    return {
+        "imm_smoothed_wall_distance_m": {
+            "median": float(np.median(d)),
+            "fraction_within_0_3_m": float(np.mean(d <= 0.3)),
+        }
+    }
+
+
+def write_figures(
+    fig_dir: Path,
+    campaign: MonostaticCampaign,
+    results: Sequence[LocationResult],
+    maps: StaticMaps,
+    tracking: TrackingResult,
+    plan: FloorPlan | None,
+    truth: Mapping[int, np.ndarray] | None,
+    gospa_per_method: Mapping[str, list[float]],
+) -> None:
+    """The middle location's charts, the maps over the floor plan and GOSPA per location."""
+    p = campaign.processing
+    mid = results[len(results) // 2]
+    chart_figure(
+        mid.ls_chart,
+        mid.sparse_chart,
+        mid.grid.ranges_m,
+        mid.grid.angles_deg,
+        mid.scan.detections,
+        fig_dir / f"charts_location_{mid.scan.location:03d}.png",
+        title=f"{campaign.name}: location {mid.scan.location}",
+    )
+    trajectory = np.array([r.scan.ue_xy_m for r in results])
+    truth_all = np.concatenate(list(truth.values())) if truth else None
+    maps_figure(
+        plan,
+        {
+            "ISTA static map": maps.ista.xy_m,
+            "grid-based static map": maps.grid.points(),
+            "IMM filtered": np.array([e.position_m for e in tracking.filtered]),
+            "IMM smoothed": np.array([e.position_m for e in tracking.smoothed]),
+        },
+        trajectory,
+        fig_dir / "maps.png",
+        truth_m=truth_all,
+        title=campaign.name,
+    )
+    if truth is not None:
+        gospa_figure(
+            gospa_per_method,
+            [r.scan.location for r in results],
+            fig_dir / "gospa.png",
+            c_m=p.gospa_c_m,
+            p=p.gospa_p,
+        )
+
+
+def finish_run(
+    plan: MonostaticPlan, results: Sequence[LocationResult], workers: int
+) -> dict[str, Any]:
+    """The sequential stages over the trajectory; writes ``processed/``, returns the metrics."""
+    clock = StageClock({"charts_and_detections_s": time.time() - plan.planned_unix_s})
+    run_dir, campaign, p = RunDirectory(plan.run_path), plan.campaign, plan.campaign.processing
+    out = run_dir.processed
+    out.mkdir(exist_ok=True)
+    scans = [r.scan for r in results]
+    maps = clock.run("static_maps_s", static_maps, results, campaign)
+    tracking = clock.run("tracking_s", map_by_tracking, scans, p)
+    write_tables(out, scans, maps, tracking)
     metrics: dict[str, Any] = {
         "kind": "monostatic",
         "locations": [s.location for s in scans],
         "detections": int(sum(len(s.detections) for s in scans)),
-        "selected_detections": int(sum(len(s.detections) for s in selected)),
-        "tracks": len(tracker.histories),
-        "confirmed_tracks": sum(1 for h in tracker.histories if h.confirmed),
-        "smoothed_points": len(smoothed),
-        "grid_map_points": len(grid.points()),
+        "selected_detections": int(sum(len(s.detections) for s in tracking.selected)),
+        "tracks": len(tracking.tracker.histories),
+        "confirmed_tracks": sum(1 for h in tracking.tracker.histories if h.confirmed),
+        "smoothed_points": len(tracking.smoothed),
+        "grid_map_points": len(maps.grid.points()),
         "sparse_iterations": [r.iterations for r in results],
-        "seconds": {**timings, "per_location_s": [round(r.seconds, 3) for r in results]},
-        "workers": workers or os.cpu_count(),
+        "seconds": {**clock.seconds, "per_location_s": [round(r.seconds, 3) for r in results]},
+        "workers": workers,
     }
     truth = _truth_targets(run_dir)
+    per_location: dict[str, list[float]] = {}
     if truth is not None:
-        gospa_per_method: dict[str, list[float]] = {}
-        for method, by_loc in per_method_points.items():
-            values, parts = [], []
-            for s in scans:
-                g = gospa(
-                    truth.get(s.location, np.zeros((0, 2))),
-                    by_loc.get(s.location, np.zeros((0, 2))),
-                    c_m=p.gospa_c_m,
-                    p=p.gospa_p,
-                )
-                values.append(g.distance_m)
-                parts.append(g.to_dict())
-            gospa_per_method[method] = values
-            metrics[f"gospa_{method}"] = {
-                "mean_m": float(np.mean(values)),
-                "per_location_m": [round(v, 4) for v in values],
-                "mean_localisation_m": float(np.mean([q["localisation_m"] for q in parts])),
-                "missed": int(sum(q["n_missed"] for q in parts)),
-                "false": int(sum(q["n_false"] for q in parts)),
-            }
-        metrics["gospa"] = {
-            "alpha": 2,
-            "c_m": p.gospa_c_m,
-            "p": p.gospa_p,
-            "truth": "single-bounce points and scatterers in sector and range",
-        }
-        ista_mean = metrics["gospa_ista"]["mean_m"]
-        if ista_mean > 0:
-            metrics["gospa_smoothed_over_ista"] = (
-                metrics["gospa_imm_smoothed"]["mean_m"] / ista_mean
-            )
-    plan = _floor_plan(run_dir, campaign)
-    if plan is not None and smoothed:
-        d = plan.distance_to_walls_m(np.array([e.position_m for e in smoothed]))
-        metrics["imm_smoothed_wall_distance_m"] = {
-            "median": float(np.median(d)),
-            "fraction_within_0_3_m": float(np.mean(d <= 0.3)),
-        }
-    metrics["damaged_captures"] = damaged_captures(run_dir)  # left out: not intact
+        scores, per_location = gospa_scores(truth, scans, method_points(scans, maps, tracking), p)
+        metrics.update(scores)
+    floor_plan = _floor_plan(run_dir, campaign)
+    metrics.update(wall_distance(floor_plan, tracking.smoothed))
+    metrics["damaged_captures"] = list(plan.damaged)  # left out: not intact
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
-
-    if figures:
-        fig_dir = out / "figures"
-        mid = results[len(results) // 2]
-        chart_figure(
-            mid.ls_chart,
-            mid.sparse_chart,
-            mid.grid.ranges_m,
-            mid.grid.angles_deg,
-            mid.scan.detections,
-            fig_dir / f"charts_location_{mid.scan.location:03d}.png",
-            title=f"{campaign.name}: location {mid.scan.location}",
+    if plan.figures:
+        write_figures(
+            out / "figures", campaign, results, maps, tracking, floor_plan, truth, per_location
         )
-        trajectory = np.array([s.ue_xy_m for s in scans])
-        truth_all = np.concatenate(list(truth.values())) if truth else None
-        maps_figure(
-            plan,
-            {
-                "ISTA static map": ista.xy_m,
-                "grid-based static map": grid.points(),
-                "IMM filtered": np.array([e.position_m for e in filtered]),
-                "IMM smoothed": np.array([e.position_m for e in smoothed]),
-            },
-            trajectory,
-            fig_dir / "maps.png",
-            truth_m=truth_all,
-            title=campaign.name,
-        )
-        if truth is not None:
-            gospa_figure(
-                gospa_per_method,
-                metrics["locations"],
-                fig_dir / "gospa.png",
-                c_m=p.gospa_c_m,
-                p=p.gospa_p,
-            )
     return metrics
 
 
@@ -529,3 +595,33 @@ def _by_location(estimates: Sequence[Any]) -> dict[int, np.ndarray]:
     for e in estimates:
         by[int(e.location)].append(np.asarray(e.position_m, dtype=float))
     return {loc: np.array(v).reshape(-1, 2) for loc, v in by.items()}
+
+
+def summary(metrics: Mapping[str, Any]) -> dict[str, Any]:
+    """The figures ``process`` prints: counts and every method's mean GOSPA."""
+    out = {k: metrics[k] for k in ("detections", "tracks", "smoothed_points") if k in metrics}
+    for key, value in metrics.items():
+        if key.startswith("gospa_") and isinstance(value, dict) and "mean_m" in value:
+            out[f"mean GOSPA {key.removeprefix('gospa_')} (m)"] = round(value["mean_m"], 3)
+    return out
+
+
+PIPELINE = Pipeline(
+    kind="monostatic",
+    error=ProcessingError,
+    plan=plan_run,
+    part=process_location,
+    finish=finish_run,
+    summary=summary,
+)
+
+
+def process_run(
+    run_path: str | Path, *, workers: int | None = None, figures: bool = True, client: Any = None
+) -> dict[str, Any]:
+    """Process a monostatic run directory into ``processed/`` and return its metrics.
+
+    In this process for ``workers=1``; on ``client`` (a ``dask.distributed.Client``) if given;
+    otherwise on a local Dask cluster of ``workers`` processes (``processing.pipeline.process``).
+    """
+    return process(PIPELINE, plan_run(run_path, figures=figures), workers=workers, client=client)

@@ -1,0 +1,40 @@
+"""The captures processing reads: a run's intact captures and their SigMF metadata.
+
+One reader for both pipelines. :func:`acquisition.integrity.intact_meta_paths` says which
+captures are intact (metadata valid, size, sha512); their metadata is then read by the
+``sigmf`` package (:func:`acquisition.recorder.read_metadata`, not validated a second time)
+and the samples by :func:`acquisition.recorder.read_capture`. Where a capture was taken
+(location, direction, track, point, orientation pair) is in its first capture segment's
+``mmsense:`` fields (ARCHITECTURE.md, "Run directory").
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from acquisition.integrity import META_EXT, intact_meta_paths
+from acquisition.recorder import read_metadata
+from acquisition.run_dir import RunDirectory
+
+
+@dataclass(frozen=True)
+class CaptureMeta:
+    """One intact capture's metadata: its global fields and its (single) capture segment."""
+
+    capture_id: str
+    meta_path: Path
+    global_fields: Mapping[str, Any]
+    segment: Mapping[str, Any]
+
+
+def intact_captures(run_dir: RunDirectory) -> list[CaptureMeta]:
+    """The run's intact captures (sha512 verified), sorted by capture id."""
+    out = []
+    for meta_path in intact_meta_paths(run_dir):
+        cid = meta_path.name.removesuffix(META_EXT)
+        meta = read_metadata(meta_path.parent, cid, validate=False)  # verified just now
+        out.append(CaptureMeta(cid, meta_path, meta["global"], meta["captures"][0]))
+    return out

@@ -1,0 +1,89 @@
+"""A processing pipeline as named stages: plan, independent parts, sequential finish.
+
+Every kind of run is processed by one :class:`Pipeline` (``monostatic``:
+:data:`processing.monostatic.PIPELINE`, ``bistatic_ssb``: :data:`processing.bistatic.PIPELINE`):
+
+    plan(run_path, **options) -> RunPlan            on the caller, reads only metadata
+    part(job) -> result                             per location / per UE point, independent
+    finish(plan, [result, ...], workers) -> metrics sequential stages; writes processed/
+
+Each is a module-level function of picklable inputs (the plan carries the run's pydantic
+config), so the same stages run in this process (:func:`run_in_process`) or as Dask tasks
+(:mod:`processing.cluster`), with the same outputs. Inside ``part`` and ``finish`` the
+pipeline modules call their smaller stages by name (and time them, ``metrics.json``
+``seconds``); each can be run and tested alone.
+
+Adding a kind of run: a module with its plan/part/finish/summary and one entry in
+:data:`PIPELINES`.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+
+class RunPlan(Protocol):
+    """What a run's processing needs, made by ``Pipeline.plan``: picklable, sent to workers."""
+
+    @property
+    def run_path(self) -> str: ...
+
+    @property
+    def parts(self) -> Sequence[Any]: ...
+
+
+@dataclass(frozen=True)
+class Pipeline:
+    """The stages of one kind of run (module docstring)."""
+
+    kind: str
+    error: type[Exception]  # what plan/part/finish raise for a run that cannot be processed
+    plan: Callable[..., RunPlan]
+    part: Callable[[Any], Any]
+    finish: Callable[[Any, Sequence[Any], int], dict[str, Any]]
+    summary: Callable[[Mapping[str, Any]], dict[str, Any]]  # the figures the CLI prints
+
+
+PIPELINES: dict[str, str] = {
+    "monostatic": "processing.monostatic:PIPELINE",
+    "bistatic_ssb": "processing.bistatic:PIPELINE",
+}
+"""Campaign kind -> ``module:attribute`` of its pipeline (imported on first use)."""
+
+
+def pipeline_for(kind: str) -> Pipeline:
+    """The pipeline of a campaign ``kind``; an unknown kind is a ``ValueError`` naming it."""
+    try:
+        module, attr = PIPELINES[kind].split(":")
+    except KeyError:
+        raise ValueError(
+            f"no processing pipeline for runs of kind {kind!r}; expected one of {sorted(PIPELINES)}"
+        ) from None
+    pipeline = getattr(importlib.import_module(module), attr)
+    if not isinstance(pipeline, Pipeline):
+        raise TypeError(f"{PIPELINES[kind]} is not a Pipeline")
+    return pipeline
+
+
+def run_in_process(pipeline: Pipeline, plan: RunPlan) -> dict[str, Any]:
+    """Every stage of one run in this process, one part after the other."""
+    return pipeline.finish(plan, [pipeline.part(job) for job in plan.parts], 1)
+
+
+def process(
+    pipeline: Pipeline, plan: RunPlan, *, workers: int | None = None, client: Any = None
+) -> dict[str, Any]:
+    """One run: on ``client`` (a ``dask.distributed.Client``) if given; in this process for
+    ``workers == 1`` or a single part; otherwise on a local Dask cluster of ``workers``
+    processes (default: one per core) made for this call."""
+    if client is None and (workers == 1 or len(plan.parts) <= 1):
+        return run_in_process(pipeline, plan)
+    from processing.cluster import local_client, submit
+
+    if client is not None:
+        return submit(client, pipeline, plan).result.result()
+    with local_client(workers) as local:
+        return submit(local, pipeline, plan).result.result()
