@@ -104,8 +104,8 @@ from typing import Literal
 import numpy as np
 import scipy.fft as sp_fft
 from numpy.typing import ArrayLike
-from scipy.signal import CZT
 
+from acquisition.fft_length import fast_fft_length
 from instruments.antennas import Antenna, HornAntenna, combined_pattern, wrap_angle_deg
 
 __all__ = [
@@ -478,7 +478,7 @@ def _toeplitz_spectrum(gram: np.ndarray) -> np.ndarray:
     """
     n = gram.shape[0]
     col = gram[:, 0]
-    length = sp_fft.next_fast_len(2 * n - 1)
+    length = fast_fft_length(2 * n - 1)
     circ = np.zeros(length, dtype=complex)
     circ[:n] = col
     circ[length - n + 1 :] = np.conj(col[1:][::-1])
@@ -614,16 +614,15 @@ class RangeAngleModel:
         return self.gram_range[:, rows] @ right
 
     @cached_property
-    def _range_czt(self) -> tuple[CZT, np.ndarray] | None:
-        """The chirp-z plan of :func:`_range_adjoint` (its chirp spectrum computed once)."""
+    def _range_czt(self) -> _ChirpZ | None:
+        """The chirp-z plan of :func:`_range_adjoint` (its chirps computed once), or None when
+        the subcarriers or the delays are not uniformly spaced."""
         f = self.subcarrier_offsets_hz
         tau = self.grid.delays_s
         df, dtau = _uniform_step(f), _uniform_step(tau)
         if df is None or dtau is None:
             return None
-        a = np.exp(-2j * np.pi * df * tau[0])
-        ww = np.exp(2j * np.pi * df * dtau)
-        return CZT(f.size, tau.size, w=ww, a=a), np.exp(2j * np.pi * f[0] * tau)
+        return _ChirpZ.plan(f, tau, df, dtau)
 
     def back_projection(self, z: np.ndarray) -> np.ndarray:
         """C^H Z G^H, shape (C_R, C_phi); C^H Z by a chirp-z transform (:func:`_range_adjoint`)."""
@@ -747,22 +746,58 @@ def range_window(window: Window, n: int) -> np.ndarray:
     return w
 
 
-def _range_adjoint(u: np.ndarray, model: RangeAngleModel) -> np.ndarray:
-    """C^H u, (C_R, k) from (N, k): exactly the matrix product, by a chirp-z transform when the
-    subcarriers and the delays are uniformly spaced (they are for NR and RangeAngleGrid).
+@dataclass(frozen=True, eq=False)
+class _ChirpZ:
+    """C^H u for uniform subcarriers f_n = f_0 + n df and delays tau_p = tau_0 + p dtau.
 
-    (C^H u)_p = sum_n u_n exp(j 2 pi f_n tau_p); with f_n = f_0 + n df, tau_p = tau_0 + p dtau
-    this is exp(j 2 pi f_0 tau_p) sum_n u_n a^{-n} w^{np}, a = exp(-j 2 pi df tau_0),
-    w = exp(j 2 pi df dtau): the z-transform on the spiral z_p = a w^{-p} (scipy's czt), in
-    O((N + C_R) log) per column instead of N C_R.
+    (C^H u)_p = sum_n u_n exp(j 2 pi f_n tau_p) = exp(j 2 pi f_0 tau_p) sum_n u_n
+    exp(j 2 pi n df tau_0) exp(j 2 pi theta n p) with theta = df dtau, and by Bluestein's
+    n p = (n^2 + p^2 - (p - n)^2) / 2 the last sum is post_p sum_n (u_n pre_n) k_{p - n}:
+    a linear convolution with the chirp k_m = exp(-j pi theta m^2), m = 1 - N .. C_R - 1,
+    done by FFT at a 5-smooth length >= N + C_R - 1 (no wrap-around reaches the C_R outputs).
+    O((N + C_R) log) per column instead of N C_R; float64 throughout (it sets lambda and the
+    constant term of every gradient), within 1e-14 of the matrix product.
     """
+
+    n_in: int
+    pre: np.ndarray  # (N,)
+    kernel_spectrum: np.ndarray  # (L,)
+    post: np.ndarray  # (C_R,)
+
+    @classmethod
+    def plan(cls, f_hz: np.ndarray, tau_s: np.ndarray, df_hz: float, dtau_s: float) -> _ChirpZ:
+        n, k = f_hz.size, tau_s.size
+        theta = df_hz * dtau_s
+        i_n = np.arange(n, dtype=float)
+        i_k = np.arange(k, dtype=float)
+        pre = np.exp(2j * np.pi * df_hz * tau_s[0] * i_n + 1j * np.pi * theta * i_n**2)
+        m = np.arange(1 - n, k, dtype=float)
+        kernel = np.zeros(fast_fft_length(n + k - 1), dtype=complex)
+        kernel[: m.size] = np.exp(-1j * np.pi * theta * m**2)
+        post = np.exp(1j * np.pi * theta * i_k**2 + 2j * np.pi * f_hz[0] * tau_s)
+        return cls(n, pre, sp_fft.fft(kernel), post)
+
+    def __call__(self, u: np.ndarray) -> np.ndarray:
+        """C^H u, (C_R, k) from (N, k); each column transformed as one contiguous row."""
+        n = self.n_in
+        rows = np.zeros((u.shape[1], self.kernel_spectrum.size), dtype=complex)
+        np.multiply(u.T, self.pre, out=rows[:, :n])
+        spectrum = sp_fft.fft(rows, axis=-1, overwrite_x=True)
+        spectrum *= self.kernel_spectrum
+        conv = sp_fft.ifft(spectrum, axis=-1, overwrite_x=True)
+        out = conv[:, n - 1 : n - 1 + self.post.size]
+        out *= self.post
+        return out.T
+
+
+def _range_adjoint(u: np.ndarray, model: RangeAngleModel) -> np.ndarray:
+    """C^H u, (C_R, k) from (N, k): exactly the matrix product, by a chirp-z transform
+    (:class:`_ChirpZ`) when the subcarriers and the delays are uniformly spaced (they are for
+    NR and RangeAngleGrid)."""
     plan = model._range_czt
     if plan is None:
         return model.steering.conj().T @ u
-    transform, phase = plan
-    out = transform(u, axis=0)
-    out *= phase[:, None]
-    return out
+    return plan(u)
 
 
 def _matched_range_compression(z: np.ndarray, model: RangeAngleModel, w: np.ndarray) -> np.ndarray:

@@ -36,7 +36,6 @@ switch changes the received power exactly at its sample.
 
 from __future__ import annotations
 
-import functools
 import math
 import threading
 import time
@@ -49,6 +48,7 @@ import numpy as np
 import scipy.fft as sp_fft
 from scipy import special
 
+from acquisition.fft_length import fast_fft_length
 from instruments.antennas import Antenna, cart_antenna_positions
 from instruments.codebook import DftCodebook
 from sims.channel import (
@@ -86,26 +86,6 @@ def _apply_kernel(w: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(kernel.T @ pairs).view(complex)[:, 0]
 
 
-@functools.lru_cache(maxsize=64)
-def _fft_length(m: int) -> int:
-    """The smallest 2^a 3^b 5^c >= m: the lengths pocketfft transforms fastest (lengths with
-    factors 7 or 11, which ``scipy.fft.next_fast_len`` also returns, run 1.4-2x slower)."""
-    best = 1 << max(m - 1, 0).bit_length()
-    five = 1
-    while five < best:
-        three = five
-        while three < best:
-            two = three << max(0, math.ceil(math.log2(m / three)))
-            while two // 2 >= m:
-                two //= 2
-            while two < m:
-                two *= 2
-            best = min(best, two)
-            three *= 3
-        five *= 5
-    return best
-
-
 #: Below this many multiply-adds a piece is convolved directly (np.convolve), above by FFT.
 _DIRECT_CONVOLUTION_MACS = 20_000
 
@@ -114,11 +94,11 @@ def _convolve(
     x: np.ndarray, h: np.ndarray, spectra: dict[tuple[int, int, int], np.ndarray], key: tuple
 ) -> np.ndarray:
     """The full linear convolution x * h (complex128): directly when short, else by FFT at a
-    :func:`_fft_length`, the spectrum of h kept in ``spectra`` under (key, length) for the
-    other pieces of the same taps."""
+    5-smooth length (``fast_fft_length``), the spectrum of h kept in ``spectra`` under
+    (key, length) for the other pieces of the same taps."""
     if x.size * h.size <= _DIRECT_CONVOLUTION_MACS:
         return np.convolve(x, h)
-    length = _fft_length(x.size + h.size - 1)
+    length = fast_fft_length(x.size + h.size - 1)
     h_spectrum = spectra.get((*key, length))
     if h_spectrum is None:
         h_spectrum = spectra[(*key, length)] = sp_fft.fft(h, length)
@@ -196,19 +176,18 @@ class Transmission:
     def circular_response(self, h: np.ndarray) -> np.ndarray:
         """One period of a periodic transmission through taps h: c[r] = sum_j x[(r - j) mod N] h[j].
 
-        The linear convolution by FFT at an FFT-friendly length >= N + len(h) - 1 (a period's
-        own length may have large prime factors; :func:`_fft_length`), its tail folded back onto
-        the period; the
-        spectrum of the period is kept (a looped waveform is received many times). In complex64:
-        the transforms are over twice as fast, and their relative error (about 1e-7 of the
-        strongest sample) is far below the receiver noise and the sc16 grid (3e-5 of full
-        scale) the samples are quantised to. Returns complex64.
+        The linear convolution by FFT at a 5-smooth length >= N + len(h) - 1 (a period's own
+        length may have large prime factors; ``fast_fft_length``), its tail folded back onto
+        the period; the spectrum of the period is kept (a looped waveform is received many
+        times). In complex64: the transforms are over twice as fast, and their relative error
+        (about 1e-7 of the strongest sample) is far below the receiver noise and the sc16 grid
+        (3e-5 of full scale) the samples are quantised to. Returns complex64.
         """
         n, taps = len(self.samples), len(h)
         if taps > n:  # taps longer than the period wrap around it
             h = np.add.reduceat(np.pad(h, (0, -taps % n)).reshape(-1, n), [0], axis=0)[0]
             taps = n
-        length = _fft_length(n + taps - 1)
+        length = fast_fft_length(n + taps - 1)
         if self._spectrum is None or self._spectrum.size != length:
             self._spectrum = sp_fft.fft(self.samples.astype(np.complex64), length)
         spectrum = sp_fft.fft(h.astype(np.complex64), length)
