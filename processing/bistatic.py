@@ -1,19 +1,26 @@
 """Bistatic processing of a run directory: SSB captures -> RSRP matrices -> angles -> BP-SLAM.
 
-The chain of ``papers/angle-based-slam-5g-mmwave.txt`` (sec. II-IV), for ``bistatic_ssb`` runs:
+The chain of ``papers/angle-based-slam-5g-mmwave.txt`` (sec. II-IV), for ``bistatic_ssb`` runs,
+as the stages of :data:`PIPELINE` (:mod:`processing.pipeline`), each a function that runs alone:
 
-1. per capture, a pure function (:func:`process_capture`, mapped over a process pool): read
-   the SigMF recording, find the frame timing from the PSS of its 64 SSBs (TS 38.211
-   7.4.2.2, 7.4.3.1), measure each SSB's RSRP by the adjacent-RE product of eq. (5) and
-   arrange the 64 values into the 8 x 8 RSRP matrix of eq. (8) of the capture's orientation
-   pair, with the orientation compensation of eqs. (1)-(2) (:mod:`processing.rsrp`);
-2. per UE point (:func:`extract_point_paths`): group the orientation pairs' matrices into
-   the paper's R = [R_{p,q}] (IV-A) and run Angle-Extract (Algorithm 1, eqs. (9)-(12),
-   :mod:`processing.angle_extract`) -> (AoD, AoA, RSRP) of every path, z_t of eq. (6);
-3. per UE track: BP-SLAM (IV-B, IV-C, :mod:`processing.slam`) with the paths' angles as
-   measurements, from the track's known first point (sec. II-C) and the PA at the BS
-   position; later tracks start from the map the earlier ones left (crowdsourcing, V-A4);
-4. the run directory's ``processed/`` files (ARCHITECTURE.md "Run directory"): ``angles.csv``,
+1. plan (:func:`plan_run`, on the caller): one :class:`PointJob` per UE point, holding a
+   :class:`CaptureJob` per orientation pair, from the intact captures' metadata;
+2. per UE point (:func:`process_point`, in parallel, a Dask task each):
+
+   a. per capture (:func:`process_capture`): find the frame timing from the PSS of its 64
+      SSBs (TS 38.211 7.4.2.2, 7.4.3.1), measure each SSB's RSRP by the adjacent-RE product
+      of eq. (5) and arrange the 64 values into the 8 x 8 RSRP matrix of eq. (8) of the
+      capture's orientation pair, with the orientation compensation of eqs. (1)-(2)
+      (:mod:`processing.rsrp`);
+   b. (:func:`extract_point_paths`) group the orientation pairs' matrices into the paper's
+      R = [R_{p,q}] (IV-A) and run Angle-Extract (Algorithm 1, eqs. (9)-(12),
+      :mod:`processing.angle_extract`) -> (AoD, AoA, RSRP) of every path, z_t of eq. (6);
+
+3. over the run (:func:`finish_run`, one task): BP-SLAM per UE track (:func:`slam_tracks`;
+   IV-B, IV-C, :mod:`processing.slam`) with the paths' angles as measurements, from the
+   track's known first point (sec. II-C) and the PA at the BS position; later tracks start
+   from the map the earlier ones left (crowdsourcing, V-A4); then the scores and the run
+   directory's ``processed/`` files (ARCHITECTURE.md "Run directory"): ``angles.csv``,
    ``trajectory.csv``, ``features.csv``, ``metrics.json`` and ``figures/*.png`` in the
    manner of the paper's Figs. 7, 10, 11 and 13.
 
@@ -28,16 +35,13 @@ if present, wins (a lab calibration). Angles do not depend on this level; RSRP v
 
 from __future__ import annotations
 
-import csv
 import json
 import logging
 import math
-import os
 import time
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -46,12 +50,11 @@ from matplotlib.figure import Figure
 from scipy.optimize import linear_sum_assignment
 
 from acquisition.config import BistaticCampaign, parse_config
-from acquisition.integrity import damaged_captures, intact_meta_paths
-from acquisition.lab import codebook_for
+from acquisition.integrity import damaged_captures
 from acquisition.recorder import read_capture
 from acquisition.run_dir import RunDirectory
 from acquisition.schedule import SsbSweep, sweep_from_config
-from instruments.codebook import DftCodebook
+from instruments.codebook import DftCodebook, codebook_for
 from instruments.validation import read_yaml
 from processing.angle_extract import (
     ANGLES_CSV_COLUMNS,
@@ -59,8 +62,11 @@ from processing.angle_extract import (
     angle_extract,
     paths_to_rows,
 )
+from processing.captures import intact_captures
 from processing.floorplan import FloorPlan, load_floor_plan
 from processing.metrics import ospa, position_errors_m
+from processing.outputs import StageClock, write_csv
+from processing.pipeline import Pipeline, process
 from processing.plan_figure import draw_floor_plan
 from processing.rsrp import (
     SSB_CORRUPTED,
@@ -74,18 +80,27 @@ from processing.slam import SlamParams, TrackResult, UeTrack, run_crowdsourced
 
 __all__ = [
     "FEATURES_CSV_COLUMNS",
+    "PIPELINE",
     "RX_FULL_SCALE_AT_0DB_DBM",
     "TRAJECTORY_CSV_COLUMNS",
+    "BistaticPlan",
     "BistaticProcessingError",
     "CaptureJob",
     "CaptureResult",
+    "PointJob",
     "PointPaths",
+    "PointResult",
     "capture_jobs",
     "extract_point_paths",
+    "finish_run",
     "load_bistatic",
     "map_captures",
+    "plan_run",
+    "point_jobs",
     "process_bistatic_run",
     "process_capture",
+    "process_point",
+    "slam_tracks",
 ]
 
 log = logging.getLogger("mmsense.processing.bistatic")
@@ -216,16 +231,14 @@ def _dbm_per_full_scale(capture: Mapping[str, Any], campaign: BistaticCampaign) 
 
 
 def capture_jobs(run_dir: RunDirectory, campaign: BistaticCampaign) -> list[CaptureJob]:
-    """One job per complete capture (metadata present), ordered by track, point, pair."""
+    """One job per intact capture, ordered by track, point, pair (its metadata says which)."""
     sweep = sweep_from_config(campaign)
     bs_cb = codebook_for(campaign.instruments.bs_array)
     ue_cb = codebook_for(campaign.instruments.ue_array)
     track_order = {t.name: i for i, t in enumerate(campaign.plan.ue_tracks)}
     keyed = []
-    for meta_path in intact_meta_paths(run_dir):  # sha512 verified (acquisition.integrity)
-        meta = json.loads(meta_path.read_text())
-        cap = meta["captures"][0]
-        cid = meta_path.name.removesuffix(".sigmf-meta")
+    for capture in intact_captures(run_dir):  # sha512 verified, read by sigmf
+        cap, cid = capture.segment, capture.capture_id
         try:
             track = str(cap["mmsense:track"])
             point = int(cap["mmsense:point_index"])
@@ -233,9 +246,10 @@ def capture_jobs(run_dir: RunDirectory, campaign: BistaticCampaign) -> list[Capt
             bs_deg = float(cap["mmsense:bs_orientation_deg"])
         except KeyError as exc:
             raise BistaticProcessingError(
-                f"{meta_path}: capture metadata lacks {exc.args[0]!r}; expected a bistatic "
-                "SSB-sweep capture (track, point_index, ue/bs_orientation_deg)"
+                f"{capture.meta_path}: capture metadata lacks {exc.args[0]!r}; expected a "
+                "bistatic SSB-sweep capture (track, point_index, ue/bs_orientation_deg)"
             ) from None
+        n_id_cell = capture.global_fields.get("mmsense:n_id_cell", campaign.waveform.n_id_cell)
         job = CaptureJob(
             captures_dir=str(run_dir.captures),
             capture_id=cid,
@@ -243,7 +257,7 @@ def capture_jobs(run_dir: RunDirectory, campaign: BistaticCampaign) -> list[Capt
             point_index=point,
             ue_orientation_deg=ue_deg,
             bs_orientation_deg=bs_deg,
-            n_id_cell=int(meta["global"].get("mmsense:n_id_cell", campaign.waveform.n_id_cell)),
+            n_id_cell=int(n_id_cell),
             frames=int(cap.get("mmsense:frames", campaign.waveform.frames_per_capture)),
             dbm_per_full_scale=_dbm_per_full_scale(cap, campaign),
             sweep=sweep,
@@ -258,13 +272,15 @@ def capture_jobs(run_dir: RunDirectory, campaign: BistaticCampaign) -> list[Capt
     return [k[3] for k in keyed]
 
 
-def map_captures(jobs: Sequence[CaptureJob], workers: int | None) -> list[CaptureResult]:
-    """Run :func:`process_capture` for every job, in parallel over ``workers`` processes."""
-    workers = workers or os.cpu_count() or 1
-    if workers == 1 or len(jobs) == 1:
+def map_captures(jobs: Sequence[CaptureJob], workers: int | None = 1) -> list[CaptureResult]:
+    """:func:`process_capture` of every job (in this process for ``workers=1``, otherwise as
+    the per-point parts of :data:`PIPELINE` on a local Dask cluster), in job order."""
+    if workers == 1 or len(jobs) <= 1:
         return [process_capture(j) for j in jobs]
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
-        return list(pool.map(process_capture, jobs, chunksize=2))
+    from processing.cluster import local_client
+
+    with local_client(workers) as client:
+        return list(client.gather(client.map(process_capture, list(jobs))))
 
 
 # ----------------------------------------------------------------------------- per point
@@ -330,6 +346,59 @@ def extract_point_paths(
     return PointPaths(track=track, step=step, matrix=matrix, paths=paths)
 
 
+@dataclass(frozen=True)
+class PointJob:
+    """One UE point: the jobs of its orientation pairs' captures and how to extract its paths
+    (what :func:`process_point` needs, picklable)."""
+
+    track: str
+    step: int
+    captures: tuple[CaptureJob, ...]  # in orientation-pair order
+    angle_method: str = "fit"
+    dynamic_range_db: float | None = DEFAULT_PATH_DYNAMIC_RANGE_DB
+
+
+@dataclass(frozen=True, eq=False)
+class PointResult:
+    """One UE point's RSRP matrices (one per capture) and the paths extracted from them."""
+
+    captures: tuple[CaptureResult, ...]
+    paths: PointPaths
+    seconds: float
+
+
+def process_point(job: PointJob) -> PointResult:
+    """RSRP matrices of a point's captures and Angle-Extract on their grouped R (stage 2)."""
+    started = time.perf_counter()
+    results = tuple(process_capture(c) for c in job.captures)
+    paths = extract_point_paths(
+        job.track,
+        job.step,
+        results,
+        dynamic_range_db=job.dynamic_range_db,
+        angle_method=job.angle_method,
+        ue_codebook=job.captures[0].ue_codebook,
+        bs_codebook=job.captures[0].bs_codebook,
+    )
+    return PointResult(results, paths, time.perf_counter() - started)
+
+
+def point_jobs(
+    captures: Sequence[CaptureJob],
+    *,
+    angle_method: str = "fit",
+    dynamic_range_db: float | None = DEFAULT_PATH_DYNAMIC_RANGE_DB,
+) -> list[PointJob]:
+    """Group capture jobs (ordered by track, point, pair: :func:`capture_jobs`) by UE point."""
+    by_point: dict[tuple[str, int], list[CaptureJob]] = defaultdict(list)
+    for c in captures:
+        by_point[(c.track, c.point_index)].append(c)
+    return [
+        PointJob(track, step, tuple(cs), angle_method, dynamic_range_db)
+        for (track, step), cs in by_point.items()
+    ]
+
+
 # ----------------------------------------------------------------------------- the run
 
 
@@ -347,12 +416,49 @@ def load_bistatic(run_path: str | Path) -> tuple[RunDirectory, BistaticCampaign]
     return run_dir, campaign
 
 
-def write_csv(path: Path, rows: Sequence[Mapping[str, Any]], columns: Sequence[str]) -> None:
-    with open(path, "w", newline="", encoding="utf-8") as f:
-        writer = csv.DictWriter(f, fieldnames=list(columns))
-        writer.writeheader()
-        for row in rows:
-            writer.writerow({k: row.get(k, "") for k in columns})
+@dataclass(frozen=True)
+class BistaticPlan:
+    """A bistatic run's processing, planned (:mod:`processing.pipeline`'s ``RunPlan``)."""
+
+    run_path: str
+    campaign: BistaticCampaign = field(repr=False)
+    parts: tuple[PointJob, ...] = field(repr=False)
+    damaged: tuple[dict[str, Any], ...]  # captures left out, for metrics.json
+    figures: bool
+    n_particles: int | None  # overrides the config's processing.n_particles
+    planned_unix_s: float  # the parts' wall time is measured from here to the finish
+
+
+def plan_run(
+    run_path: str | Path,
+    *,
+    figures: bool = True,
+    n_particles: int | None = None,
+    path_dynamic_range_db: float | None = DEFAULT_PATH_DYNAMIC_RANGE_DB,
+) -> BistaticPlan:
+    """The point jobs of a bistatic run (reads the captures' metadata, not their samples).
+
+    ``n_particles`` overrides the config's ``processing.n_particles`` (the SLAM cost grows
+    linearly with it); ``path_dynamic_range_db`` is Angle-Extract's optional peak floor
+    (:func:`extract_point_paths`). Raises :class:`BistaticProcessingError` for a run that is not
+    bistatic or has no complete capture.
+    """
+    if n_particles is not None and (
+        isinstance(n_particles, bool) or not isinstance(n_particles, int) or n_particles < 10
+    ):
+        raise BistaticProcessingError(
+            f"n_particles must be None (use the config's) or an integer >= 10, got {n_particles!r}"
+        )
+    run_dir, campaign = load_bistatic(run_path)
+    jobs = point_jobs(
+        capture_jobs(run_dir, campaign),
+        angle_method=campaign.processing.angle_method,
+        dynamic_range_db=path_dynamic_range_db,
+    )
+    damaged = tuple(damaged_captures(run_dir))
+    return BistaticPlan(
+        str(run_dir.path), campaign, tuple(jobs), damaged, figures, n_particles, time.time()
+    )
 
 
 def _truth_features(run_dir: RunDirectory) -> list[dict[str, Any]] | None:
@@ -401,77 +507,31 @@ def _feature_scores(
     }
 
 
-def process_bistatic_run(
-    run_path: str | Path,
+@dataclass(frozen=True)
+class SlamRun:
+    """What :func:`slam_tracks` made of the points: the tracks it ran, in order, their steps,
+    the parameters and a result per track."""
+
+    tracks: list[Any]
+    steps_of: dict[str, list[int]]
+    params: SlamParams
+    results: list[TrackResult]
+
+
+def slam_tracks(
+    campaign: BistaticCampaign,
+    points: Mapping[tuple[str, int], PointPaths],
     *,
-    workers: int | None = None,
-    figures: bool = True,
     n_particles: int | None = None,
-    path_dynamic_range_db: float | None = DEFAULT_PATH_DYNAMIC_RANGE_DB,
-) -> dict[str, Any]:
-    """Process a bistatic SSB-sweep run directory into ``processed/``; return its metrics.
-
-    ``n_particles`` overrides the config's ``processing.n_particles`` (the SLAM cost grows
-    linearly with it); ``path_dynamic_range_db`` is Angle-Extract's optional peak floor
-    (:func:`extract_point_paths`). Raises :class:`BistaticProcessingError` for a run that is not
-    bistatic or has no complete capture.
-    """
-    if n_particles is not None and (
-        isinstance(n_particles, bool) or not isinstance(n_particles, int) or n_particles < 10
-    ):
-        raise BistaticProcessingError(
-            f"n_particles must be None (use the config's) or an integer >= 10, got {n_particles!r}"
-        )
-    run_dir, campaign = load_bistatic(run_path)
+) -> SlamRun:
+    """BP-SLAM over every track with points, crowdsourced in the plan's track order (stage 3)."""
     p = campaign.processing
-    out = run_dir.processed
-    out.mkdir(exist_ok=True)
-    timings: dict[str, float] = {}
-
-    # 1. per capture
-    t = time.perf_counter()
-    jobs = capture_jobs(run_dir, campaign)
-    results = map_captures(jobs, workers)
-    timings["rsrp_matrices_s"] = time.perf_counter() - t
-
-    # 2. per point
-    t = time.perf_counter()
-    by_point: dict[tuple[str, int], list[CaptureResult]] = defaultdict(list)
-    for r in results:
-        by_point[(r.track, r.point_index)].append(r)
-    ue_cb = codebook_for(campaign.instruments.ue_array)
-    bs_cb = codebook_for(campaign.instruments.bs_array)
-    points = {
-        key: extract_point_paths(
-            key[0],
-            key[1],
-            rs,
-            dynamic_range_db=path_dynamic_range_db,
-            angle_method=p.angle_method,
-            ue_codebook=ue_cb,
-            bs_codebook=bs_cb,
-        )
-        for key, rs in by_point.items()
-    }
-    timings["angle_extract_s"] = time.perf_counter() - t
-    write_csv(
-        out / "angles.csv",
-        [
-            row
-            for key in sorted(points, key=lambda k: (_track_rank(campaign, k[0]), k[1]))
-            for row in paths_to_rows(points[key].paths, ue=key[0], step=key[1])
-        ],
-        ANGLES_CSV_COLUMNS,
-    )
-
-    # 3. per track, crowdsourced
-    t = time.perf_counter()
     overrides: dict[str, Any] = {"seed": p.seed}
     if n_particles is not None:
         overrides["n_particles"] = n_particles
-    slam_params = SlamParams.from_processing(p, **overrides)
+    params = SlamParams.from_processing(p, **overrides)
     tracks = [tr for tr in campaign.plan.ue_tracks if any(k[0] == tr.name for k in points)]
-    slam_inputs, steps_of = [], {}
+    inputs, steps_of = [], {}
     floor_deg = _orientation_std_deg(campaign)
     for tr in tracks:
         steps = sorted(k[1] for k in points if k[0] == tr.name)
@@ -481,52 +541,80 @@ def process_bistatic_run(
             stds = [
                 np.sqrt(points[(tr.name, s)].angle_std_deg() ** 2 + floor_deg**2) for s in steps
             ]
-        slam_inputs.append(
+        inputs.append(
             UeTrack(
                 ue_initial_xy_m=tuple(tr.points_m[0]),
                 measurements=[points[(tr.name, s)].measurements_deg() for s in steps],
                 angle_std_deg=stds,
             )
         )
-    slam_results = run_crowdsourced(slam_params, campaign.plan.bs_position_m, slam_inputs)
-    timings["slam_s"] = time.perf_counter() - t
-    _write_slam_csvs(out, tracks, steps_of, slam_results)
+    results = run_crowdsourced(params, campaign.plan.bs_position_m, inputs)
+    return SlamRun(tracks, steps_of, params, results)
 
-    # 4. metrics
-    metrics: dict[str, Any] = {
-        "kind": "bistatic_ssb",
-        "captures": len(results),
-        "points": len(points),
-        "ssb": {
-            "total": int(sum(r.n_ssb for r in results)),
-            "missing": int(sum(r.n_missing for r in results)),
-            "corrupted": int(sum(r.n_corrupted for r in results)),
-            "per_capture_missing": {r.capture_id: r.n_missing for r in results if r.n_missing},
-            "per_capture_corrupted": {
-                r.capture_id: r.n_corrupted for r in results if r.n_corrupted
-            },
-        },
-        "paths_per_point": {
-            f"{k[0]}:{k[1]}": len(v.paths) for k, v in sorted(points.items(), key=lambda i: i[0])
-        },
-        "slam": {"n_particles": slam_params.n_particles, "seed": slam_params.seed},
+
+def ssb_metrics(results: Sequence[CaptureResult]) -> dict[str, Any]:
+    """SSB bookkeeping over the captures (metrics.json ``ssb``)."""
+    return {
+        "total": int(sum(r.n_ssb for r in results)),
+        "missing": int(sum(r.n_missing for r in results)),
+        "corrupted": int(sum(r.n_corrupted for r in results)),
+        "per_capture_missing": {r.capture_id: r.n_missing for r in results if r.n_missing},
+        "per_capture_corrupted": {r.capture_id: r.n_corrupted for r in results if r.n_corrupted},
     }
+
+
+def position_scores(slam: SlamRun) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """Per track, the UE position error at every step against the plan's true points."""
     errors_of: dict[str, np.ndarray] = {}
     position: dict[str, Any] = {}
-    for tr, res in zip(tracks, slam_results, strict=True):
-        truth_xy = np.array([tr.points_m[s] for s in steps_of[tr.name]], dtype=float)
+    for tr, res in zip(slam.tracks, slam.results, strict=True):
+        truth_xy = np.array([tr.points_m[s] for s in slam.steps_of[tr.name]], dtype=float)
         err = position_errors_m(truth_xy, res.ue_xy_m)
         errors_of[tr.name] = err
         position[tr.name] = {
-            "steps": steps_of[tr.name],
+            "steps": slam.steps_of[tr.name],
             "error_per_step_m": [round(float(e), 4) for e in err],
             "mean_m": float(np.mean(err)),
             "rmse_m": float(np.sqrt(np.mean(err**2))),
         }
-    metrics["position_error"] = position
+    return position, errors_of
+
+
+def finish_run(
+    plan: BistaticPlan, point_results: Sequence[PointResult], workers: int
+) -> dict[str, Any]:
+    """SLAM, scores and ``processed/`` over the run's points; returns the metrics (stage 3)."""
+    clock = StageClock({"rsrp_and_angles_s": time.time() - plan.planned_unix_s})
+    run_dir, campaign, p = RunDirectory(plan.run_path), plan.campaign, plan.campaign.processing
+    out = run_dir.processed
+    out.mkdir(exist_ok=True)
+    results = [c for pr in point_results for c in pr.captures]
+    points = {(pr.paths.track, pr.paths.step): pr.paths for pr in point_results}
+    write_csv(
+        out / "angles.csv",
+        [
+            row
+            for key in sorted(points, key=lambda k: (_track_rank(campaign, k[0]), k[1]))
+            for row in paths_to_rows(points[key].paths, ue=key[0], step=key[1])
+        ],
+        ANGLES_CSV_COLUMNS,
+    )
+    slam = clock.run("slam_s", slam_tracks, campaign, points, n_particles=plan.n_particles)
+    _write_slam_csvs(out, slam.tracks, slam.steps_of, slam.results)
+    metrics: dict[str, Any] = {
+        "kind": "bistatic_ssb",
+        "captures": len(results),
+        "points": len(points),
+        "ssb": ssb_metrics(results),
+        "paths_per_point": {
+            f"{k[0]}:{k[1]}": len(v.paths) for k, v in sorted(points.items(), key=lambda i: i[0])
+        },
+        "slam": {"n_particles": slam.params.n_particles, "seed": slam.params.seed},
+    }
+    metrics["position_error"], errors_of = position_scores(slam)
     if errors_of:
         metrics["mean_position_error_m"] = float(np.mean(np.concatenate(list(errors_of.values()))))
-    final = slam_results[-1].features if slam_results else []
+    final = slam.results[-1].features if slam.results else []
     final_xy = np.array([f.xy for f in final], dtype=float).reshape(-1, 2)
     metrics["map"] = {
         "n_pa": sum(f.kind == "pa" for f in final),
@@ -536,21 +624,53 @@ def process_bistatic_run(
     if truth is not None:
         metrics["features"] = _feature_scores(truth, final_xy, c_m=p.ospa_c_m, p=p.ospa_p)
         metrics["feature_ospa_m"] = metrics["features"]["ospa_m"]
-    metrics["seconds"] = {
-        **timings,
-        "per_capture_s": [round(r.seconds, 3) for r in results],
-    }
-    metrics["workers"] = workers or os.cpu_count()
-
-    # 5. figures
-    if figures:
+    metrics["seconds"] = {**clock.seconds, "per_capture_s": [round(r.seconds, 3) for r in results]}
+    metrics["workers"] = workers
+    if plan.figures:
         t = time.perf_counter()
-        _figures(out / "figures", run_dir, campaign, results, points, tracks, slam_results, truth)
-        _figures_errors(out / "figures", errors_of, steps_of)
+        _figures(out / "figures", run_dir, campaign, results, points, slam, truth)
+        _figures_errors(out / "figures", errors_of, slam.steps_of)
         metrics["seconds"]["figures_s"] = time.perf_counter() - t
-    metrics["damaged_captures"] = damaged_captures(run_dir)  # left out: not intact
+    metrics["damaged_captures"] = list(plan.damaged)  # left out: not intact
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return metrics
+
+
+def summary(metrics: Mapping[str, Any]) -> dict[str, Any]:
+    """The figures ``process`` prints: UE position error and map OSPA."""
+    return {k: metrics[k] for k in ("mean_position_error_m", "feature_ospa_m") if k in metrics}
+
+
+PIPELINE = Pipeline(
+    kind="bistatic_ssb",
+    error=BistaticProcessingError,
+    plan=plan_run,
+    part=process_point,
+    finish=finish_run,
+    summary=summary,
+)
+
+
+def process_bistatic_run(
+    run_path: str | Path,
+    *,
+    workers: int | None = None,
+    figures: bool = True,
+    n_particles: int | None = None,
+    path_dynamic_range_db: float | None = DEFAULT_PATH_DYNAMIC_RANGE_DB,
+    client: Any = None,
+) -> dict[str, Any]:
+    """Process a bistatic SSB-sweep run directory into ``processed/``; return its metrics.
+
+    Options as :func:`plan_run`; where it runs as :func:`processing.monostatic.process_run`.
+    """
+    plan = plan_run(
+        run_path,
+        figures=figures,
+        n_particles=n_particles,
+        path_dynamic_range_db=path_dynamic_range_db,
+    )
+    return process(PIPELINE, plan, workers=workers, client=client)
 
 
 def _orientation_std_deg(campaign: BistaticCampaign) -> np.ndarray:
@@ -642,10 +762,10 @@ def _figures(
     campaign: BistaticCampaign,
     results: Sequence[CaptureResult],
     points: Mapping[tuple[str, int], PointPaths],
-    tracks: Sequence[Any],
-    slam_results: Sequence[TrackResult],
+    slam: SlamRun,
     truth: list[dict[str, Any]] | None,
 ) -> None:
+    tracks, slam_results = slam.tracks, slam.results
     # one capture's matrix and one point's grouped matrix with its paths (Fig. 7)
     first = results[0]
     ue_alpha = float(first.matrix.ue_orientation_deg[0])
