@@ -1,7 +1,10 @@
 """A monostatic campaign end to end, every stage beside its floor, and how it scales (prints).
 
     .venv/bin/python bench/mapping.py [RUN_DIR] [--config CFG] [--workers N] [--out DIR]
-                                      [--no-campaign] [--no-scale]
+                                      [--no-campaign] [--no-scale] [--quick]
+
+``--quick``: the same stages at a small size (``configs/corridor_dry_run.yaml``, 11 x 21
+captures, unless ``--config`` is given; smaller scale sizes, one synthetic location each).
 
 1. Campaign (skipped with ``--no-campaign``). Without RUN_DIR, a dry run of ``--config``
    (default ``configs/corridor_paper.yaml``: 61 locations x 101 directions x 28 symbols, the
@@ -18,7 +21,8 @@
    capture's receive time against the number of paths: the image method with more and more
    diffuse wall patches, and the ray-tracing backend when Sionna RT can run here.
 
-Times are wall clock on whatever else runs on the machine: read the ratios to the floors.
+Times are wall clock on whatever else runs on the machine: read the ratios to the floors
+(each section prints the load average it ran at).
 """
 
 from __future__ import annotations
@@ -40,6 +44,10 @@ import scipy.fft as sp_fft
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
+
+
+#: (locations, directions) of the processing scale: from the dry-run config to the paper's.
+SCALE_SIZES = ((11, 21), (21, 51), (41, 101), (61, 101))
 
 
 def usage() -> tuple[float, float, int]:
@@ -66,7 +74,11 @@ def line(name: str, seconds: float, floor: float | None = None, floor_name: str 
     text = f"  {name:<44} {seconds:9.1f} s"
     if floor:
         text += f"   floor {floor:7.1f} s ({floor_name}), ratio {seconds / floor:5.1f}x"
-    return text
+    return text + f"   [load {load_average()}]"
+
+
+def load_average() -> str:
+    return " ".join(f"{v:.1f}" for v in os.getloadavg())
 
 
 def capture_files(run: Path) -> list[tuple[Path, dict]]:
@@ -160,7 +172,7 @@ def campaign(args: argparse.Namespace) -> None:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def scale_processing() -> None:
+def scale_processing(quick: bool = False) -> None:
     from range_angle import synthesize_capture
 
     from acquisition.nr import UplinkRadarWaveform
@@ -176,12 +188,16 @@ def scale_processing() -> None:
 
     wf = UplinkRadarWaveform(n_active=3168, fft_size=4096, n_symbols=28, seed=0)
     grid = RangeAngleGrid()
-    print("charts per location on synthetic captures (391 x 221 cells, M = 28), scaled:")
+    print(
+        "charts per location on synthetic captures (391 x 221 cells, M = 28), scaled "
+        f"[load {load_average()}]:"
+    )
     print(f"  {'locations x directions':>24} {'per location':>14} {'all locations':>14}")
-    for locations, directions in ((11, 21), (21, 51), (41, 101), (61, 101)):
+    sizes = ((3, 6), (5, 11), (7, 21), (11, 21)) if quick else SCALE_SIZES
+    for locations, directions in sizes:
         scan = np.linspace(-50.0, 50.0, directions)
         times = []
-        for seed in (1, 2):
+        for seed in (1,) if quick else (1, 2):
             y = synthesize_capture(wf, scan, seed)
             t = time.perf_counter()
             model = RangeAngleModel.build(grid, wf.subcarrier_offsets_hz, scan)
@@ -194,7 +210,7 @@ def scale_processing() -> None:
         print(f"  {f'{locations} x {directions}':>24} {per:12.2f} s {per * locations:12.1f} s")
 
 
-def scale_paths() -> None:
+def scale_paths(quick: bool = False) -> None:
     from acquisition.nr import UplinkRadarWaveform
     from instruments.antennas import HornAntenna, cart_antenna_positions
     from sims.scenario import load_scenario
@@ -207,12 +223,12 @@ def scale_paths() -> None:
     noise_s = best_of(lambda: rng.standard_normal(2 * n, dtype=np.float32))
     print(
         f"one monostatic capture ({n:,} samples at {fs / 1e6:.2f} MS/s) against the number of "
-        f"paths; noise floor {noise_s * 1e3:.1f} ms:"
+        f"paths; noise floor {noise_s * 1e3:.1f} ms [load {load_average()}]:"
     )
     cases = [("image, specular only", "image", {"include_diffuse": False})]
     cases += [
         (f"image, diffuse patches {p:g} m", "image", {"diffuse_patch_m": p})
-        for p in (1.0, 0.5, 0.25, 0.1)
+        for p in ((1.0, 0.5) if quick else (1.0, 0.5, 0.25, 0.1))
     ]
     cases += [("raytrace (Sionna RT)", "raytrace", {})]
     for name, channel, options in cases:
@@ -240,17 +256,21 @@ def scale_paths() -> None:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("run_dir", nargs="?")
-    parser.add_argument("--config", default=str(ROOT / "configs" / "corridor_paper.yaml"))
+    parser.add_argument("--config", help="campaign config (default: corridor_paper.yaml)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--out", help="keep the dry run's directory here")
     parser.add_argument("--no-campaign", action="store_true")
     parser.add_argument("--no-scale", action="store_true")
+    parser.add_argument("--quick", action="store_true", help="a small size (see the docstring)")
     args = parser.parse_args()
+    if args.config is None:
+        name = "corridor_dry_run.yaml" if args.quick else "corridor_paper.yaml"
+        args.config = str(ROOT / "configs" / name)
     if not args.no_campaign:
         campaign(args)
     if not args.no_scale:
-        scale_processing()
-        scale_paths()
+        scale_processing(args.quick)
+        scale_paths(args.quick)
     return 0
 
 
