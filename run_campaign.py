@@ -6,7 +6,7 @@
     python run_campaign.py dry-run CONFIG [--out DIR]    # simulated instruments, then processing
     python run_campaign.py run CONFIG [--out DIR]        # real instruments
     python run_campaign.py resume RUN_DIR                # finish an interrupted run
-    python run_campaign.py process RUN_DIR [--workers N] # (re)process captures
+    python run_campaign.py process RUN_DIR... [--workers N | --scheduler ADDRESS]  # on Dask
     python run_campaign.py status RUN_DIR                # what is done, missing, faulted
     python run_campaign.py agent --bind ENDPOINT         # remote node (bistatic BS side)
     python run_campaign.py monitor RUN_DIR | --connect E # live monitor page (--http, --token)
@@ -244,64 +244,121 @@ def cmd_resume(args: argparse.Namespace) -> int:
 
 
 def cmd_process(args: argparse.Namespace) -> int:
-    """(Re)process a run directory's captures into processed/."""
+    """(Re)process run directories' captures into their processed/ (one cluster for all)."""
     from acquisition.config import parse_config
     from acquisition.run_dir import RunDirectory, RunDirectoryError
     from instruments.validation import ConfigError, read_yaml
 
-    try:
-        run_dir = RunDirectory.open(args.run_dir)
-        campaign = parse_config(read_yaml(run_dir.config_path), str(run_dir.config_path))
-    except (RunDirectoryError, ConfigError) as exc:
-        print(exc, file=sys.stderr)
-        return EXIT_BAD_INPUT
+    runs = []
+    for path in args.run_dir:
+        try:
+            run_dir = RunDirectory.open(path)
+            campaign = parse_config(read_yaml(run_dir.config_path), str(run_dir.config_path))
+        except (RunDirectoryError, ConfigError) as exc:
+            print(exc, file=sys.stderr)
+            return EXIT_BAD_INPUT
+        runs.append((run_dir, campaign))
     if args.workers is not None and args.workers < 1:
         print(f"process: --workers must be >= 1, got {args.workers}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    return _process(run_dir, campaign, args.workers)
+    if args.workers is not None and args.scheduler is not None:
+        print("process: --workers sizes the local cluster; not with --scheduler", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    return _process_runs(runs, args.workers, args.scheduler)
 
 
 def _process(run_dir, campaign, workers) -> int:
-    import json
+    return _process_runs([(run_dir, campaign)], workers, None)
 
+
+def _verified(run_dir) -> tuple[int | None, list]:
+    """(exit status if the run cannot be processed, its damaged captures)."""
     from acquisition.integrity import describe, verify_run
     from acquisition.run_dir import RunDirectoryError
 
-    console = _console()
     try:
         report = verify_run(run_dir)  # sha512 of every capture; processing reads the intact ones
     except RunDirectoryError as exc:  # a manifest damaged other than in its last line
         print(f"process: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    damaged = report.damaged
-    for line in describe(damaged):
+        return EXIT_BAD_INPUT, []
+    for line in describe(report.damaged):
         print(f"process: {line}", file=sys.stderr)
     if not report.intact:
         hint = f"; measure them again with: python run_campaign.py resume {run_dir.path}"
         print(
-            f"process: {run_dir.path} has no intact capture to process{hint if damaged else ''}",
+            f"process: {run_dir.path} has no intact capture to process"
+            f"{hint if report.damaged else ''}",
             file=sys.stderr,
         )
-        return EXIT_FAILED
-    console.print(f"processing {run_dir.path} ...")
-    if campaign.kind == "monostatic":
-        from processing.monostatic import ProcessingError, process_run
+        return EXIT_FAILED, report.damaged
+    return None, report.damaged
+
+
+def _process_runs(runs, workers, scheduler) -> int:
+    """Plan every run, process them all (in this process for one worker or one part, else
+    on one Dask cluster: processing.cluster), then report each run."""
+    from processing.pipeline import pipeline_for, run_in_process
+
+    console = _console()
+    codes, planned = [], []  # planned: (run_dir, pipeline, plan, damaged)
+    for run_dir, campaign in runs:
+        code, damaged = _verified(run_dir)
+        if code is not None:
+            codes.append(code)
+            continue
+        pipeline = pipeline_for(campaign.kind)
+        try:
+            planned.append((run_dir, pipeline, pipeline.plan(run_dir.path), damaged))
+        except pipeline.error as exc:
+            print(f"process: {exc}", file=sys.stderr)
+            codes.append(EXIT_FAILED)
+    if not planned:
+        return max(codes, default=EXIT_OK)
+    parts = sum(len(plan.parts) for _, _, plan, _ in planned)
+    if scheduler is None and (workers == 1 or parts <= 1):
+        outcomes = []
+        for run_dir, pipeline, plan, _ in planned:
+            console.print(f"processing {run_dir.path} ...")
+            try:
+                outcomes.append(run_in_process(pipeline, plan))
+            except pipeline.error as exc:
+                outcomes.append(exc)
     else:
-        from processing.bistatic import BistaticProcessingError as ProcessingError
-        from processing.bistatic import process_bistatic_run as process_run
-    try:
-        metrics = process_run(run_dir.path, workers=workers)
-    except ProcessingError as exc:
-        print(f"process: {exc}", file=sys.stderr)
+        try:
+            outcomes = _on_cluster(console, planned, workers, scheduler)
+        except ConnectionError as exc:
+            print(f"process: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+    for (run_dir, pipeline, _, damaged), outcome in zip(planned, outcomes, strict=True):
+        codes.append(_report_processed(console, run_dir, pipeline, outcome, damaged))
+    return max(codes)
+
+
+def _on_cluster(console, planned, workers, scheduler) -> list:
+    from processing.cluster import dashboard_link, open_client, process_many
+
+    with open_client(scheduler, workers) as client:
+        link = dashboard_link(client)
+        where = scheduler or f"a local cluster of {workers or 'one worker per core'}"
+        console.print(f"processing {len(planned)} run(s) on {where}")
+        console.print(
+            f"Dask dashboard: {link}" if link else "Dask dashboard: install bokeh to see it"
+        )
+        for run_dir, *_ in planned:
+            console.print(f"processing {run_dir.path} ...")
+        runs = [(pipeline, plan) for _, pipeline, plan, _ in planned]
+        return [outcome for _, outcome in process_many(client, runs)]
+
+
+def _report_processed(console, run_dir, pipeline, outcome, damaged) -> int:
+    import json
+
+    if isinstance(outcome, BaseException):
+        if not isinstance(outcome, pipeline.error):
+            raise outcome  # a bug, not a run that cannot be processed
+        print(f"process: {run_dir.path}: {outcome}", file=sys.stderr)
         return EXIT_FAILED
-    summary = {k: metrics[k] for k in ("detections", "tracks", "smoothed_points") if k in metrics}
-    for k in ("mean_position_error_m", "feature_ospa_m"):
-        if k in metrics:
-            summary[k] = metrics[k]
-    for method in ("ista", "imm_filtered", "imm_smoothed"):
-        if f"gospa_{method}" in metrics:
-            summary[f"mean GOSPA {method} (m)"] = round(metrics[f"gospa_{method}"]["mean_m"], 3)
-    console.print(json.dumps(summary, indent=1))
+    console.print(json.dumps(pipeline.summary(outcome), indent=1))
     console.print(f"outputs in {run_dir.processed}")
     if damaged:
         print(
@@ -424,10 +481,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run_dir")
     p.add_argument("--no-process", action="store_true", help="dry runs: skip processing")
     p.set_defaults(func=cmd_resume)
-    p = sub.add_parser("process", help="(re)process a run's captures")
-    p.add_argument("run_dir")
+    p = sub.add_parser("process", help="(re)process runs' captures (on Dask)")
+    p.add_argument("run_dir", nargs="+", help="run directories, processed on one cluster")
     p.add_argument(
-        "--workers", type=int, help="processes for per-location work (default: all cores)"
+        "--workers",
+        type=int,
+        help="worker processes of the local Dask cluster (default: one per core; 1: no cluster)",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="a running Dask scheduler (tcp://host:8786); its workers must see the run "
+        "directories at the same paths",
     )
     p.set_defaults(func=cmd_process)
     p = sub.add_parser("status", help="what is done, missing and faulted in a run")
