@@ -2,24 +2,37 @@
 
 * Typed errors (:class:`InstrumentError` and subclasses) carrying the instrument, the command
   and what came back, so the campaign runner can decide what is safe to retry.
+* :class:`Instrument`: the lifecycle every driver has, whatever its link -- open, ``close()``
+  (always making the instrument safe first), ``make_safe()``, ``identify()``, ``snapshot()``
+  (a QCoDeS-style record of identity and present settings, for the run manifest), context
+  manager -- and the one RF-off-at-exit registry: an instrument whose class says it
+  ``radiates`` is tracked while open and made safe at interpreter exit (:mod:`atexit`) and on
+  SIGTERM in a program that has no SIGTERM handler of its own.
 * :class:`Transport`: the byte/line link to an instrument (VISA, serial port, TCP socket),
   kept apart from the instrument's command set. Every call has a timeout.
-* :class:`Instrument`: open/close, context manager, ``identify()``, debug logging of every
-  command, and :class:`Control`, a descriptor that turns one line of a declarative table into
-  a validated, logged, read-back property (in the style of PyMeasure's ``Instrument.control``
-  and QCoDeS parameters)::
+* :class:`TextInstrument`: an instrument driven by text commands over one :class:`Transport`,
+  with debug logging of every command, and :class:`Control`, a descriptor that turns one line
+  of a declarative table into a validated, logged, read-back property (in the style of
+  PyMeasure's ``Instrument.control`` and QCoDeS parameters)::
 
-      class Source(Instrument):
+      class Source(TextInstrument):
           frequency_hz = Control("FREQ?", "FREQ {:.3f}", parse=float,
                                  validator=in_range(9e3, 40e9, "Hz"), doc="CW frequency")
+
+Drivers that are not text-based (UHD, NI-RFSA/RFSG sessions, an SPI bridge) derive from
+:class:`Instrument` directly and release their own link in ``_release``.
 """
 
 from __future__ import annotations
 
+import atexit
 import logging
 import math
-from collections.abc import Callable, Iterable
-from typing import Any, Protocol, runtime_checkable
+import os
+import signal
+import threading
+from collections.abc import Callable
+from typing import Any, ClassVar, Protocol, Self, runtime_checkable
 
 log = logging.getLogger("mmsense.instruments")
 
@@ -122,6 +135,10 @@ class DriverNotAvailable(InstrumentError):
     """The vendor library or runtime a driver needs is not installed."""
 
 
+class RfOffNotConfirmed(InstrumentError):
+    """RF output could not be confirmed OFF: treat the output as live until checked by hand."""
+
+
 # --------------------------------------------------------------------------- transport
 
 
@@ -147,13 +164,13 @@ class Transport(Protocol):
 
 # --------------------------------------------------------------------------- validators
 
-Validator = Callable[["Instrument", Any], Any]
+Validator = Callable[["TextInstrument", Any], Any]
 
 
 def in_range(low: float, high: float, unit: str = "") -> Validator:
     """Accept a finite number in [low, high]; returns it as float."""
 
-    def check(inst: Instrument, value: Any) -> float:
+    def check(inst: TextInstrument, value: Any) -> float:
         try:
             v = float(value)
         except (TypeError, ValueError):
@@ -165,20 +182,7 @@ def in_range(low: float, high: float, unit: str = "") -> Validator:
     return check
 
 
-def one_of(values: Iterable[Any]) -> Validator:
-    """Accept one of a fixed set of values (strings compared case-insensitively)."""
-    allowed = list(values)
-
-    def check(inst: Instrument, value: Any) -> Any:
-        for a in allowed:
-            if a == value or (isinstance(a, str) and str(value).upper() == a.upper()):
-                return a
-        raise ValueError(f"{value!r} is not one of {allowed}")
-
-    return check
-
-
-def strict_bool(inst: Instrument, value: Any) -> bool:
+def strict_bool(inst: TextInstrument, value: Any) -> bool:
     """Accept only a real bool (so that ``rf_enabled = "off"`` is an error, not True)."""
     if not isinstance(value, bool):
         raise ValueError(f"expected True or False, got {value!r}")
@@ -230,7 +234,7 @@ class Control:
     def __set_name__(self, owner: type, name: str) -> None:
         self.name = name
 
-    def __get__(self, inst: Instrument | None, owner: type | None = None) -> Any:
+    def __get__(self, inst: TextInstrument | None, owner: type | None = None) -> Any:
         if inst is None:
             return self
         if self.get_cmd is None:
@@ -246,7 +250,7 @@ class Control:
                 reply=reply,
             ) from None
 
-    def __set__(self, inst: Instrument, value: Any) -> None:
+    def __set__(self, inst: TextInstrument, value: Any) -> None:
         if self.set_cmd is None:
             raise AttributeError(f"{type(inst).__name__}.{self.name} is read-only")
         if self.validator is not None:
@@ -259,21 +263,221 @@ class Control:
         inst._after_set(command)
 
 
+# --------------------------------------------------------------------------- RF-off registry
+
+_RF_SOURCES: set[Instrument] = set()  # strong refs: an unclosed RF source must stay reachable
+_RF_LOCK = threading.RLock()  # re-entrant: the SIGTERM handler may take it
+_SIGTERM_INSTALLED = False
+
+
+def make_all_rf_sources_safe() -> list[str]:
+    """Close every radiating instrument not yet closed (RF off) and retry unconfirmed RF-offs.
+
+    Registered with :mod:`atexit` (and run on SIGTERM, see :func:`_install_sigterm_handler`).
+    Never raises; returns the names whose RF state could not be confirmed off (each also logged
+    as an error). An instrument whose RF-off was not confirmed is not reported once another
+    connection to the same resource has confirmed RF off since (:func:`rf_confirmed_off`).
+    """
+    with _RF_LOCK:
+        sources = list(_RF_SOURCES)
+    unconfirmed = []
+    for inst in sources:
+        with _RF_LOCK:
+            if inst not in _RF_SOURCES:  # covered by another connection meanwhile
+                continue
+        try:
+            if inst.closed:
+                inst._retry_make_safe()
+            else:
+                inst.close()
+        except BaseException as exc:  # at exit nothing may escape; report and carry on
+            log.error("%s: RF may still be ON at exit: %s", inst.name, exc)
+            unconfirmed.append(inst.name)
+    return unconfirmed
+
+
+atexit.register(make_all_rf_sources_safe)
+
+
+def _track_rf_source(inst: Instrument) -> None:
+    # atexit runs handlers last-registered-first, and libraries register their own when their
+    # first session opens (pyvisa closes its ResourceManager): stay last, so RF goes off first
+    atexit.unregister(make_all_rf_sources_safe)
+    atexit.register(make_all_rf_sources_safe)
+    with _RF_LOCK:
+        _RF_SOURCES.add(inst)
+    _install_sigterm_handler()
+
+
+def _untrack_rf_source(inst: Instrument) -> None:
+    with _RF_LOCK:
+        _RF_SOURCES.discard(inst)
+
+
+def rf_confirmed_off(by: Instrument) -> None:
+    """``by`` confirmed RF off at its resource: earlier, closed driver objects of the same
+    instrument whose own RF-off failed (a lost link) no longer stand for a live output."""
+    with _RF_LOCK:
+        for inst in list(_RF_SOURCES):
+            if inst is not by and inst.closed and inst.resource == by.resource:
+                inst.rf_state_unknown = False
+                _RF_SOURCES.discard(inst)
+
+
+def _on_sigterm(signum: int, frame: Any) -> None:
+    """SIGTERM with no handler of the program's own: RF off on every open source, then die
+    of SIGTERM as the default action would (same exit status)."""
+    make_all_rf_sources_safe()
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    os.kill(os.getpid(), signal.SIGTERM)
+
+
+def _install_sigterm_handler() -> None:
+    """Turn RF off on SIGTERM in a program that left SIGTERM at its default (which kills the
+    process without running :mod:`atexit`). A program with its own SIGTERM handler (the
+    campaign runner's turns it into an exception that closes every instrument) keeps it."""
+    global _SIGTERM_INSTALLED
+    if _SIGTERM_INSTALLED or threading.current_thread() is not threading.main_thread():
+        return
+    if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, _on_sigterm)
+        _SIGTERM_INSTALLED = True
+
+
 # --------------------------------------------------------------------------- instrument
 
 
 class Instrument:
-    """Base of every driver: a named instrument reached through one :class:`Transport`.
+    """Lifecycle base of every driver: a named instrument at one resource, whatever its link.
+
+    Subclasses override ``identify``, ``_make_safe`` (RF off, motion stopped), ``_release``
+    (give the link back) and ``settings`` (the present settings, for :meth:`snapshot`).
+    ``close()`` always calls ``_make_safe()`` first, whatever state the instrument is in.
+    A class with ``radiates = True`` is kept in the RF-off registry from construction until it
+    is closed with its RF state confirmed (``rf_state_unknown`` False).
+    """
+
+    radiates: ClassVar[bool] = False
+
+    def __init__(self, *, name: str, resource: str):
+        self.name = name
+        self.resource = resource
+        self._closed = False
+        self.rf_state_unknown = False  # True when a make-safe could not confirm RF off
+        if self.radiates:
+            _track_rf_source(self)
+
+    def _check_open(self, command: str) -> None:
+        if self._closed:
+            raise InstrumentDisconnected(
+                "instrument is closed", instrument=self.name, command=command
+            )
+
+    # -- hooks
+    def _make_safe(self) -> None:
+        """Put the instrument in a safe state (RF off, motion stopped). Default: nothing."""
+
+    def _release(self) -> None:
+        """Give the link back (sessions, transport). Default: nothing."""
+
+    def _retry_make_safe(self) -> None:
+        """For a closed instrument whose RF-off was not confirmed: reconnect and make it safe
+        (the RF-off registry calls this at exit). Default: no way to reconnect."""
+        if not self.rf_state_unknown:
+            _untrack_rf_source(self)
+            return
+        raise RfOffNotConfirmed(
+            "RF output may still be ON and the driver cannot reconnect", instrument=self.name
+        )
+
+    def _abandon(self) -> None:
+        """Construction failed before the instrument could be reached: mark it closed and
+        forget it (nothing can be made safe, nothing was turned on)."""
+        self._closed = True
+        _untrack_rf_source(self)
+
+    # -- identity and settings
+    def identify(self) -> str:
+        """The instrument's identity string (``*IDN?`` for SCPI instruments)."""
+        raise NotImplementedError
+
+    def settings(self) -> dict[str, Any]:
+        """The instrument's present settings, JSON-ready (read from it where it can say)."""
+        return {}
+
+    def snapshot(self) -> dict[str, Any]:
+        """A QCoDeS-style snapshot for the run manifest: driver, name, resource, identity and
+        present settings; a failure to read them is recorded, not raised."""
+        cls = type(self)
+        snap: dict[str, Any] = {
+            "driver": f"{cls.__module__}.{cls.__qualname__}",
+            "name": self.name,
+            "resource": self.resource,
+        }
+        for key, read in (("identity", self.identify), ("settings", self.settings)):
+            try:
+                snap[key] = read()
+            except InstrumentError as exc:
+                snap[key] = None
+                snap.setdefault("errors", []).append(exc.to_record())
+        return snap
+
+    # -- lifecycle
+    def make_safe(self) -> None:
+        """Put the instrument in its safe state now (RF off, motion stopped), staying open."""
+        self._check_open("(make safe)")
+        self._make_safe()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def close(self) -> None:
+        """Make the instrument safe and release its link. Safe to call twice. Raises what
+        ``_make_safe`` raised (e.g. :class:`RfOffNotConfirmed`) after releasing the link."""
+        if self._closed:
+            return
+        try:
+            self._make_safe()
+        finally:
+            self._closed = True
+            try:
+                self._release()
+            except InstrumentError as exc:  # the link may already be gone
+                log.warning("%s: error while closing: %s", self.name, exc)
+            finally:
+                if not self.rf_state_unknown:
+                    _untrack_rf_source(self)
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        """Close; a failure to make it safe replaces an ``Exception`` being raised in the block
+        (which becomes its context), while a ``KeyboardInterrupt``/``SystemExit`` keeps
+        propagating with the failure attached as a note, so Ctrl-C still stops the program."""
+        try:
+            self.close()
+        except InstrumentError as close_exc:
+            if exc is None or isinstance(exc, Exception):
+                raise
+            exc.add_note(f"{self.name}: while making it safe: {close_exc}")
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.name}>"
+
+
+class TextInstrument(Instrument):
+    """An instrument driven by text commands over one :class:`Transport`.
 
     Subclasses define their command table with :class:`Control` attributes and override
-    ``identify``, ``_after_set`` and ``_make_safe`` where the instrument needs it. ``close()``
-    always calls ``_make_safe()`` first (RF off, motion stopped), whatever state it is in.
+    ``identify``, ``_after_set`` and ``_make_safe`` where the instrument needs it;
+    :meth:`settings` reads every readable :class:`Control` of the table.
     """
 
     def __init__(self, transport: Transport, *, name: str | None = None):
         self.transport = transport
-        self.name = name or transport.resource
-        self._closed = False
+        super().__init__(name=name or transport.resource, resource=transport.resource)
 
     # -- command layer, logged
     def write(self, command: str) -> None:
@@ -294,50 +498,18 @@ class Instrument:
         log.debug("%s >> %s", self.name, reply)
         return reply
 
-    def _check_open(self, command: str) -> None:
-        if self._closed:
-            raise InstrumentDisconnected(
-                "instrument is closed", instrument=self.name, command=command
-            )
-
     def _after_set(self, command: str) -> None:
         """Hook run after every Control assignment (default: nothing)."""
 
-    def _make_safe(self) -> None:
-        """Put the instrument in a safe state (RF off, motion stopped). Default: nothing."""
+    def _release(self) -> None:
+        self.transport.close()
 
-    def make_safe(self) -> None:
-        """Put the instrument in its safe state now (RF off, motion stopped), staying open."""
-        self._check_open("(make safe)")
-        self._make_safe()
-
-    # -- lifecycle
-    def identify(self) -> str:
-        """The instrument's identity string (``*IDN?`` for SCPI instruments)."""
-        raise NotImplementedError
-
-    @property
-    def closed(self) -> bool:
-        return self._closed
-
-    def close(self) -> None:
-        """Make the instrument safe and release the transport. Safe to call twice."""
-        if self._closed:
-            return
-        try:
-            self._make_safe()
-        finally:
-            self._closed = True
-            try:
-                self.transport.close()
-            except InstrumentError as exc:  # the link may already be gone
-                log.warning("%s: error while closing: %s", self.name, exc)
-
-    def __enter__(self) -> Instrument:
-        return self
-
-    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
-        self.close()
-
-    def __repr__(self) -> str:
-        return f"<{type(self).__name__} {self.name}>"
+    def settings(self) -> dict[str, Any]:
+        """Every readable :class:`Control` of the command table, as the instrument holds it."""
+        names = {
+            name
+            for klass in type(self).__mro__
+            for name, attr in vars(klass).items()
+            if isinstance(attr, Control) and attr.get_cmd is not None
+        }
+        return {name: getattr(self, name) for name in sorted(names)}

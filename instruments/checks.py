@@ -1,7 +1,9 @@
-"""Argument checks shared by drivers and simulators: a number, named in the error message.
+"""Argument checks shared by drivers, simulators and the lab: a number, named in the message.
 
-Each returns the value as a float or raises TypeError (not a number) / ValueError (out of
-range) naming the argument, so bad input never surfaces as a traceback from deep inside.
+Each returns the value as a float or raises :class:`InvalidArgument` naming the argument (and
+its unit), so bad input never surfaces as a traceback from deep inside. There is one error
+type: :class:`InvalidArgument` is both a ``ValueError`` and a ``TypeError``, so callers that
+catch either (a wrong type, a value out of range) keep working.
 """
 
 from __future__ import annotations
@@ -12,6 +14,10 @@ from typing import Any
 import numpy as np
 
 
+class InvalidArgument(ValueError, TypeError):
+    """An argument that is not a usable number: the wrong type, not finite, or out of range."""
+
+
 def _in(unit: str | None) -> str:
     return f" (in {unit})" if unit else ""
 
@@ -20,9 +26,9 @@ def finite(name: str, value: Any, unit: str | None = None) -> float:
     """A finite real number (bools are refused: ``True`` is not an angle); ``unit``, if
     given, is named in the error message."""
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise TypeError(f"{name} must be a number{_in(unit)}, got {value!r}")
+        raise InvalidArgument(f"{name} must be a number{_in(unit)}, got {value!r}")
     if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite{_in(unit)}, got {value!r}")
+        raise InvalidArgument(f"{name} must be finite{_in(unit)}, got {value!r}")
     return float(value)
 
 
@@ -30,13 +36,13 @@ def positive(name: str, value: Any, unit: str | None = None) -> float:
     """A finite number > 0."""
     v = finite(name, value, unit)
     if v <= 0:
-        raise ValueError(f"{name} must be positive{_in(unit)}, got {value!r}")
+        raise InvalidArgument(f"{name} must be positive{_in(unit)}, got {value!r}")
     return v
 
 
-def nonnegative(name: str, value: Any) -> float:
+def nonnegative(name: str, value: Any, unit: str | None = None) -> float:
     """A finite number >= 0."""
-    v = finite(name, value)
+    v = finite(name, value, unit)
     if v < 0:
-        raise ValueError(f"{name} must be zero or positive, got {value!r}")
+        raise InvalidArgument(f"{name} must be zero or positive{_in(unit)}, got {value!r}")
     return v

@@ -62,7 +62,8 @@ RF safety: a ``power_dbm`` above ``max_power_dbm`` raises :class:`SafetyLimitErr
 any call reaches the instrument, and the level the instrument reports back is checked again.
 RF output is disabled (``output_enabled = False``, then ``abort()``) when the driver opens,
 on :meth:`NiVst.stop_generation`, on :meth:`NiVst.close`, when a ``with`` block exits by any
-exception (KeyboardInterrupt included), and at interpreter exit (an :mod:`atexit` hook).
+exception (KeyboardInterrupt included), and at interpreter exit or SIGTERM (the RF-off
+registry of :mod:`instruments.base`).
 
 Errors: the packages' ``DriverError`` status codes are mapped to typed errors: fetch
 timeouts to :class:`InstrumentTimeout`, acquisition overflow to :class:`StreamError` (as is
@@ -74,16 +75,14 @@ raises :class:`DriverNotAvailable` instead.
 
 from __future__ import annotations
 
-import atexit
 import importlib
 import logging
 import math
 import numbers
-import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from types import ModuleType
 from typing import Any
 
@@ -96,10 +95,12 @@ from instruments.base import (
     InstrumentDisconnected,
     InstrumentError,
     InstrumentTimeout,
+    RfOffNotConfirmed,
     SafetyLimitError,
     StreamError,
+    make_all_rf_sources_safe,
 )
-from instruments.siggen import RfOffNotConfirmed
+from instruments.checks import finite, positive
 
 log = logging.getLogger("mmsense.instruments.ni_vst")
 
@@ -211,16 +212,6 @@ class AcquisitionInfo:
 # --------------------------------------------------------------------------- helpers
 
 
-def _real(value: Any, name: str, unit: str, *, positive: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise TypeError(f"{name} must be a real number in {unit}, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v) or (positive and v <= 0):
-        need = "a positive finite" if positive else "a finite"
-        raise ValueError(f"{name} must be {need} number in {unit}, got {value!r}")
-    return v
-
-
 def _import_package(name: str) -> ModuleType:
     try:
         return importlib.import_module(name)
@@ -233,22 +224,12 @@ def _import_package(name: str) -> ModuleType:
 
 
 class _VstSessions:
-    """The "transport" of a VST: its RFSA and RFSG sessions (not a line-oriented link)."""
+    """The link of a VST: its RFSA and RFSG sessions (not a text-command transport)."""
 
-    def __init__(self, resource: str, timeout_s: float):
+    def __init__(self, resource: str):
         self.resource = resource
-        self.timeout_s = timeout_s
         self.rfsa: Any = None
         self.rfsg: Any = None
-
-    def write(self, command: str) -> None:
-        raise TypeError("a VST is driven through its NI sessions, not text commands")
-
-    def read(self) -> str:
-        raise TypeError("a VST is driven through its NI sessions, not text commands")
-
-    def query(self, command: str) -> str:
-        raise TypeError("a VST is driven through its NI sessions, not text commands")
 
     def close(self) -> None:
         failures = []
@@ -267,30 +248,9 @@ class _VstSessions:
             )
 
 
-# --------------------------------------------------------------------------- RF-off registry
-
-_OPEN_VSTS: set[NiVst] = set()  # strong references: an unclosed generator must stay reachable
-_REGISTRY_LOCK = threading.Lock()
-
-
-def make_all_open_vsts_safe() -> list[str]:
-    """Close every NiVst still open (RF output off). Registered with :mod:`atexit`.
-
-    Never raises; returns the names of VSTs whose RF-off could not be confirmed.
-    """
-    with _REGISTRY_LOCK:
-        vsts = list(_OPEN_VSTS)
-    unconfirmed = []
-    for vst in vsts:
-        try:
-            vst.close()
-        except BaseException as exc:  # at exit nothing may escape; report and carry on
-            log.error("%s: RF may still be ON at exit: %s", vst.name, exc)
-            unconfirmed.append(vst.name)
-    return unconfirmed
-
-
-atexit.register(make_all_open_vsts_safe)
+#: Close every open RF source (RF off); the RF-off registry of :mod:`instruments.base`, under
+#: the name this module has always given it.
+make_all_open_vsts_safe = make_all_rf_sources_safe
 
 
 # --------------------------------------------------------------------------- the driver
@@ -307,6 +267,8 @@ class NiVst(Instrument):
     carries the generator's loop-start marker to the analyzer's start trigger (module
     docstring, "Record alignment"); None turns the alignment off.
     """
+
+    radiates = True
 
     def __init__(
         self,
@@ -334,12 +296,12 @@ class NiVst(Instrument):
                 f"trigger_terminal must be an NI terminal name such as 'PXI_Trig0' (no spaces), "
                 f"or None, got {trigger_terminal!r}"
             )
-        limit = _real(max_power_dbm, "max_power_dbm", "dBm")
-        timeout = _real(timeout_s, "timeout_s", "s", positive=True)
+        limit = finite("max_power_dbm", max_power_dbm, "dBm")
+        timeout = positive("timeout_s", timeout_s, "s")
         rfsa_module = nirfsa_module if nirfsa_module is not None else _import_package("nirfsa")
         rfsg_module = nirfsg_module if nirfsg_module is not None else _import_package("nirfsg")
-        super().__init__(_VstSessions(resource, timeout), name=name or resource)
-        self.transport: _VstSessions
+        self._sessions = _VstSessions(resource)
+        super().__init__(name=name or resource, resource=resource)
         self._rfsa_module = rfsa_module
         self._rfsg_module = rfsg_module
         self._ni_errors = (rfsa_module.errors.Error, rfsg_module.errors.Error)
@@ -350,16 +312,12 @@ class NiVst(Instrument):
         self._acquisition: AcquisitionSettings | None = None
         self._generating = False
         self._handle: Any = None  # what rfsg.initiate() returned
-        atexit.unregister(make_all_open_vsts_safe)  # keep ours last-registered: runs first
-        atexit.register(make_all_open_vsts_safe)
-        with _REGISTRY_LOCK:
-            _OPEN_VSTS.add(self)
         try:
-            self.transport.rfsg = self._open_session(rfsg_module, "NI-RFSG", options)
+            self._sessions.rfsg = self._open_session(rfsg_module, "NI-RFSG", options)
             with self._call("rfsg.output_enabled = False; rfsg.abort()"):
-                self.transport.rfsg.output_enabled = False  # the NI default is True
-                self.transport.rfsg.abort()
-            self.transport.rfsa = self._open_session(rfsa_module, "NI-RFSA", options)
+                self._sessions.rfsg.output_enabled = False  # the NI default is True
+                self._sessions.rfsg.abort()
+            self._sessions.rfsa = self._open_session(rfsa_module, "NI-RFSA", options)
         except BaseException:
             try:
                 self.close()
@@ -370,11 +328,11 @@ class NiVst(Instrument):
     # ------------------------------------------------------------------ plumbing
 
     def _open_session(self, module: Any, runtime: str, options: Any) -> Any:
-        command = f"{module.__name__}.Session({self.transport.resource!r})"
+        command = f"{module.__name__}.Session({self._sessions.resource!r})"
         log.debug("%s << %s", self.name, command)
         errors = module.errors
         try:
-            return module.Session(self.transport.resource, options=options)
+            return module.Session(self._sessions.resource, options=options)
         except (errors.DriverNotInstalledError, errors.UnsupportedConfigurationError) as exc:
             raise DriverNotAvailable(
                 RUNTIME_MISSING_MESSAGE, instrument=self.name, command=command, reply=str(exc)
@@ -410,11 +368,11 @@ class NiVst(Instrument):
 
     @property
     def _rfsa(self) -> Any:
-        return self.transport.rfsa
+        return self._sessions.rfsa
 
     @property
     def _rfsg(self) -> Any:
-        return self.transport.rfsg
+        return self._sessions.rfsg
 
     # ------------------------------------------------------------------ identity / state
 
@@ -468,9 +426,9 @@ class NiVst(Instrument):
         Stops a running generation first (RF off). Raises SafetyLimitError, before anything is
         sent, if ``power_dbm`` exceeds ``max_power_dbm``.
         """
-        f_if = _real(if_hz, "if_hz", "Hz", positive=True)
-        pep = _real(power_dbm, "power_dbm", "dBm")
-        rate = _real(iq_rate_hz, "iq_rate_hz", "S/s", positive=True)
+        f_if = positive("if_hz", if_hz, "Hz")
+        pep = finite("power_dbm", power_dbm, "dBm")
+        rate = positive("iq_rate_hz", iq_rate_hz, "S/s")
         if pep > self._max_power_dbm:
             raise SafetyLimitError(
                 f"power_dbm {pep:g} dBm (peak envelope) exceeds max_power_dbm "
@@ -632,9 +590,9 @@ class NiVst(Instrument):
     ) -> AcquisitionSettings:
         """One finite I/Q record of ``n_samples`` at ``if_hz``; full scale near the reference
         level (the largest expected input power, dBm)."""
-        f_if = _real(if_hz, "if_hz", "Hz", positive=True)
-        ref = _real(reference_level_dbm, "reference_level_dbm", "dBm")
-        rate = _real(iq_rate_hz, "iq_rate_hz", "S/s", positive=True)
+        f_if = positive("if_hz", if_hz, "Hz")
+        ref = finite("reference_level_dbm", reference_level_dbm, "dBm")
+        rate = positive("iq_rate_hz", iq_rate_hz, "S/s")
         if isinstance(n_samples, bool) or not isinstance(n_samples, numbers.Integral):
             raise TypeError(f"n_samples must be an integer, got {n_samples!r}")
         if n_samples < 1:
@@ -770,7 +728,7 @@ class NiVst(Instrument):
 
     def _make_safe(self) -> None:
         """RF output off and generation aborted (retried once), analyzer aborted."""
-        if self.transport.rfsg is not None:
+        if self._sessions.rfsg is not None:
             failure: InstrumentError | None = None
             for _ in range(2):
                 try:
@@ -785,28 +743,23 @@ class NiVst(Instrument):
                     instrument=self.name,
                     command="rfsg.output_enabled = False",
                 ) from failure
-        if self.transport.rfsa is not None:
+        if self._sessions.rfsa is not None:
             try:
                 with self._call("rfsa.abort()"):
                     self._rfsa.abort()
             except InstrumentError as exc:
                 log.warning("%s: rfsa.abort() while closing: %s", self.name, exc)
 
-    def close(self) -> None:
-        """RF off, then close both sessions. Raises RfOffNotConfirmed if RF-off failed."""
-        try:
-            super().close()
-        finally:
-            with _REGISTRY_LOCK:
-                _OPEN_VSTS.discard(self)
+    def settings(self) -> dict[str, Any]:
+        """Whether the generator runs, and the generation and acquisition as last configured
+        (read back from the instrument when they were set)."""
+        return {
+            "max_power_dbm": self._max_power_dbm,
+            "trigger_terminal": self._trigger_terminal,
+            "generating": self._generating,
+            "generation": None if self._generation is None else asdict(self._generation),
+            "acquisition": None if self._acquisition is None else asdict(self._acquisition),
+        }
 
-    def __enter__(self) -> NiVst:
-        return self
-
-    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
-        try:
-            self.close()
-        except InstrumentError as close_exc:
-            if exc is None or isinstance(exc, Exception):
-                raise
-            exc.add_note(f"{self.name}: while turning RF off: {close_exc}")
+    def _release(self) -> None:
+        self._sessions.close()

@@ -845,12 +845,12 @@ class PhasedArray(Instrument):
             raise TypeError(
                 f"link must implement SpiLink (exchange, close), got {type(link).__name__}"
             )
-        super().__init__(link, name=name or bridge)  # type: ignore[arg-type]
+        super().__init__(name=name or bridge, resource=link.resource)
         self.link: SpiLink = link
         try:
             self._check_chip(expected_chip_id)
         except BaseException:
-            self._closed = True
+            self._abandon()
             link.close()
             raise
 
@@ -1106,6 +1106,19 @@ class PhasedArray(Instrument):
         return words
 
     # -- lifecycle ------------------------------------------------------------------------
+
+    def _release(self) -> None:
+        self.link.close()
+
+    def settings(self) -> dict[str, Any]:
+        """The beam codebook and pin map the array was opened with."""
+        cb = self.codebook
+        return {
+            "n_elements": cb.n_elements,
+            "n_beams": cb.n_beams,
+            "phase_bits": cb.phase_bits,
+            "beam_bits": list(self.pin_map.beam_bits),
+        }
 
     def _make_safe(self) -> None:
         """Receive mode, strobe ignored (so no GPIO activity can switch it to transmit)."""

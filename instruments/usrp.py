@@ -64,6 +64,7 @@ from instruments.base import (
     SafetyLimitError,
     StreamError,
 )
+from instruments.checks import finite, positive
 
 __all__ = [
     "UHD_INSTALL_HINT",
@@ -250,16 +251,6 @@ def _import_uhd(instrument: str) -> ModuleType:
     return uhd
 
 
-def _finite(value: Any, what: str, *, positive: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise TypeError(f"{what} must be a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v) or (positive and v <= 0):
-        kind = "a positive, finite" if positive else "a finite"
-        raise ValueError(f"{what} must be {kind} number, got {value!r}")
-    return v
-
-
 def _uint32(value: Any, what: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int | np.integer):
         raise TypeError(f"{what} must be an integer, got {value!r}")
@@ -267,34 +258,6 @@ def _uint32(value: Any, what: str) -> int:
     if not 0 <= v <= _UINT32_MAX:
         raise ValueError(f"{what} must be a 32-bit unsigned value (0..0xFFFFFFFF), got {v:#x}")
     return v
-
-
-class _UhdSession:
-    """The "transport" of a USRP: the UHD session itself. UHD is not line-based."""
-
-    def __init__(self, resource: str, timeout_s: float):
-        self.resource = resource
-        self.timeout_s = timeout_s
-        self.usrp: Any = None
-
-    def _not_lines(self, command: str) -> InstrumentError:
-        return CommandRejected(
-            "a USRP has no line-based command set; use the Usrp methods",
-            instrument=self.resource,
-            command=command,
-        )
-
-    def write(self, command: str) -> None:
-        raise self._not_lines(command)
-
-    def read(self) -> str:
-        raise self._not_lines("read")
-
-    def query(self, command: str) -> str:
-        raise self._not_lines(command)
-
-    def close(self) -> None:
-        self.usrp = None  # UHD releases the device when the last reference goes
 
 
 # --------------------------------------------------------------------------- the driver
@@ -309,6 +272,8 @@ class Usrp(Instrument):
     ``ref_lock_timeout_s`` bounds the wait for the reference lock. ``max_tx_gain_db`` is the
     hard TX limit (default: the front end's maximum).
     """
+
+    radiates = True  # a TX stream radiates until the gain is down: in the RF-off registry
 
     def __init__(
         self,
@@ -334,29 +299,27 @@ class Usrp(Instrument):
             raise ValueError(
                 f"cpu_format must be one of {sorted(_CPU_FORMATS)}, got {cpu_format!r}"
             )
-        self.timeout_s = _finite(timeout_s, "timeout_s", positive=True)
-        self.ref_lock_timeout_s = _finite(ref_lock_timeout_s, "ref_lock_timeout_s")
-        self.tune_tolerance_hz = _finite(tune_tolerance_hz, "tune_tolerance_hz", positive=True)
-        self.rate_rel_tolerance = _finite(rate_rel_tolerance, "rate_rel_tolerance", positive=True)
+        self.timeout_s = positive("timeout_s", timeout_s)
+        self.ref_lock_timeout_s = finite("ref_lock_timeout_s", ref_lock_timeout_s)
+        self.tune_tolerance_hz = positive("tune_tolerance_hz", tune_tolerance_hz)
+        self.rate_rel_tolerance = positive("rate_rel_tolerance", rate_rel_tolerance)
         self.channel = int(channel)
         self.gpio_bank = str(gpio_bank)
         self.cpu_format, self.otw_format = cpu_format, str(otw_format)
         self._dtype = _CPU_FORMATS[cpu_format]
         label = name or f"usrp[{args}]"
         self._uhd = uhd_module if uhd_module is not None else _import_uhd(label)
-        session = _UhdSession(args, self.timeout_s)
-        super().__init__(session, name=label)
+        super().__init__(name=label, resource=args)
         try:
-            session.usrp = self._uhd.usrp.MultiUSRP(args)
+            self._usrp: Any = self._uhd.usrp.MultiUSRP(args)
         except _UHD_ERRORS as exc:
-            self._closed = True
+            self._abandon()
             raise InstrumentDisconnected(
                 "no USRP answers to these device args",
                 instrument=self.name,
                 command=f"MultiUSRP({args!r})",
                 reply=str(exc),
             ) from None
-        self._usrp = session.usrp
         self._rx_streamer: Any = None
         self._tx_streamer: Any = None
         self._last_burst: TxStats | None = None
@@ -367,7 +330,7 @@ class Usrp(Instrument):
             self.max_tx_gain_db = (
                 self._tx_gain_limits_db[1]
                 if max_tx_gain_db is None
-                else _finite(max_tx_gain_db, "max_tx_gain_db")
+                else finite("max_tx_gain_db", max_tx_gain_db)
             )
             self.set_clock_source(clock_source)
             self.set_time_source(time_source)
@@ -423,7 +386,7 @@ class Usrp(Instrument):
         if "ref_locked" not in list(self._call("get_mboard_sensor_names", 0)):
             log.warning("%s: no ref_locked sensor; reference lock not checked", self.name)
             return
-        wait_s = self.ref_lock_timeout_s if timeout_s is None else _finite(timeout_s, "timeout_s")
+        wait_s = self.ref_lock_timeout_s if timeout_s is None else finite("timeout_s", timeout_s)
         deadline = time.monotonic() + wait_s
         while True:
             sensor = self._call("get_mboard_sensor", "ref_locked", 0)
@@ -448,11 +411,11 @@ class Usrp(Instrument):
 
     def set_time_now(self, t_s: float) -> None:
         """Set the device time to ``t_s`` immediately (no PPS alignment)."""
-        self._call("set_time_now", self._uhd.types.TimeSpec(_finite(t_s, "t_s")), 0)
+        self._call("set_time_now", self._uhd.types.TimeSpec(finite("t_s", t_s)), 0)
 
     def set_time_next_pps(self, t_s: float) -> None:
         """Make the device time read ``t_s`` at the next PPS edge; then :meth:`wait_for_pps`."""
-        self._call("set_time_next_pps", self._uhd.types.TimeSpec(_finite(t_s, "t_s")), 0)
+        self._call("set_time_next_pps", self._uhd.types.TimeSpec(finite("t_s", t_s)), 0)
 
     def wait_for_pps(self, t_s: float, timeout_s: float = 2.5) -> None:
         """Wait until the PPS edge armed with ``set_time_next_pps(t_s)`` has passed.
@@ -461,7 +424,7 @@ class Usrp(Instrument):
         (or ``t_s`` plus whole seconds, if an edge went by between polls) in ``timeout_s``:
         no PPS at the time-source input.
         """
-        t_s = _finite(t_s, "t_s")
+        t_s = finite("t_s", t_s)
         start = time.monotonic()
         while True:
             last = self._call("get_time_last_pps", 0).get_real_secs()
@@ -490,12 +453,12 @@ class Usrp(Instrument):
         return self._tune("tx", freq_hz, lo_offset_hz)
 
     def _tune(self, direction: str, freq_hz: float, lo_offset_hz: float | None) -> float:
-        f = _finite(freq_hz, f"{direction.upper()} frequency (Hz)", positive=True)
+        f = positive(f"{direction.upper()} frequency", freq_hz, "Hz")
         types = self._uhd.types
         if lo_offset_hz is None:
             request = types.TuneRequest(f)
         else:
-            request = types.TuneRequest(f, _finite(lo_offset_hz, "lo_offset_hz"))
+            request = types.TuneRequest(f, finite("lo_offset_hz", lo_offset_hz))
         self._call(f"set_{direction}_freq", request, self.channel)
         actual = float(self._call(f"get_{direction}_freq", self.channel))
         if abs(actual - f) > self.tune_tolerance_hz:
@@ -523,7 +486,7 @@ class Usrp(Instrument):
 
     def set_tx_gain(self, gain_db: float) -> float:
         """Set the TX gain (at most ``max_tx_gain_db``); returns the gain read back."""
-        g = _finite(gain_db, "TX gain (dB)")
+        g = finite("TX gain (dB)", gain_db)
         if g > self.max_tx_gain_db:
             raise SafetyLimitError(
                 f"TX gain {g:g} dB exceeds the configured maximum {self.max_tx_gain_db:g} dB",
@@ -533,7 +496,7 @@ class Usrp(Instrument):
         return self._set_gain("tx", g)
 
     def _set_gain(self, direction: str, gain_db: float) -> float:
-        g = _finite(gain_db, f"{direction.upper()} gain (dB)")
+        g = finite(f"{direction.upper()} gain (dB)", gain_db)
         rng = self._call(f"get_{direction}_gain_range", self.channel)
         lo, hi, step = rng.start(), rng.stop(), rng.step()
         if not lo <= g <= hi:
@@ -568,7 +531,7 @@ class Usrp(Instrument):
         return self._set_rate("tx", rate_hz)
 
     def _set_rate(self, direction: str, rate_hz: float) -> float:
-        r = _finite(rate_hz, f"{direction.upper()} sample rate (Hz)", positive=True)
+        r = positive(f"{direction.upper()} sample rate", rate_hz, "Hz")
         self._call(f"set_{direction}_rate", r, self.channel)
         actual = float(self._call(f"get_{direction}_rate", self.channel))
         if abs(actual - r) > self.rate_rel_tolerance * r:
@@ -642,7 +605,7 @@ class Usrp(Instrument):
             t_ref = None  # the first packet's time stamp defines sample 0
             wait_s = 0.0
         else:
-            t0 = _finite(start_time_s, "start_time_s")
+            t0 = finite("start_time_s", start_time_s)
             cmd.stream_now = False
             cmd.time_spec = t_ref = types.TimeSpec(t0)
             wait_s = max(0.0, t0 - self.time_now_s())
@@ -830,7 +793,7 @@ class Usrp(Instrument):
         metadata.end_of_burst = True
         now = self.time_now_s()
         if start_time_s is not None:
-            t0 = _finite(start_time_s, "start_time_s")
+            t0 = finite("start_time_s", start_time_s)
             if t0 <= now:
                 raise LateCommandError(
                     f"burst start {t0:.9f} s is not after the device time now {now:.9f} s",
@@ -958,7 +921,7 @@ class Usrp(Instrument):
                 t_s, word = item
             except (TypeError, ValueError):
                 raise TypeError(f"words[{k}] must be a (time_s, word) pair, got {item!r}") from None
-            t = _finite(t_s, f"words[{k}] time")
+            t = finite(f"words[{k}] time", t_s)
             w = _uint32(word, f"words[{k}] word")
             if w & ~mask:
                 raise ValueError(
@@ -1026,12 +989,25 @@ class Usrp(Instrument):
                 log.warning("%s: %s failed while closing: %s", self.name, what, exc)
         self._rx_streamer = self._tx_streamer = None
 
-    def close(self) -> None:
-        if not self._closed and getattr(self, "_usrp", None) is None:
-            self._closed = True  # construction failed before a session existed
-            return
-        super().close()
-        self._usrp = None
+    def _release(self) -> None:
+        self._usrp = None  # UHD releases the device when the last reference goes
+
+    def settings(self) -> dict[str, Any]:
+        """Tuning, gains, rates and references as UHD reports them now."""
+        ch = self.channel
+        calls = {
+            "tx_freq_hz": ("get_tx_freq", ch),
+            "rx_freq_hz": ("get_rx_freq", ch),
+            "tx_gain_db": ("get_tx_gain", ch),
+            "rx_gain_db": ("get_rx_gain", ch),
+            "tx_rate_hz": ("get_tx_rate", ch),
+            "rx_rate_hz": ("get_rx_rate", ch),
+            "clock_source": ("get_clock_source", 0),
+            "time_source": ("get_time_source", 0),
+        }
+        out: dict[str, Any] = {name: self._call(*call) for name, call in calls.items()}
+        out["max_tx_gain_db"] = self.max_tx_gain_db
+        return out
 
 
 def synchronize_pps(usrps: Sequence[Usrp], t_s: float = 0.0, *, timeout_s: float = 2.5) -> None:

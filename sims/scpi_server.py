@@ -27,7 +27,7 @@ import struct
 import threading
 from typing import Any
 
-from sims.siggen_sim import SimulatedMXG
+from sims.scpi_instrument import SimulatedScpiInstrument
 
 log = logging.getLogger("mmsense.sims.scpi_server")
 
@@ -38,9 +38,11 @@ _JOIN_TIMEOUT_S = 2.0
 class _LoopbackServer:
     """Accept loop, connection bookkeeping and clean shutdown shared by the servers."""
 
-    def __init__(self, instrument: SimulatedMXG, host: str = "127.0.0.1", port: int = 0):
-        if not isinstance(instrument, SimulatedMXG):
-            raise TypeError(f"instrument must be a SimulatedMXG, got {type(instrument)!r}")
+    def __init__(self, instrument: SimulatedScpiInstrument, host: str = "127.0.0.1", port: int = 0):
+        if not isinstance(instrument, SimulatedScpiInstrument):
+            raise TypeError(
+                f"instrument must be a SimulatedScpiInstrument, got {type(instrument)!r}"
+            )
         try:
             address = ipaddress.ip_address(host)
         except ValueError:
@@ -276,7 +278,7 @@ class HislipServer(_LoopbackServer):
     ``resource`` is ``TCPIP::127.0.0.1::hislip0,<port>::INSTR`` (pyvisa-py's port syntax).
     """
 
-    def __init__(self, instrument: SimulatedMXG, host: str = "127.0.0.1", port: int = 0):
+    def __init__(self, instrument: SimulatedScpiInstrument, host: str = "127.0.0.1", port: int = 0):
         super().__init__(instrument, host, port)
         self._next_session = 1
         self._sessions: dict[int, list[socket.socket]] = {}
