@@ -58,6 +58,8 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike
 
+from instruments.checks import finite
+
 __all__ = [
     "Antenna",
     "AntennaPatternError",
@@ -116,15 +118,6 @@ def wrap_angle_deg(theta_deg: ArrayLike) -> np.ndarray:
     return np.where(wrapped == -180.0, 180.0, wrapped)
 
 
-def _finite_float(value: object, name: str, unit: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise TypeError(f"{name} must be a real number in {unit}, got {value!r}")
-    out = float(value)
-    if not math.isfinite(out):
-        raise ValueError(f"{name} must be finite (in {unit}), got {value!r}")
-    return out
-
-
 class HornAntenna:
     """A horn antenna: parabolic-in-dB main lobe over a side-lobe floor, or a measured table.
 
@@ -148,11 +141,11 @@ class HornAntenna:
         sidelobe_floor_db: float = -30.0,
         elevation_beamwidth_3db_deg: float | None = None,
     ) -> None:
-        self.peak_gain_dbi = _finite_float(gain_dbi, "gain_dbi", "dBi")
-        bw = _finite_float(beamwidth_3db_deg, "beamwidth_3db_deg", "degrees")
+        self.peak_gain_dbi = finite("gain_dbi", gain_dbi, "dBi")
+        bw = finite("beamwidth_3db_deg", beamwidth_3db_deg, "degrees")
         if not 0.0 < bw < 360.0:
             raise ValueError(f"beamwidth_3db_deg must be in (0, 360) degrees, got {bw}")
-        floor = _finite_float(sidelobe_floor_db, "sidelobe_floor_db", "dB")
+        floor = finite("sidelobe_floor_db", sidelobe_floor_db, "dB")
         if floor >= 0.0:
             raise ValueError(
                 f"sidelobe_floor_db is relative to the peak and must be negative, got {floor}"
@@ -161,9 +154,7 @@ class HornAntenna:
         self.sidelobe_floor_db = floor
         ebw = bw
         if elevation_beamwidth_3db_deg is not None:
-            ebw = _finite_float(
-                elevation_beamwidth_3db_deg, "elevation_beamwidth_3db_deg", "degrees"
-            )
+            ebw = finite("elevation_beamwidth_3db_deg", elevation_beamwidth_3db_deg, "degrees")
             if not 0.0 < ebw < 360.0:
                 raise ValueError(
                     f"elevation_beamwidth_3db_deg must be in (0, 360) degrees, got {ebw}"
@@ -247,7 +238,7 @@ class HornAntenna:
         """
         angles, gains = _read_pattern_csv(Path(path))
         if gain_dbi is not None:
-            peak_db = _finite_float(gain_dbi, "gain_dbi", "dBi")
+            peak_db = finite("gain_dbi", gain_dbi, "dBi")
             if abs(gains.max()) > _RELATIVE_PEAK_TOLERANCE_DB:
                 raise AntennaPatternError(
                     path,

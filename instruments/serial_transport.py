@@ -25,7 +25,6 @@ bytes that do not decode                   :class:`BadReply` (reply shown with e
 from __future__ import annotations
 
 import logging
-import math
 import time
 from collections.abc import Callable
 from typing import Any
@@ -33,6 +32,7 @@ from typing import Any
 import serial
 
 from instruments.base import BadReply, InstrumentDisconnected, InstrumentTimeout
+from instruments.checks import positive
 
 log = logging.getLogger("mmsense.instruments.serial")
 
@@ -76,7 +76,7 @@ class SerialTransport:
             raise TypeError(f"port must be a non-empty string (device path or URL), got {port!r}")
         if isinstance(baudrate, bool) or not isinstance(baudrate, int) or baudrate <= 0:
             raise ValueError(f"baudrate must be a positive integer, got {baudrate!r}")
-        self.timeout_s = _positive_seconds("timeout_s", timeout_s)
+        self.timeout_s = positive("timeout_s", timeout_s, "s")
         if not isinstance(read_termination, str) or not read_termination:
             raise ValueError(
                 f"read_termination must be a non-empty string, got {read_termination!r}"
@@ -186,7 +186,7 @@ class SerialTransport:
         ``timeout_s`` (default: the transport's); more than ``max_lines`` lines is a
         :class:`BadReply`.
         """
-        limit_s = self.timeout_s if timeout_s is None else _positive_seconds("timeout_s", timeout_s)
+        limit_s = self.timeout_s if timeout_s is None else positive("timeout_s", timeout_s, "s")
         deadline = time.monotonic() + limit_s
         lines: list[str] = []
         while len(lines) < max_lines:
@@ -205,12 +205,6 @@ class SerialTransport:
         self._prepare_query()
         self.write(command)
         return self.read()
-
-    def query_lines(self, command: str, count: int) -> list[str]:
-        """Write ``command`` and return its ``count``-line reply."""
-        self._prepare_query()
-        self.write(command)
-        return self.read_lines(count)
 
     def flush_input(self) -> str:
         """Discard everything received but not yet read; returns it (for logging)."""
@@ -283,11 +277,3 @@ class SerialTransport:
                 reply=raw.decode(self.encoding, "backslashreplace"),
             ) from None
         return text.strip(self.strip_chars) if self.strip_chars else text
-
-
-def _positive_seconds(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise TypeError(f"{name} must be a number of seconds, got {value!r}")
-    if not math.isfinite(value) or value <= 0:
-        raise ValueError(f"{name} must be a positive finite number of seconds, got {value!r}")
-    return float(value)

@@ -29,7 +29,6 @@ first discards stale input, so a late reply cannot be taken as the answer to a l
 from __future__ import annotations
 
 import logging
-import math
 import os
 import select
 import socket
@@ -47,6 +46,7 @@ from instruments.base import (
     InstrumentError,
     InstrumentTimeout,
 )
+from instruments.checks import positive
 
 log = logging.getLogger("mmsense.instruments.visa")
 
@@ -109,11 +109,11 @@ class VisaTransport:
         if not isinstance(visa_library, str) or not visa_library:
             raise TypeError(f"visa_library must be a string like '@py', got {visa_library!r}")
         self.visa_library = visa_library
-        self.timeout_s = _positive_seconds("timeout_s", timeout_s)
+        self.timeout_s = positive("timeout_s", timeout_s, "s")
         self.open_timeout_s = (
             self.timeout_s
             if open_timeout_s is None
-            else _positive_seconds("open_timeout_s", open_timeout_s)
+            else positive("open_timeout_s", open_timeout_s, "s")
         )
         if not isinstance(read_termination, str) or not isinstance(write_termination, str):
             raise TypeError("read_termination and write_termination must be strings")
@@ -378,16 +378,6 @@ class VisaTransport:
     def __repr__(self) -> str:
         state = "open" if self._res is not None else "closed"
         return f"<VisaTransport {self.resource} via {self.visa_library} ({state})>"
-
-
-def _positive_seconds(name: str, value: Any) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise TypeError(f"{name} must be a number of seconds, got {value!r}") from None
-    if not math.isfinite(v) or v <= 0:
-        raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
-    return v
 
 
 def _errno_text(err: int) -> str:
