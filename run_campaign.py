@@ -151,9 +151,9 @@ def cmd_agent(args: argparse.Namespace) -> int:
 def _session_errors():
     from acquisition.campaign import CampaignAborted, DiskFullError
     from acquisition.run_dir import RunDirectoryError
+    from acquisition.scenario import ScenarioNotFoundError
     from instruments.base import InstrumentError
     from instruments.validation import ConfigError
-    from sims.scenario import ScenarioNotFoundError
 
     failed = (InstrumentError, DiskFullError)
     return CampaignAborted, (ConfigError, RunDirectoryError, ScenarioNotFoundError), failed

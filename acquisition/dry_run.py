@@ -63,9 +63,9 @@ from acquisition.config import (
 )
 from acquisition.lab import Backends, codebook_for
 from acquisition.plan import Capture, MoveCart, MoveUe, Orient, Step, SweepCapture, build_plan
+from acquisition.scenario import Scenario
 from instruments.antennas import HornAntenna
 from sims.rotator_sim import GS232Simulator, PTUSimulator, RotatorSimulator, RotctldSimulator
-from sims.scenario import Scenario
 from sims.scpi_server import ScpiServer
 from sims.siggen_sim import SimulatedMXG
 from sims.world import World, cart_antenna_positions

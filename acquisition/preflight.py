@@ -23,7 +23,7 @@ from acquisition.plan import Plan, build_plan
 from instruments.validation import ConfigError, Problem
 
 if TYPE_CHECKING:
-    from sims.scenario import Scenario
+    from acquisition.scenario import Scenario
 
 __all__ = ["Prepared", "channel_problems", "fault_problems", "prepare", "scenario_fit_problems"]
 
@@ -56,7 +56,7 @@ def prepare(config_path: str | Path) -> Prepared:
 
 
 def _load_scenario(campaign: Campaign, config_path: Path) -> tuple[Path, Scenario]:
-    from sims.scenario import ScenarioNotFoundError, find_scenario, load_scenario
+    from acquisition.scenario import ScenarioNotFoundError, find_scenario, load_scenario
 
     source = str(config_path)
     try:

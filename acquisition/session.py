@@ -105,7 +105,7 @@ def _execute(
     with stack:
         if dry:
             from acquisition.dry_run import SimulatedLab
-            from sims.scenario import load_scenario
+            from acquisition.scenario import load_scenario
 
             sim = stack.enter_context(
                 SimulatedLab(campaign, load_scenario(scenario_path), scenario_path=scenario_path)

@@ -28,9 +28,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from acquisition.scenario import load_scenario
 from instruments.antennas import HornAntenna
 from sims.channel import frequency_response, trace_paths, wrap_deg
-from sims.scenario import load_scenario
 
 CARRIER_HZ = 28e9
 N_SUBCARRIERS = 3168

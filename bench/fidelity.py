@@ -253,8 +253,8 @@ def distance_to_segments_m(points: np.ndarray, segs: np.ndarray) -> np.ndarray:
 
 def score_monostatic(run: Path) -> dict[str, Any]:
     """GOSPA per method, missed/false, and issue 11's wall metrics, from the run's files."""
+    from acquisition.scenario import load_scenario
     from processing.metrics import gospa
-    from sims.scenario import load_scenario
 
     truth = _targets(run)
     maps = _map_points(run)

@@ -212,8 +212,8 @@ def scale_processing(quick: bool = False) -> None:
 
 def scale_paths(quick: bool = False) -> None:
     from acquisition.nr import UplinkRadarWaveform
+    from acquisition.scenario import load_scenario
     from instruments.antennas import HornAntenna, cart_antenna_positions
-    from sims.scenario import load_scenario
     from sims.world import World
 
     wf = UplinkRadarWaveform()

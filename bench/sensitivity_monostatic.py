@@ -83,8 +83,8 @@ def score(run: Path, scans: list[Any], smoothed: list[Any]) -> dict[str, float]:
     """Issue 11's figures of one run, as bench/fidelity.py computes them."""
     import fidelity as fid
 
+    from acquisition.scenario import load_scenario
     from processing.metrics import gospa
-    from sims.scenario import load_scenario
 
     truth = fid._targets(run)
     maps = {

@@ -1,6 +1,6 @@
 """The geometric radio channel of a 2-D floor plan: paths, and their frequency response.
 
-This is the physical core of the simulator. Given a :class:`~sims.scenario.Scenario` and the
+This is the physical core of the simulator. Given a :class:`~acquisition.scenario.Scenario` and the
 TX and RX positions (antennas at equal height, so everything happens in the floor plane),
 :func:`trace_paths` finds the propagation paths and :func:`frequency_response` turns them
 into the channel seen between two (possibly rotated, directive) antennas,
@@ -62,7 +62,7 @@ from typing import Any
 
 import numpy as np
 
-from sims.scenario import Scenario
+from acquisition.scenario import Scenario
 
 __all__ = [
     "BOLTZMANN_J_K",
@@ -718,7 +718,7 @@ def trace_paths(
     patches.
     """
     if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a sims.scenario.Scenario, got {type(scenario).__name__}")
+        raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
     tx = _as_point("tx_xy_m", tx_xy_m)
     rx = _as_point("rx_xy_m", rx_xy_m)
     lam = wavelength_m(carrier_hz)

@@ -102,6 +102,7 @@ from typing import Any
 
 import numpy as np
 
+from acquisition.scenario import Object3D, Scenario
 from sims.channel import (
     SPEED_OF_LIGHT_M_S,
     Paths,
@@ -109,7 +110,6 @@ from sims.channel import (
     wavelength_m,
     wrap_deg,
 )
-from sims.scenario import Object3D, Scenario
 
 __all__ = [
     "DIFFUSE_ANGLE_BIN_DEG",
@@ -298,7 +298,7 @@ class RayTracer:
     ) -> None:
         if not isinstance(scenario, Scenario):
             raise TypeError(
-                f"scenario must be a sims.scenario.Scenario, got {type(scenario).__name__}"
+                f"scenario must be an acquisition.scenario.Scenario, got {type(scenario).__name__}"
             )
         if isinstance(max_depth, bool) or not isinstance(max_depth, int) or not 0 <= max_depth <= 8:
             raise ValueError(f"max_depth must be an int in 0..8, got {max_depth!r}")

@@ -1,7 +1,7 @@
 """A seeded suite of varied scenes: the development benchmark of both processing chains.
 
 Every figure of the processing is reported over many scenes, never one (ARCHITECTURE.md). This
-module generates them: each :class:`Scene` is a :class:`~sims.scenario.Scenario` plus a campaign
+module generates them: each :class:`Scene` is a :class:`Scenario` plus a campaign
 config, built from one integer seed, deterministically (the same seed gives the same files
 byte for byte). The suite is shipped as fixed seed lists, :data:`MONOSTATIC_SEEDS` and
 :data:`BISTATIC_SEEDS` (24 scenes each); ``bench/fidelity.py`` runs them.
@@ -21,7 +21,7 @@ corner or inside the room, and a UE track on the paper's 0.8 m grid shaped as a 
 U or a diagonal staircase, 8-14 points (two tracks of 8-11 points in every fifth scene, for
 multi-UE mapping); a track that does not fit the room is shortened, to 6 points at least.
 
-Objects. The ray-traced backend sees 3-D objects (:class:`~sims.scenario.Object3D`: boxes and
+Objects. The ray-traced backend sees 3-D objects (:class:`~acquisition.scenario.Object3D`: boxes and
 vertical cylinders); the 2-D image method does not, so for it each object becomes a point
 scatterer (the shipped corridor models its lockers so): at the centre of the box face that
 looks into the room for an object against a wall, at the centre of a free-standing object. Its
@@ -65,7 +65,7 @@ import numpy as np
 import yaml
 
 from acquisition.config import Campaign, SimulationConfig, parse_config
-from sims.scenario import DEFAULT_MATERIALS, Scenario
+from acquisition.scenario import DEFAULT_MATERIALS, Scenario
 
 __all__ = [
     "BISTATIC_SEEDS",

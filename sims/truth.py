@@ -59,8 +59,8 @@ from typing import Any
 
 import numpy as np
 
+from acquisition.scenario import Scenario
 from sims.channel import SPEED_OF_LIGHT_M_S, Paths, wrap_deg
-from sims.scenario import Scenario
 
 __all__ = [
     "BistaticLink",

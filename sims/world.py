@@ -49,6 +49,7 @@ import scipy.fft as sp_fft
 from scipy import special
 
 from acquisition.fft_length import fast_fft_length
+from acquisition.scenario import Scenario
 from instruments.antennas import Antenna, cart_antenna_positions
 from instruments.codebook import DftCodebook
 from sims.channel import (
@@ -57,7 +58,6 @@ from sims.channel import (
     path_amplitudes,
     trace_paths,
 )
-from sims.scenario import Scenario
 
 SINC_HALF_TAPS = 24  # one-sided length of the windowed-sinc fractional delay, in samples
 SINC_KAISER_BETA = 8.0

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from acquisition.scenario import Scenario
 from sims.channel import (
     SPEED_OF_LIGHT_M_S,
     Paths,
@@ -14,7 +15,6 @@ from sims.channel import (
     trace_paths,
     wrap_deg,
 )
-from sims.scenario import Scenario
 
 C = 299_792_458.0
 F_C = 28e9

@@ -17,6 +17,7 @@ import pytest
 from scipy.linalg import expm
 from scipy.stats import chi2
 
+from acquisition.scenario import load_scenario
 from processing.detection import Detection, LocationScan
 from processing.imm import (
     CWNA_MODEL_INDEX,
@@ -51,7 +52,6 @@ from processing.imm_smoother import (
 )
 from processing.range_angle import SPEED_OF_LIGHT_M_S, cells_to_xy, range_from_delay
 from sims.channel import trace_paths
-from sims.scenario import load_scenario
 from sims.world import cart_antenna_positions
 
 D_ANT_M = 0.6

@@ -186,8 +186,8 @@ def _real_rfsg_base() -> Any:
 
 @pytest.fixture
 def sim_rfsg():
+    from acquisition.scenario import Scenario
     from sims import ni_sim
-    from sims.scenario import Scenario
     from sims.world import World
 
     world = World(Scenario(name="free"), carrier_hz=28e9)
@@ -293,8 +293,8 @@ def test_the_checker_catches_wrong_names_types_and_signatures() -> None:
 def test_the_sessions_reject_unknown_attributes_like_the_real_ones() -> None:
     # the real sessions are frozen after construction; so are the simulated ones
     assert "__setattr__" in vars(nirfsa.session._SessionBase)
+    from acquisition.scenario import Scenario
     from sims import ni_sim
-    from sims.scenario import Scenario
     from sims.world import World
 
     world = World(Scenario(name="free"), carrier_hz=28e9)

@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 
 from acquisition.nr import UplinkRadarWaveform, ofdm_demodulate
+from acquisition.scenario import Scenario
 from instruments.antennas import HornAntenna
 from instruments.base import (
     CommandRejected,
@@ -37,7 +38,6 @@ from instruments.base import (
 from instruments.ni_vst import RUNTIME_MISSING_MESSAGE, NiVst, iq_power_dbm
 from sims import ni_sim
 from sims.channel import BOLTZMANN_J_K, SPEED_OF_LIGHT_M_S
-from sims.scenario import Scenario
 from sims.siggen_sim import SimulatedMXG
 from sims.world import World
 
@@ -572,7 +572,7 @@ def test_rf_is_off_at_interpreter_exit(tmp_path):
         import atexit
         import numpy as np
         from sims import ni_sim
-        from sims.scenario import Scenario
+        from acquisition.scenario import Scenario
         from sims.world import World
         world = World(Scenario(name="free"), carrier_hz=28e9)
         world.add_node("tx", (0.0, 0.0), 0.0)

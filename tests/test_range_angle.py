@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from acquisition.nr import UplinkRadarWaveform, ofdm_demodulate
+from acquisition.scenario import Scenario
 from instruments.antennas import HornAntenna
 from processing.detection import (
     DETECTIONS_CSV_COLUMNS,
@@ -43,7 +44,6 @@ from processing.range_angle import (
     stack_observations,
 )
 from sims.channel import BOLTZMANN_J_K, wavelength_m
-from sims.scenario import Scenario
 from sims.world import NOISE_TEMPERATURE_K, World, cart_antenna_positions
 
 CARRIER_HZ = 28e9

@@ -9,11 +9,11 @@ import math
 import numpy as np
 import pytest
 
+from acquisition.scenario import Scenario, load_scenario
 from instruments.antennas import HornAntenna
 from instruments.codebook import DftCodebook
 from sims.channel import SPEED_OF_LIGHT_M_S, Paths, path_amplitudes, trace_paths, wavelength_m
 from sims.raytrace import raytrace_available
-from sims.scenario import Scenario, load_scenario
 from sims.world import World
 
 FC = 28e9

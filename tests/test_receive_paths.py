@@ -13,11 +13,11 @@ import numpy as np
 
 import sims.world as world_module
 from acquisition.nr import Numerology, UplinkRadarWaveform
+from acquisition.scenario import load_scenario
 from acquisition.schedule import ssb_sweep
 from acquisition.ssb_waveform import ssb_burst_waveform
 from instruments.antennas import HornAntenna, cart_antenna_positions
 from instruments.codebook import DftCodebook
-from sims.scenario import load_scenario
 from sims.world import World
 
 CARRIER_HZ = 28e9

@@ -19,6 +19,7 @@ from acquisition.nr import (
     ssb_start_symbols,
     subcarrier_fft_bins,
 )
+from acquisition.scenario import Scenario
 from acquisition.schedule import ssb_sweep
 from acquisition.ssb_waveform import ssb_burst_waveform
 from instruments.codebook import DftCodebook
@@ -39,7 +40,6 @@ from processing.rsrp import (
     rsrp_matrix,
 )
 from sims.channel import path_amplitudes
-from sims.scenario import Scenario
 from sims.world import World
 
 N_ID_CELL = 17  # N_ID2 = 2, DM-RS offset v = 1

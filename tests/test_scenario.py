@@ -8,9 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from instruments.validation import ConfigError
-from sims.channel import trace_paths
-from sims.scenario import (
+from acquisition.scenario import (
     DEFAULT_MATERIALS,
     SCENARIO_DIR,
     Scenario,
@@ -18,6 +16,8 @@ from sims.scenario import (
     find_scenario,
     load_scenario,
 )
+from instruments.validation import ConfigError
+from sims.channel import trace_paths
 
 
 def _write(tmp_path: Path, text: str) -> Path:

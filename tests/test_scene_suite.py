@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 import run_campaign
-from sims.scenario import load_scenario
+from acquisition.scenario import load_scenario
 from sims.scene_suite import (
     BISTATIC_BASE,
     BISTATIC_SEEDS,

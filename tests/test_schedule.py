@@ -22,6 +22,7 @@ from acquisition.plan import (
     SweepCapture,
     build_plan,
 )
+from acquisition.scenario import Scenario
 from acquisition.schedule import (
     TABLE_I_ORIENTATIONS,
     TABLE_II_ORIENTATIONS,
@@ -30,7 +31,6 @@ from acquisition.schedule import (
 )
 from acquisition.ssb_waveform import ssb_burst_waveform
 from instruments.codebook import DftCodebook
-from sims.scenario import Scenario
 from sims.world import World
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from acquisition.scenario import Scenario
 from instruments.antennas import cart_antenna_positions
 from processing.detection import Detection, LocationScan
 from processing.selection import MeasurementSelector, PathLossParameters, h0_posterior
 from sims.channel import trace_paths
-from sims.scenario import Scenario
 
 HORNS_DB = 40.0  # two 20 dBi horns pointed at the path: a constant in beta of eq. (18)
 

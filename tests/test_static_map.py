@@ -14,6 +14,7 @@ import math
 import numpy as np
 import pytest
 
+from acquisition.scenario import load_scenario
 from instruments.antennas import cart_antenna_positions
 from processing.detection import Detection, LocationScan
 from processing.range_angle import (
@@ -42,7 +43,6 @@ from processing.static_map import (
     map_rows,
 )
 from sims.channel import trace_paths
-from sims.scenario import load_scenario
 
 RANGE_STD_M = 0.2  # sec. VI-B measurement std
 ANGLE_STD_DEG = 10.0

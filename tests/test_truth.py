@@ -11,10 +11,10 @@ import pytest
 
 from acquisition.config import parse_config
 from acquisition.dry_run import SimulatedLab, monostatic_link
+from acquisition.scenario import Scenario, load_scenario
 from instruments.antennas import HornAntenna, cart_antenna_positions
 from instruments.validation import ConfigError
 from sims.channel import Paths, trace_paths, wavelength_m
-from sims.scenario import Scenario, load_scenario
 from sims.truth import BistaticLink, MonostaticLink, bistatic_features, in_sector, monostatic_truth
 from tests.test_config import corridor, hall
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from acquisition.scenario import Scenario
 from instruments.base import DriverNotAvailable, InstrumentDisconnected, SafetyLimitError
 from instruments.codebook import DftCodebook
 from instruments.usrp import (
@@ -31,7 +32,6 @@ from instruments.usrp import (
 )
 from sims import uhd_sim
 from sims.channel import SPEED_OF_LIGHT_M_S, wavelength_m
-from sims.scenario import Scenario
 from sims.world import World
 
 FS = 122.88e6  # SLAM system sample rate (angle-SLAM paper, sec. III-C)

@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
+from acquisition.scenario import Scenario
 from instruments.codebook import DftCodebook
 from sims.channel import BOLTZMANN_J_K, SPEED_OF_LIGHT_M_S, wavelength_m
-from sims.scenario import Scenario
 from sims.world import SimulationError, World, cart_antenna_positions
 
 FS = 122.88e6

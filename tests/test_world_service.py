@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sims.scenario import Scenario
+from acquisition.scenario import Scenario
 from sims.world import SimulationError, World
 from sims.world_service import RemoteWorld, WorldServer
 

@@ -1,4 +1,9 @@
-"""Scenario files: the 2-D floor plan the simulated world is made of.
+"""Scenario files: the 2-D floor plan a campaign runs in and the simulated world is made of.
+
+The scenario *format* (parsing, validation) is shared data, not simulation: lab runs (the
+plan's fit to the floor plan), processing (maps drawn over and scored against it) and the
+simulators all read scenarios through this module, so nothing outside the dry-run swap
+imports :mod:`sims`.
 
 A scenario is a floor plan seen from above, in metres: straight wall segments of a named
 material, point scatterers (lockers, pillars, corners) with a radar cross-section, and
@@ -95,7 +100,8 @@ __all__ = [
 ]
 
 #: The folder of scenario files shipped with mmsense.
-SCENARIO_DIR: Path = Path(__file__).resolve().parent / "scenarios"
+#: The shipped scenario files (data of the ``sims`` package directory: the dry runs' worlds).
+SCENARIO_DIR: Path = Path(__file__).resolve().parents[1] / "sims" / "scenarios"
 
 #: Wall segments shorter than this are rejected as degenerate.
 MIN_WALL_LENGTH_M = 1e-6
