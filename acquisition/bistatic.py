@@ -11,11 +11,12 @@ known sample of the shared timebase.
 
 Two halves
 ----------
-:class:`BsStation` is the BS node: its radio, its array, its rotator and its half of every
-sweep (the timed beam words and the TX burst). It runs in the controller when the config has
-no ``instruments.bs_agent`` (:class:`LocalBs`), or inside the node agent on the BS host
-(``acquisition.node``, whose ``RemoteBs`` offers the same :class:`BsSide` surface over ZMQ).
-:class:`BistaticExecutor` is the UE side and the conductor; the campaign runner
+:class:`BsNode` is the BS node's one interface: its radio, its array, its rotator and its half
+of every sweep (the timed beam words and the TX burst). :class:`LocalBs` implements it on
+instruments in this process: the controller's when the config has no ``instruments.bs_agent``,
+or the node agent's on the BS host (``acquisition.node``, whose ``NodeAgent`` dispatches the
+controller's calls to its :class:`LocalBs` and whose ``RemoteBs`` is the same interface over
+ZMQ). :class:`BistaticExecutor` is the UE side and the conductor; the campaign runner
 (``acquisition.campaign.CampaignRunner``) owns retries, faults and the manifest.
 
 One sweep capture, on the shared PPS timebase
@@ -48,13 +49,14 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
-import time
-from collections.abc import Callable, Mapping
+from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, ClassVar
 
 import numpy as np
 
+from acquisition.campaign import capture_record
 from acquisition.config import BistaticCampaign, UsrpConfig
 from acquisition.lab import Backends, Lab, open_role
 from acquisition.nr import Numerology
@@ -76,8 +78,7 @@ __all__ = [
     "DEFAULT_LEAD_S",
     "UE_ROLES",
     "BistaticExecutor",
-    "BsSide",
-    "BsStation",
+    "BsNode",
     "LocalBs",
     "RadioReadback",
     "burst_tx_scale",
@@ -99,6 +100,8 @@ DEFAULT_LEAD_S = 0.25
 PPS_AGREEMENT_S = 0.5
 """Two radios on one PPS read times apart by far less than this after a common time set;
 radios that latched different edges differ by a whole second."""
+PPS_WAIT_S = 2.5
+"""How long a radio waits for the armed PPS edge: one edge a second, with margin."""
 REFERENCE_NAME = "ssb_burst"
 
 
@@ -218,27 +221,102 @@ def _unit_burst(campaign: BistaticCampaign) -> np.ndarray:
 # ============================================================================ the BS node
 
 
-class BsStation:
-    """The BS node's instruments and its half of every sweep.
+class BsNode(ABC):
+    """The BS half of every sweep, as the executor sees it: the one interface of the BS node.
 
-    ``instruments`` maps roles (``bs_usrp``, ``bs_array``, optional ``bs_rotator``) to opened
-    drivers; it is looked up on every use, so a re-opened instrument (``Lab.add``) takes over.
+    Two implementations: :class:`LocalBs` drives the BS instruments in this process (the
+    controller's, or the node agent's on the BS host), and ``acquisition.node.RemoteBs``
+    carries every call over ZMQ to a node agent, which dispatches it to its :class:`LocalBs`.
+    Every call raises InstrumentError subclasses for instrument faults.
+    """
+
+    #: the calls a node agent takes by these names (``acquisition.node``); ``prepare``,
+    #: ``recover`` and ``make_safe`` are the agent's own ``configure``, ``recover``, ``make_safe``
+    REMOTE_CALLS: ClassVar[tuple[str, ...]] = (
+        "time_now_s",
+        "arm_pps",
+        "wait_pps",
+        "start_orient",
+        "wait_orient",
+        "rotator_deg",
+        "start_sweep",
+        "finish_sweep",
+    )
+
+    @abstractmethod
+    def prepare(self) -> dict[str, Any]:
+        """Radio and array set up, the TX burst built; ``{"radio", "tx_scale",
+        "full_scale_dbm"}`` (the radio's readbacks, :class:`RadioReadback`)."""
+
+    @abstractmethod
+    def time_now_s(self) -> float:
+        """The BS radio's device time."""
+
+    @abstractmethod
+    def arm_pps(self, t_s: float) -> None:
+        """``set_time_next_pps(t_s)``: the first half of a common time set."""
+
+    @abstractmethod
+    def wait_pps(self, t_s: float) -> float:
+        """Wait for the armed edge; the device time right after."""
+
+    @abstractmethod
+    def start_orient(self, azimuth_deg: float) -> float | None:
+        """Start the BS rotator towards ``azimuth_deg`` (None without a rotator)."""
+
+    @abstractmethod
+    def wait_orient(self) -> None:
+        """Wait until the BS rotator is there (within its configured tolerance)."""
+
+    @abstractmethod
+    def rotator_deg(self) -> float | None:
+        """The BS rotator's azimuth read back (None without a rotator)."""
+
+    @abstractmethod
+    def start_sweep(self, capture_id: str, t0_s: float) -> dict[str, Any]:
+        """Queue the BS beam words of the frames from ``t0_s`` and the TX burst at ``t0_s``;
+        ``{"capture_id", "t0_s", "gpio_words"}``."""
+
+    @abstractmethod
+    def finish_sweep(self, *, raise_on_error: bool = True) -> dict[str, Any]:
+        """The burst's verdict from the radio's async messages: ``{"acked", "sent",
+        "underflows", "sequence_errors", "time_errors"}`` (a BurstError when it failed and
+        ``raise_on_error``)."""
+
+    @abstractmethod
+    def recover(self, error: InstrumentError) -> bool:
+        """Bring back what ``error`` lost; True when the BS radio's timebase must be set
+        again. Raises when the recovery itself fails."""
+
+    @abstractmethod
+    def make_safe(self) -> list[str]:
+        """TX gain to minimum, array to receive, rotator stopped; what could not be confirmed."""
+
+
+class LocalBs(BsNode):
+    """The BS node's instruments in this process and its half of every sweep.
+
+    ``lab`` holds the roles ``bs_usrp``, ``bs_array`` (and optionally ``bs_rotator``); its
+    instruments are looked up on every use, so a re-opened one (``Lab.add``) takes over.
+    ``reopen(role)`` opens a lost instrument again (none: a lost instrument is not recovered).
     """
 
     def __init__(
         self,
         campaign: BistaticCampaign,
-        instruments: Mapping[str, Any],
+        lab: Lab,
         *,
+        reopen: Callable[[str], Any] | None = None,
         time_scale: float = 1.0,
     ):
         if not isinstance(campaign, BistaticCampaign):
             raise TypeError(f"campaign must be a BistaticCampaign, got {type(campaign).__name__}")
-        missing = [r for r in ("bs_usrp", "bs_array") if r not in instruments]
+        missing = [r for r in ("bs_usrp", "bs_array") if r not in lab.instruments]
         if missing:
-            raise ValueError(f"the BS station needs {missing}; got {sorted(instruments)}")
+            raise ValueError(f"the BS station needs {missing}; got {sorted(lab.instruments)}")
         self.c = campaign
-        self._inst = instruments
+        self.lab = lab
+        self.reopen = reopen
         self.time_scale = float(time_scale)
         self.sweep = sweep_from_config(campaign)
         self.frames = campaign.waveform.frames_per_capture
@@ -249,18 +327,17 @@ class BsStation:
 
     @property
     def usrp(self) -> Any:
-        return self._inst["bs_usrp"]
+        return self.lab.instruments["bs_usrp"]
 
     @property
     def array(self) -> Any:
-        return self._inst["bs_array"]
+        return self.lab.instruments["bs_array"]
 
     @property
     def rotator(self) -> Any | None:
-        return self._inst.get("bs_rotator")
+        return self.lab.instruments.get("bs_rotator")
 
     def prepare(self) -> dict[str, Any]:
-        """Radio and array set up, the TX burst built at the configured power."""
         self.prepared = False
         cfg = self.c.instruments.bs_usrp
         readback = prepare_radio(self.usrp, cfg, self.sample_rate_hz, transmits=True)
@@ -274,13 +351,14 @@ class BsStation:
         self.prepared = True
         return {"radio": readback.as_dict(), "tx_scale": self.tx_scale, "full_scale_dbm": p_fs}
 
-    def _require_prepared(self, what: str) -> None:
+    def _require_prepared(self, what: str) -> np.ndarray:
         if not self.prepared or self._burst is None:
             raise InstrumentDisconnected(
                 "the BS half is not set up (never prepared, or made safe since): prepare again",
                 instrument="bs_usrp",
                 command=what,
             )
+        return self._burst
 
     # -- timebase
     def time_now_s(self) -> float:
@@ -289,9 +367,8 @@ class BsStation:
     def arm_pps(self, t_s: float) -> None:
         self.usrp.set_time_next_pps(t_s)
 
-    def wait_pps(self, t_s: float, timeout_s: float = 2.5) -> float:
-        """Wait for the armed edge; returns the device time right after."""
-        self.usrp.wait_for_pps(t_s, timeout_s)
+    def wait_pps(self, t_s: float) -> float:
+        self.usrp.wait_for_pps(t_s, PPS_WAIT_S)
         return self.time_now_s()
 
     # -- rotator
@@ -313,16 +390,13 @@ class BsStation:
 
     # -- the sweep
     def start_sweep(self, capture_id: str, t0_s: float) -> dict[str, Any]:
-        """Queue the BS beam words of the frames from ``t0_s`` and the TX burst at ``t0_s``."""
-        self._require_prepared("start_sweep")
-        assert self._burst is not None
+        burst = self._require_prepared("start_sweep")
         events = self.sweep.events(t0_s, "bs", n_frames=self.frames)
         words = self.array.schedule_beams(self.usrp, events, tx=True)
-        self.usrp.send_burst(self._burst, start_time_s=t0_s)
+        self.usrp.send_burst(burst, start_time_s=t0_s)
         return {"capture_id": capture_id, "t0_s": t0_s, "gpio_words": len(words)}
 
     def finish_sweep(self, *, raise_on_error: bool = True) -> dict[str, Any]:
-        """The burst's verdict (ACK, underflows, late) from the radio's async messages."""
         stats = self.usrp.burst_events(raise_on_error=raise_on_error)
         return {
             "acked": bool(stats.acked),
@@ -332,12 +406,32 @@ class BsStation:
             "time_errors": int(stats.time_errors),
         }
 
+    # -- faults
+    def recover(self, error: InstrumentError) -> bool:
+        """Re-open a lost BS instrument (:meth:`reopen_role`); other faults need nothing."""
+        if not isinstance(error, InstrumentDisconnected) or error.instrument not in BS_ROLES:
+            return False
+        return self.reopen_role(error.instrument)
+
+    def reopen_role(self, role: str) -> bool:
+        """Close and open ``role`` again, and prepare again after the radio or the array;
+        True when the radio restarted (its timebase must be set again)."""
+        if self.reopen is None or role not in self.lab.instruments:
+            return False
+        log.warning("re-opening %s", role)
+        with contextlib.suppress(InstrumentError):
+            self.lab.instruments[role].close()
+        self.lab.add(role, self.reopen(role))
+        if role == "bs_rotator":
+            return False
+        self.prepare()
+        return role == "bs_usrp"
+
     def make_safe(self) -> list[str]:
-        """TX gain to minimum, array to receive, rotator stopped; returns what failed."""
         self.prepared = False
         problems = []
         for role in BS_ROLES:
-            inst = self._inst.get(role)
+            inst = self.lab.instruments.get(role)
             if inst is None:
                 continue
             try:
@@ -347,96 +441,19 @@ class BsStation:
         return problems
 
 
-class BsSide(Protocol):
-    """The BS half as the executor sees it: in this process (:class:`LocalBs`) or in a node
-    agent (``acquisition.node.RemoteBs``). Every call raises InstrumentError subclasses."""
-
-    def prepare(self) -> dict[str, Any]: ...
-
-    def time_now_s(self) -> float: ...
-
-    def arm_pps(self, t_s: float) -> None: ...
-
-    def wait_pps(self, t_s: float) -> float: ...
-
-    def start_orient(self, azimuth_deg: float) -> float | None: ...
-
-    def wait_orient(self) -> None: ...
-
-    def rotator_deg(self) -> float | None: ...
-
-    def start_sweep(self, capture_id: str, t0_s: float) -> dict[str, Any]: ...
-
-    def finish_sweep(self, *, raise_on_error: bool = True) -> dict[str, Any]: ...
-
-    def recover(self, error: InstrumentError) -> bool: ...
-
-    def make_safe(self) -> list[str]: ...
-
-
-class LocalBs:
-    """The BS half in the controller process, on instruments of the controller's :class:`Lab`."""
-
-    def __init__(
-        self,
-        campaign: BistaticCampaign,
-        lab: Lab,
-        *,
-        reopen: Callable[[str], Any] | None = None,
-        time_scale: float = 1.0,
-    ):
-        self.lab = lab
-        self.reopen = reopen
-        self.station = BsStation(campaign, lab.instruments, time_scale=time_scale)
-
-    def prepare(self) -> dict[str, Any]:
-        return self.station.prepare()
-
-    def time_now_s(self) -> float:
-        return self.station.time_now_s()
-
-    def arm_pps(self, t_s: float) -> None:
-        self.station.arm_pps(t_s)
-
-    def wait_pps(self, t_s: float) -> float:
-        return self.station.wait_pps(t_s)
-
-    def start_orient(self, azimuth_deg: float) -> float | None:
-        return self.station.start_orient(azimuth_deg)
-
-    def wait_orient(self) -> None:
-        self.station.wait_orient()
-
-    def rotator_deg(self) -> float | None:
-        return self.station.rotator_deg()
-
-    def start_sweep(self, capture_id: str, t0_s: float) -> dict[str, Any]:
-        return self.station.start_sweep(capture_id, t0_s)
-
-    def finish_sweep(self, *, raise_on_error: bool = True) -> dict[str, Any]:
-        return self.station.finish_sweep(raise_on_error=raise_on_error)
-
-    def recover(self, error: InstrumentError) -> bool:
-        """Re-open a lost BS instrument; True when the radio's timebase must be set again."""
-        role = error.instrument
-        if not isinstance(error, InstrumentDisconnected) or role not in BS_ROLES:
-            return False
-        if self.reopen is None or role not in self.lab.instruments:
-            return False
-        log.warning("re-opening %s after: %s", role, error)
-        with contextlib.suppress(InstrumentError):
-            self.lab.instruments[role].close()
-        self.lab.add(role, self.reopen(role))
-        if role == "bs_rotator":
-            return False
-        self.station.prepare()
-        return role == "bs_usrp"
-
-    def make_safe(self) -> list[str]:
-        return self.station.make_safe()
-
-
 # ============================================================================ the executor
+
+
+def ssb_annotations(sweep: SsbSweep, n_frames: int) -> list[Any]:
+    """One SigMF annotation per SSB of ``n_frames`` frames (SSB index, BS beam, UE beam)."""
+    start, count = ssb_spans(sweep, n_frames)
+    beams_bs = np.tile(sweep.bs_beam, n_frames)
+    beams_ue = np.tile(sweep.ue_beam, n_frames)
+    ssb_k = np.tile(sweep.ssb_index, n_frames)
+    return [
+        ssb_annotation(int(s), int(n), ssb_index=int(k), bs_beam=int(b), ue_beam=int(u))
+        for s, n, k, b, u in zip(start, count, ssb_k, beams_bs, beams_ue, strict=True)
+    ]
 
 
 class BistaticExecutor:
@@ -454,7 +471,7 @@ class BistaticExecutor:
         run_dir: RunDirectory,
         person: Any,
         *,
-        bs: BsSide | None = None,
+        bs: BsNode | None = None,
         reopen: Callable[[str], Any] | None = None,
         time_scale: float = 1.0,
         lead_s: float = DEFAULT_LEAD_S,
@@ -483,19 +500,65 @@ class BistaticExecutor:
         self._buffer = np.zeros(n, dtype=np.complex64)
         self._ue_radio: RadioReadback | None = None
         self._bs_info: dict[str, Any] = {}
+        self._prepared = False  # prepare() completed once: recoveries may re-prepare parts
+        self._ue_prepared = False  # False after a UE re-open until its radio and array are set
+        self._synced = False  # both radios on one PPS timebase
+        self._recovery_faults: list[InstrumentError] = []
+        self._observed: dict[str, dict[str, Any]] = {}  # what was commanded or read back
+
+    # ------------------------------------------------------------------ instrument state
+    def instrument_state(self) -> dict[str, dict[str, Any]]:
+        """Per role, the settings last commanded and the readbacks last taken: the radios'
+        IF, LO (RF = IF + LO), gains and TX state, the arrays' mode and beam, the rotators'
+        targets and azimuths, the last burst's report. Built from what the steps returned,
+        so it queries no instrument (nor the node agent)."""
+        return {role: dict(values) for role, values in self._observed.items()}
+
+    def _observe(self, role: str, **values: Any) -> None:
+        self._observed.setdefault(role, {}).update(values)
+
+    def _observe_radios(self) -> None:
+        """The radios and arrays as :meth:`prepare` left them."""
+        carrier = self.c.carrier_hz
+        if self._ue_radio is not None:
+            ue = self._ue_radio
+            self._observe(
+                "ue_usrp",
+                rf_on=False,  # TDD receive-only: TX gain at its minimum
+                rx_if_hz=ue.rx_if_hz,
+                lo_hz=carrier - ue.rx_if_hz,
+                rx_gain_db=ue.rx_gain_db,
+                rate_hz=ue.rx_rate_hz,
+            )
+            self._observe("ue_array", mode="rx", beams=self.sweep.n_ue_beams)
+        radio = self._bs_info.get("radio") or {}
+        if radio:
+            self._observe(
+                "bs_usrp",
+                rf_on=True,  # SS bursts at the configured power, every capture
+                tx_if_hz=radio["tx_if_hz"],
+                lo_hz=carrier - radio["tx_if_hz"],
+                tx_gain_db=radio["tx_gain_db"],
+                tx_power_dbm=self.c.waveform.tx_power_dbm,
+                rate_hz=radio["tx_rate_hz"],
+            )
+            self._observe("bs_array", mode="tx", beams=self.sweep.n_bs_beams)
 
     # ------------------------------------------------------------------ prepare
     def _prepare_ue(self) -> None:
+        self._ue_prepared = False
         inst = self.c.instruments
         self._ue_radio = prepare_radio(
             self.lab.ue_usrp, inst.ue_usrp, self.sample_rate_hz, transmits=False
         )
         prepare_array(self.lab.ue_array, self.lab.ue_usrp, transmits=False)
+        self._ue_prepared = True
 
     def synchronize_timebase(self) -> float:
         """Both radios on one PPS timebase: ``set_time_next_pps(t)`` armed on both, then both
         waited for; ``t`` is the UE's next whole second, so a UE already on the timebase keeps
         it. Returns ``t``. Radios that latched different edges raise InstrumentError."""
+        self._synced = False
         ue = self.lab.ue_usrp
         t_s = float(math.floor(ue.time_now_s()) + 1)
         self.bs.arm_pps(t_s)
@@ -510,13 +573,17 @@ class BistaticExecutor:
                 instrument="bs_usrp, ue_usrp",
                 command=f"set_time_next_pps({t_s:g})",
             )
+        self._synced = True
         return t_s
 
     def prepare(self) -> None:
+        self._prepared = False
         self._prepare_ue()
         self._bs_info = self.bs.prepare()
+        self._observe_radios()
         self.synchronize_timebase()
         self._save_reference()
+        self._prepared = True
 
     def _save_reference(self) -> None:
         w = self.c.waveform
@@ -543,32 +610,43 @@ class BistaticExecutor:
 
     # ------------------------------------------------------------------ faults
     def recover(self, step: Step | None, error: InstrumentError) -> None:
-        """Re-open what was lost (UE instrument, BS instrument or the node agent), re-prepare
-        it and re-synchronise the timebase when a radio restarted; drop a partial capture.
-        A recovery that fails is logged: the runner's next attempt meets the fault again."""
-        try:
-            self._recover(error)
-        except InstrumentError as exc:
-            log.warning("recovery after %s failed: %s", error, exc)
+        """Drop a partial capture; re-open what was lost (UE instrument, BS instrument or the
+        node agent), prepare it again and put both radios on one timebase again when a radio
+        restarted. A recovery that fails (the link drops again while re-opening, the agent
+        does not come back) raises, as the monostatic executor's does: the runner records
+        that fault too, and its next attempt meets the fault again and counts against
+        ``faults.max_retries``. What a failed recovery left undone (a UE radio not set up,
+        radios off the common timebase) is done by the next one."""
         if isinstance(step, SweepCapture):
             discard_incomplete(self.run_dir.captures, step.capture_id)
-
-    def _recover(self, error: InstrumentError) -> None:
         role = error.instrument
-        resync = False
         if isinstance(error, InstrumentDisconnected) and role in UE_ROLES:
-            if self.reopen is not None and role in self.lab.instruments:
-                log.warning("re-opening %s after: %s", role, error)
-                with contextlib.suppress(InstrumentError):
-                    self.lab.instruments[role].close()
-                self.lab.add(role, self.reopen(role))
-                if role != "ue_rotator":
-                    self._prepare_ue()
-                    resync = role == "ue_usrp"
-        else:
-            resync = self.bs.recover(error)
-        if resync:
+            self._reopen_ue(role)
+        elif self.bs.recover(error):
+            self._synced = False
+        if not self._prepared:
+            return  # the runner's next attempt at prepare() does the rest
+        if not self._ue_prepared:
+            self._prepare_ue()
+        if not self._synced:
             self.synchronize_timebase()
+
+    def _reopen_ue(self, role: str) -> None:
+        if self.reopen is None or role not in self.lab.instruments:
+            return
+        log.warning("re-opening %s", role)
+        with contextlib.suppress(InstrumentError):
+            self.lab.instruments[role].close()
+        self.lab.add(role, self.reopen(role))
+        if role != "ue_rotator":
+            self._ue_prepared = False
+            self._synced = self._synced and role != "ue_usrp"
+
+    def recovery_faults(self) -> list[InstrumentError]:
+        """Faults met and handled since the last call (a BS TX fault whose capture had failed
+        at the UE already): the runner records them in the manifest."""
+        faults, self._recovery_faults = self._recovery_faults, []
+        return faults
 
     # ------------------------------------------------------------------ steps
     def execute(self, step: Step) -> dict[str, Any] | None:
@@ -596,8 +674,11 @@ class BistaticExecutor:
         ue_rot = self.lab.instruments.get("ue_rotator")
         if ue_rot is not None and step.ue_azimuth_deg is not None:
             ue_rot.move_to(step.ue_azimuth_deg, wait=False)
+            self._observe("ue_rotator", target_deg=step.ue_azimuth_deg)
         if step.bs_azimuth_deg is not None:
             self.bs.start_orient(step.bs_azimuth_deg)
+            if inst.bs_rotator is not None:
+                self._observe("bs_rotator", target_deg=step.bs_azimuth_deg)
         if ue_rot is not None and inst.ue_rotator is not None:
             ue_rot.wait_until_arrived(
                 tolerance_deg=inst.ue_rotator.tolerance_deg, timeout_s=inst.ue_rotator.timeout_s
@@ -609,32 +690,49 @@ class BistaticExecutor:
         )
         time.sleep(settle / self.time_scale)  # let the mounts stop swinging
 
-    def _capture(self, step: SweepCapture) -> dict[str, Any]:
-        lab, inst = self.lab, self.c.instruments
-        ue = lab.ue_usrp
+    def _sweep(self, step: SweepCapture) -> tuple[float, Any, dict[str, Any]]:
+        """Both halves of one sweep from the next frame start ``t0``: (t0, the UE's capture,
+        the BS burst's report)."""
+        ue = self.lab.ue_usrp
         t0 = next_frame_start_s(ue.time_now_s(), self.lead_s, self.frame_s)
-        lab.ue_array.schedule_beams(ue, self.sweep.events(t0, "ue", n_frames=self.frames), tx=False)
-        self.bs.start_sweep(step.capture_id, t0)
+        ue_events = self.sweep.events(t0, "ue", n_frames=self.frames)
+        ue_words = self.lab.ue_array.schedule_beams(ue, ue_events, tx=False)
+        bs_words = self.bs.start_sweep(step.capture_id, t0)["gpio_words"]
         try:
             rx = ue.capture(step.n_samples, start_time_s=t0, out=self._buffer)
         except InstrumentError:
-            with contextlib.suppress(InstrumentError):  # read the burst's reports all the same
-                self.bs.finish_sweep(raise_on_error=False)
+            self._burst_report_after_failed_capture()
             raise
         burst = self.bs.finish_sweep()
-        ue_rot = lab.instruments.get("ue_rotator")
+        for role, words, beams in (
+            ("ue_array", len(ue_words), self.sweep.ue_beam),
+            ("bs_array", bs_words, self.sweep.bs_beam),
+        ):  # after the sweep an array rests on the last beam it was switched to
+            self._observe(role, beam=int(beams[-1]), gpio_words=int(words), frame_start_s=t0)
+        self._observe("bs_usrp", burst_acked=burst["acked"], underflows=burst["underflows"])
+        return t0, rx, burst
+
+    def _burst_report_after_failed_capture(self) -> None:
+        """The UE capture failed: the burst's report is read all the same (the next burst must
+        not meet it), and a TX fault it holds is the BS radio's own, met in the same capture,
+        so it is recorded too (:meth:`recovery_faults`), not dropped with the capture."""
+        try:
+            self.bs.finish_sweep(raise_on_error=True)
+        except InstrumentError as exc:
+            log.warning("the BS burst of the failed capture failed too: %s", exc)
+            self._recovery_faults.append(exc)
+
+    def _capture_fields(self, step: SweepCapture, t0: float, burst: dict[str, Any]) -> Any:
+        """What one sweep capture measured: where, the rotators' readbacks, IF and LO."""
+        inst = self.c.instruments
+        ue_rot = self.lab.instruments.get("ue_rotator")
         ue_rot_deg = None if ue_rot is None else float(ue_rot.azimuth_deg)
         bs_rot_deg = self.bs.rotator_deg()
-        rx_if = float(ue.rx_freq_hz)
+        for role, deg in (("ue_rotator", ue_rot_deg), ("bs_rotator", bs_rot_deg)):
+            if deg is not None:
+                self._observe(role, azimuth_deg=deg)
+        rx_if = float(self.lab.ue_usrp.rx_freq_hz)
         lo_hz = self.c.carrier_hz - rx_if  # the mmWave LO module: RF = IF + LO
-        start, count = ssb_spans(self.sweep, self.frames)
-        beams_bs = np.tile(self.sweep.bs_beam, self.frames)
-        beams_ue = np.tile(self.sweep.ue_beam, self.frames)
-        ssb_k = np.tile(self.sweep.ssb_index, self.frames)
-        annotations = [
-            ssb_annotation(int(s), int(n), ssb_index=int(k), bs_beam=int(b), ue_beam=int(u))
-            for s, n, k, b, u in zip(start, count, ssb_k, beams_bs, beams_ue, strict=True)
-        ]
         radio = self._ue_radio.as_dict() if self._ue_radio is not None else {}
         extra = {
             "mmsense:track": step.track,
@@ -657,7 +755,7 @@ class BistaticExecutor:
             "mmsense:tx_power_dbm": self.c.waveform.tx_power_dbm,
             "mmsense:burst_acked": burst["acked"],
         }
-        fields = CaptureFields(
+        return CaptureFields(
             location=step.point_index,
             orientation_deg=step.ue_deg,
             rotator_tx_deg=bs_rot_deg,
@@ -666,6 +764,9 @@ class BistaticExecutor:
             lo_rx_hz=lo_hz,
             extra={k: v for k, v in extra.items() if v is not None},
         )
+
+    def _capture(self, step: SweepCapture) -> dict[str, Any]:
+        t0, rx, burst = self._sweep(step)
         result = save_capture(
             self.run_dir.captures,
             step.capture_id,
@@ -673,25 +774,23 @@ class BistaticExecutor:
             sample_rate_hz=self.sample_rate_hz,
             frequency_hz=self.c.carrier_hz,
             hw_time_s=rx.start_time_s,
-            capture=fields,
+            capture=self._capture_fields(step, t0, burst),
             global_fields={
                 "mmsense:campaign": self.c.name,
                 "mmsense:kind": self.c.kind,
                 "mmsense:burst_pattern": self.c.waveform.burst_pattern,
                 "mmsense:n_id_cell": self.c.waveform.n_id_cell,
             },
-            annotations=annotations,
+            annotations=ssb_annotations(self.sweep, self.frames),
         )
-        return {
-            "capture_id": step.capture_id,
-            "samples": int(step.n_samples),
-            "sha512": result.sha512,
-            "bytes": int(step.n_samples) * 4,
-            "track": step.track,
-            "point_index": step.point_index,
-            "orientation_index": step.orientation_index,
-            "frame_start_s": t0,
-        }
+        return capture_record(
+            step,
+            result.sha512,
+            track=step.track,
+            point_index=step.point_index,
+            orientation_index=step.orientation_index,
+            frame_start_s=t0,
+        )
 
     def make_safe(self) -> list[str]:
         """The BS half made safe (the lab's own instruments are the session's to close)."""

@@ -156,6 +156,13 @@ class Hooks(Protocol):
     def before_step(self, index: int, step: Step) -> None: ...
 
 
+def capture_record(step: Capture | Any, sha512: str, **fields: Any) -> dict[str, Any]:
+    """The manifest record of a capture an executor saved (what ``Executor.execute`` returns):
+    its id, samples, sha512 and bytes on disk (ci16, 4 bytes a sample), then ``fields``."""
+    n = int(step.n_samples)
+    return {"capture_id": step.capture_id, "samples": n, "sha512": sha512, "bytes": n * 4, **fields}
+
+
 # ----------------------------------------------------------------------------- progress
 
 
@@ -675,14 +682,12 @@ class MonostaticExecutor:
             capture=fields,
             global_fields={"mmsense:campaign": self.c.name, "mmsense:kind": self.c.kind},
         )
-        return {
-            "capture_id": step.capture_id,
-            "samples": int(step.n_samples),
-            "sha512": result.sha512,
-            "bytes": int(step.n_samples) * 4,
-            "location": step.location_index,
-            "direction_index": step.direction_index,
-        }
+        return capture_record(
+            step,
+            result.sha512,
+            location=step.location_index,
+            direction_index=step.direction_index,
+        )
 
 
 def executor_for(

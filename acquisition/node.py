@@ -2,8 +2,10 @@
 
 In the lab each node of the angle-SLAM system is its own host (a USRP-RIO with its phased
 array, ``angle-based-slam-5g-mmwave.txt`` sec. III-A); the controller runs on the UE side. The
-*node agent* runs on the BS host and carries out the BS half of the campaign
-(:class:`acquisition.bistatic.BsStation`): it opens the BS radio, array and rotator, prepares
+*node agent* runs on the BS host and carries out the BS half of the campaign: the BS node's
+one interface (:class:`acquisition.bistatic.BsNode`), implemented over ZMQ by :class:`RemoteBs`
+on the controller and dispatched by the agent to its :class:`acquisition.bistatic.LocalBs`. It
+opens the BS radio, array and rotator, prepares
 them, joins the shared PPS timebase, and for every capture queues the BS beam words and the TX
 burst at the frame start the controller chose.
 
@@ -14,11 +16,13 @@ Sockets (all JSON, one frame per message)
   "error": {type, instrument, command, reply, message, mro}, "instance": ...}``. An
   instrument fault inside the agent comes back to the controller as the same
   ``InstrumentError`` class (or its nearest base), so the campaign runner retries it exactly
-  as a local fault. Operations: ``hello``, ``ping``, ``configure`` (the resolved config, and
-  for dry runs the simulation to use; opens and prepares the BS), ``time_now``, ``arm_pps`` /
-  ``wait_pps`` (the two halves of a common ``set_time_next_pps``), ``orient_start`` /
-  ``orient_wait`` / ``rotator_deg``, ``start_sweep`` / ``finish_sweep``, ``recover``,
-  ``make_safe``, ``inject`` (dry runs only).
+  as a local fault. Operations: the agent's own ``hello``, ``ping``, ``configure`` (the
+  resolved config, and for dry runs the simulation to use; opens and prepares the BS),
+  ``recover`` (re-open a lost BS instrument), ``make_safe``, ``inject`` (dry runs only); and
+  the BS node's calls by their :class:`~acquisition.bistatic.BsNode` names
+  (``BsNode.REMOTE_CALLS``: ``time_now_s``, ``arm_pps`` / ``wait_pps``, the two halves of a
+  common ``set_time_next_pps``, ``start_orient`` / ``wait_orient`` / ``rotator_deg``,
+  ``start_sweep`` / ``finish_sweep``), with the method's arguments.
 * **Monitor**, PUB on ``pub_bind`` (by default the control port + 1): ``heartbeat`` every
   ``heartbeat_interval_s`` (with the agent's *instance* id, new at every start), ``status``
   changes, and a ``sweep`` summary per capture (frame start, GPIO words, burst ACK). Any
@@ -63,7 +67,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import hmac
+import inspect
 import ipaddress
 import json
 import logging
@@ -85,7 +91,7 @@ import zmq
 import zmq.auth
 from zmq.auth.thread import ThreadAuthenticator
 
-from acquisition.bistatic import BS_ROLES, BsStation, open_node_role
+from acquisition.bistatic import BS_ROLES, BsNode, LocalBs, open_node_role
 from acquisition.config import BistaticCampaign, parse_config
 from acquisition.lab import Backends, Lab
 from instruments.base import InstrumentDisconnected, InstrumentError
@@ -202,13 +208,17 @@ def create_curve_keys(directory: str | os.PathLike[str], name: str) -> tuple[Pat
     return Path(public), Path(secret)
 
 
-def _load_secret(path: str | os.PathLike[str], what: str) -> tuple[bytes, bytes]:
+def _load_certificate(path: str | os.PathLike[str], what: str) -> tuple[bytes, bytes | None]:
     try:
-        public, secret = zmq.auth.load_certificate(str(path))
+        return zmq.auth.load_certificate(str(path))
     except (OSError, ValueError) as exc:
         raise InsecureBindError(
             f"{what} {str(path)!r} is not a readable CURVE certificate: {exc}"
         ) from None
+
+
+def _load_secret(path: str | os.PathLike[str], what: str) -> tuple[bytes, bytes]:
+    public, secret = _load_certificate(path, what)
     if not secret:
         raise InsecureBindError(
             f"{what} {str(path)!r} holds no secret key; expected the '.key_secret' file "
@@ -218,13 +228,7 @@ def _load_secret(path: str | os.PathLike[str], what: str) -> tuple[bytes, bytes]
 
 
 def _load_public(path: str | os.PathLike[str], what: str) -> bytes:
-    try:
-        public, _ = zmq.auth.load_certificate(str(path))
-    except (OSError, ValueError) as exc:
-        raise InsecureBindError(
-            f"{what} {str(path)!r} is not a readable CURVE certificate: {exc}"
-        ) from None
-    return public
+    return _load_certificate(path, what)[0]
 
 
 def load_allowed_client_keys(path: str | os.PathLike[str]) -> frozenset[bytes]:
@@ -458,12 +462,10 @@ class NodeAgent:
         self._stop = threading.Event()
         self._pub_lock = threading.Lock()
         self.lab = Lab()
-        self.station: BsStation | None = None
+        self.station: LocalBs | None = None
         self.simulation: Any = None
         self.state = "idle"
         self._last_contact = time.monotonic()
-        self._campaign: BistaticCampaign | None = None
-        self._backends: Backends | None = None
         self._sweep: dict[str, Any] = {}
         try:
             curve: tuple[bytes, bytes] | None = None
@@ -599,6 +601,8 @@ class NodeAgent:
                     )
                 )
         handler = getattr(self, f"_op_{op}", None)
+        if handler is None and op in BsNode.REMOTE_CALLS:
+            handler = functools.partial(self._call, op)
         if handler is None:
             err = ValueError(
                 f"unknown operation {op!r}; expected one of {sorted(self.operations())}"
@@ -620,10 +624,10 @@ class NodeAgent:
 
     @classmethod
     def operations(cls) -> list[str]:
-        return [n[4:] for n in dir(cls) if n.startswith("_op_")]
+        return sorted([n[4:] for n in dir(cls) if n.startswith("_op_")] + [*BsNode.REMOTE_CALLS])
 
     # ------------------------------------------------------------------ operations
-    def _station(self, op: str) -> BsStation:
+    def _station(self, op: str) -> LocalBs:
         if self.station is None:
             raise AgentNotReady(
                 "the agent has not been configured", instrument="bs_agent", command=op
@@ -672,9 +676,12 @@ class NodeAgent:
                 if role == "bs_rotator" and campaign.instruments.bs_rotator is None:
                     continue
                 self.lab.add(role, open_node_role(campaign, role, backends))
-            self._backends = backends
-            self._campaign = campaign
-            self.station = BsStation(campaign, self.lab.instruments, time_scale=time_scale)
+            self.station = LocalBs(
+                campaign,
+                self.lab,
+                reopen=functools.partial(open_node_role, campaign, backends=backends),
+                time_scale=time_scale,
+            )
             info = self.station.prepare()
         except BaseException:
             self._close_station()
@@ -683,55 +690,30 @@ class NodeAgent:
         self._set_state("ready", campaign=campaign.name)
         return {"instance": self.instance, **info}
 
-    def _op_time_now(self) -> float:
-        return self._station("time_now").time_now_s()
-
-    def _op_arm_pps(self, t_s: float) -> None:
-        self._station("arm_pps").arm_pps(float(t_s))
-
-    def _op_wait_pps(self, t_s: float, timeout_s: float = 2.5) -> float:
-        now = self._station("wait_pps").wait_pps(float(t_s), float(timeout_s))
-        self.publish("status", state=self.state, pps_time_s=float(t_s))
-        return now
-
-    def _op_orient_start(self, azimuth_deg: float) -> float | None:
-        return self._station("orient_start").start_orient(float(azimuth_deg))
-
-    def _op_orient_wait(self) -> None:
-        self._station("orient_wait").wait_orient()
-
-    def _op_rotator_deg(self) -> float | None:
-        return self._station("rotator_deg").rotator_deg()
-
-    def _op_start_sweep(self, capture_id: str, t0_s: float) -> dict[str, Any]:
-        station = self._station("start_sweep")
-        if not station.prepared:
+    def _call(self, op: str, **args: Any) -> Any:
+        """One of the BS node's calls (``BsNode.REMOTE_CALLS``), on the local BS half. A BS
+        half made safe since it was configured (the controller was lost) is not swept with:
+        the controller must configure it again."""
+        station = self._station(op)
+        if op == "start_sweep" and not station.prepared:
             raise AgentNotReady(
                 "the BS half was made safe (controller lost); configure again",
                 instrument="bs_agent",
-                command="start_sweep",
+                command=op,
             )
-        result = station.start_sweep(str(capture_id), float(t0_s))
-        self._sweep = result
+        result = getattr(station, op)(**args)
+        if op == "wait_pps":
+            self.publish("status", state=self.state, pps_time_s=args.get("t_s"))
+        elif op == "start_sweep":
+            self._sweep = result
+        elif op == "finish_sweep":
+            self.publish("sweep", **self._sweep, **result)
         return result
-
-    def _op_finish_sweep(self, raise_on_error: bool = True) -> dict[str, Any]:
-        stats = self._station("finish_sweep").finish_sweep(raise_on_error=bool(raise_on_error))
-        self.publish("sweep", **self._sweep, **stats)
-        return stats
 
     def _op_recover(self, role: str, error_type: str = "") -> bool:
         """Re-open a lost BS instrument and prepare again; True when the radio restarted."""
-        station = self._station("recover")
-        if role not in self.lab.instruments or self._campaign is None or self._backends is None:
-            return False
-        log.warning("re-opening %s after %s", role, error_type or "a fault")
-        with contextlib.suppress(InstrumentError):
-            self.lab.instruments[role].close()
-        self.lab.add(role, open_node_role(self._campaign, role, self._backends))
-        if role != "bs_rotator":
-            station.prepare()
-        return role == "bs_usrp"
+        log.warning("%s lost (%s)", role, error_type or "a fault")
+        return self._station("recover").reopen_role(str(role))
 
     def _op_make_safe(self) -> list[str]:
         if self.station is None:
@@ -1096,8 +1078,8 @@ class NodeClient:
         self.close()
 
 
-class RemoteBs:
-    """The BS half (``acquisition.bistatic.BsSide``) carried out by a node agent.
+class RemoteBs(BsNode):
+    """The BS half (:class:`acquisition.bistatic.BsNode`) carried out by a node agent.
 
     ``simulation`` (dry runs) is what the agent needs to simulate the BS instruments
     (``SimulatedLab.agent_simulation()``). ``reconnect_timeout_s`` bounds how long a recovery
@@ -1142,7 +1124,7 @@ class RemoteBs:
         return result
 
     def time_now_s(self) -> float:
-        return float(self.client.request("time_now"))
+        return float(self.client.request("time_now_s"))
 
     def arm_pps(self, t_s: float) -> None:
         self.client.request("arm_pps", t_s=t_s)
@@ -1151,10 +1133,10 @@ class RemoteBs:
         return float(self.client.request("wait_pps", t_s=t_s))
 
     def start_orient(self, azimuth_deg: float) -> float | None:
-        return self.client.request("orient_start", azimuth_deg=azimuth_deg)
+        return self.client.request("start_orient", azimuth_deg=azimuth_deg)
 
     def wait_orient(self) -> None:
-        self.client.request("orient_wait", timeout_s=self._orient_timeout_s)
+        self.client.request("wait_orient", timeout_s=self._orient_timeout_s)
 
     def rotator_deg(self) -> float | None:
         return self.client.request("rotator_deg")
@@ -1168,16 +1150,17 @@ class RemoteBs:
     def recover(self, error: InstrumentError) -> bool:
         """After a lost or restarted agent: wait for it (the campaign pauses), configure it
         again. After a lost BS instrument inside the agent: the agent re-opens it. Returns
-        True when the BS radio restarted (the timebase must be set again)."""
+        True when the BS radio restarted (the timebase must be set again); raises AgentLost
+        when the agent did not come back within ``reconnect_timeout_s``."""
         if isinstance(error, AgentLost | AgentNotReady) or error.instrument == self.client.name:
             log.warning(
                 "node agent lost (%s): waiting up to %.0f s for it", error, self.reconnect_timeout_s
             )
             if not self.client.wait_alive(self.reconnect_timeout_s):
-                log.error(
-                    "the node agent did not come back within %.0f s", self.reconnect_timeout_s
+                raise self.client._lost(
+                    f"the node agent did not come back within {self.reconnect_timeout_s:g} s",
+                    "recover",
                 )
-                return False
             self.prepare()
             return True
         if isinstance(error, InstrumentDisconnected) and error.instrument in BS_ROLES:
@@ -1361,17 +1344,38 @@ class AgentProcess:
 
 
 def add_agent_arguments(parser: argparse.ArgumentParser) -> None:
-    """The ``agent`` command's options (``run_campaign.py agent``, ``-m acquisition.node``)."""
+    """The ``agent`` command's options (``run_campaign.py agent``, ``-m acquisition.node``),
+    each stored under the name of the :func:`serve_agent` argument it sets."""
     parser.add_argument("--bind", default="tcp://127.0.0.1:5555", help="control endpoint (REP)")
     parser.add_argument("--pub-bind", default=None, help="monitor endpoint (PUB); default port+1")
     parser.add_argument(
-        "--curve-secret-key", default=None, help="the agent's CURVE secret certificate"
+        "--curve-secret-key",
+        dest="curve_secret_key_file",
+        metavar="FILE",
+        default=None,
+        help="the agent's CURVE secret certificate",
     )
     parser.add_argument(
-        "--allow-clients", default=None, help="allowed controllers' public keys (file or directory)"
+        "--allow-clients",
+        dest="allow_clients_file",
+        metavar="PATH",
+        default=None,
+        help="allowed controllers' public keys (file or directory)",
     )
-    parser.add_argument("--heartbeat-interval", type=float, default=DEFAULT_HEARTBEAT_INTERVAL_S)
-    parser.add_argument("--controller-timeout", type=float, default=DEFAULT_CONTROLLER_TIMEOUT_S)
+    parser.add_argument(
+        "--heartbeat-interval",
+        dest="heartbeat_interval_s",
+        metavar="S",
+        type=float,
+        default=DEFAULT_HEARTBEAT_INTERVAL_S,
+    )
+    parser.add_argument(
+        "--controller-timeout",
+        dest="controller_timeout_s",
+        metavar="S",
+        type=float,
+        default=DEFAULT_CONTROLLER_TIMEOUT_S,
+    )
     parser.add_argument(
         "--allow-simulation", action="store_true", help="dry runs: accept simulated instruments"
     )
@@ -1391,18 +1395,8 @@ def add_agent_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run_agent_command(args: argparse.Namespace) -> int:
     """Run the agent from parsed :func:`add_agent_arguments` options."""
-    return serve_agent(
-        args.bind,
-        curve_secret_key_file=args.curve_secret_key,
-        allow_clients_file=args.allow_clients,
-        pub_bind=args.pub_bind,
-        heartbeat_interval_s=args.heartbeat_interval,
-        controller_timeout_s=args.controller_timeout,
-        allow_simulation=args.allow_simulation,
-        ready_file=args.ready_file,
-        parent_pid=args.parent_pid,
-        token_file=args.token_file,
-    )
+    names = inspect.signature(serve_agent).parameters
+    return serve_agent(**{name: getattr(args, name) for name in names})
 
 
 def main(argv: Sequence[str] | None = None) -> int:

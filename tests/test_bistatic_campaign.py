@@ -13,21 +13,31 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from unittest.mock import MagicMock
 
 import numpy as np
 import pytest
 import yaml
 
 from acquisition import session
-from acquisition.bistatic import burst_tx_scale, next_frame_start_s, ssb_spans
+from acquisition.bistatic import (
+    BistaticExecutor,
+    BsNode,
+    burst_tx_scale,
+    next_frame_start_s,
+    ssb_spans,
+)
 from acquisition.config import load_config
+from acquisition.lab import Lab
 from acquisition.nr import Numerology
 from acquisition.plan import build_plan
 from acquisition.recorder import read_capture, read_reference, verify_capture
-from acquisition.run_dir import Manifest
+from acquisition.run_dir import Manifest, RunDirectory
 from acquisition.schedule import ssb_sweep
 from acquisition.ssb_waveform import ssb_burst_waveform
+from instruments.base import InstrumentDisconnected, InstrumentError
 from instruments.codebook import DftCodebook
+from instruments.usrp import BurstError, TxStats
 
 ROOT = Path(__file__).resolve().parents[1]
 FS_HZ = 122.88e6
@@ -305,3 +315,86 @@ def test_an_array_fault_no_driver_checks_is_refused(tmp_path: Path) -> None:
     cfg = small_config(tmp_path, faults=[{"instrument": "ue_array", "fault": "pll_unlock"}])
     with pytest.raises(ValueError, match=r"inject_faults\[0\].*would go unnoticed"):
         session.start(cfg, tmp_path / "run", dry=True, live=False)
+
+
+# ----------------------------------------------------------------------------- executor faults
+
+
+def _fake_ue_usrp() -> MagicMock:
+    """A UE radio that answers what ``prepare_radio`` and a sweep ask, with the config's IF."""
+    usrp = MagicMock()
+    usrp.tune_rx.return_value = usrp.tune_tx.return_value = usrp.rx_freq_hz = 2.8e9
+    usrp.set_rx_rate.return_value = usrp.set_tx_rate.return_value = FS_HZ
+    usrp.set_rx_gain.return_value, usrp.set_tx_gain.return_value = 25.0, 0.0
+    usrp.time_now_s.return_value = 5.0
+    return usrp
+
+
+def _fake_executor(tmp_path: Path) -> tuple[BistaticExecutor, MagicMock, Lab]:
+    """A prepared executor on a fake UE lab and a fake BS node (no simulator)."""
+    campaign = load_config(small_config(tmp_path))
+    lab = Lab()
+    lab.add("ue_usrp", _fake_ue_usrp())
+    lab.add("ue_array", MagicMock())
+    bs = MagicMock(spec=BsNode)
+    bs.prepare.return_value = {
+        "radio": {"tx_if_hz": 2.8e9, "tx_gain_db": 21.0, "tx_rate_hz": FS_HZ},
+        "tx_scale": 0.1,
+    }
+    bs.wait_pps.return_value = 5.0  # the UE's time too: one PPS edge
+    bs.start_sweep.return_value = {"gpio_words": 129}
+    run = RunDirectory.create(tmp_path / "run", campaign.model_dump(mode="json"))
+    executor = BistaticExecutor(campaign, lab, run, person=None, bs=bs)
+    executor.prepare()
+    return executor, bs, lab
+
+
+def test_a_bs_tx_fault_in_a_capture_the_ue_lost_is_recorded_too(tmp_path: Path) -> None:
+    executor, bs, lab = _fake_executor(tmp_path)
+    lab.ue_usrp.capture.side_effect = InstrumentError(
+        "capture incomplete", instrument="ue_usrp", command="capture"
+    )
+    underflow = BurstError(
+        "TX burst failed", stats=TxStats(sent=10, acked=True, underflows=1), instrument="bs_usrp"
+    )
+
+    def finish_sweep(*, raise_on_error: bool = True) -> dict:
+        if raise_on_error:
+            raise underflow
+        return {"acked": True, "underflows": 1}
+
+    bs.finish_sweep.side_effect = finish_sweep
+    step = build_plan(executor.c).captures()[0]
+    with pytest.raises(InstrumentError, match="capture incomplete"):
+        executor.execute(step)
+    assert executor.recovery_faults() == [underflow]  # for the runner's manifest
+    assert executor.recovery_faults() == []
+
+
+def test_a_failed_recovery_fails_the_step_and_the_next_one_finishes_it(tmp_path: Path) -> None:
+    executor, bs, lab = _fake_executor(tmp_path)
+    step = build_plan(executor.c).captures()[0]
+    opened: list[MagicMock] = []
+
+    def reopen(role: str) -> MagicMock:
+        usrp = _fake_ue_usrp()  # lost again while being set up, the first time only
+        usrp.set_clock_source.side_effect = [
+            InstrumentDisconnected("lost again", instrument=role, command="set_clock_source"),
+            None,
+        ]
+        opened.append(usrp)
+        return usrp
+
+    executor.reopen = reopen
+    lost = InstrumentDisconnected("link lost", instrument="ue_usrp", command="capture")
+    with pytest.raises(InstrumentDisconnected, match="lost again"):
+        executor.recover(step, lost)
+    assert lab.ue_usrp is opened[0] and not opened[0].set_time_next_pps.called
+    # the next attempt meets another fault: its recovery sets the radio up and syncs it
+    executor.recover(step, InstrumentError("late", instrument="ue_usrp", command="capture"))
+    assert len(opened) == 1 and opened[0].set_rx_gain.called
+    assert opened[0].set_time_next_pps.called and bs.arm_pps.call_count == 2
+
+    bs.recover.side_effect = InstrumentDisconnected("agent gone", instrument="bs_agent")
+    with pytest.raises(InstrumentDisconnected, match="agent gone"):
+        executor.recover(step, InstrumentDisconnected("lost", instrument="bs_agent"))

@@ -25,6 +25,7 @@ from acquisition.node import (
     InsecureBindError,
     NodeAgent,
     NodeClient,
+    RemoteBs,
     create_curve_keys,
     is_loopback_endpoint,
     serve_agent,
@@ -109,21 +110,20 @@ def test_curve_agent_admits_listed_keys_and_refuses_others(tmp_path: Path) -> No
         heartbeat_interval_s=0.1,
     )
     thread = _serve_in_thread(agent)
-    try:
-        with NodeClient(
+
+    def client(secret: Path) -> NodeClient:
+        return NodeClient(
             agent.endpoint,
             pub_endpoint=agent.pub_endpoint,
             server_public_key_file=server_pub,
-            client_secret_key_file=good_secret,
-        ).start() as good:
+            client_secret_key_file=secret,
+        ).start()
+
+    try:
+        with client(good_secret) as good:
             assert good.wait_alive(5.0)
             assert good.request("hello")["instance"] == agent.instance
-        with NodeClient(
-            agent.endpoint,
-            pub_endpoint=agent.pub_endpoint,
-            server_public_key_file=server_pub,
-            client_secret_key_file=bad_secret,
-        ).start() as bad:
+        with client(bad_secret) as bad:
             assert not bad.wait_alive(1.0)  # not even the heartbeats reach an unknown key
             with pytest.raises(AgentLost):
                 bad.request("hello")
@@ -408,3 +408,15 @@ def test_local_mode_without_keys_still_needs_the_token(tmp_path: Path) -> None:
         agent.stop()
         thread.join(timeout=5)
         agent.close()
+
+
+def test_a_recovery_that_waits_in_vain_for_the_agent_fails(tmp_path: Path) -> None:
+    """The agent does not come back within ``reconnect_timeout_s``: the recovery raises (the
+    runner records it and the next attempt counts against the retries), not a quiet False."""
+    campaign = load_config(agent_config(tmp_path))
+    with NodeClient("tcp://127.0.0.1:9", heartbeat_timeout_s=0.1) as client:  # never started
+        bs = RemoteBs(client, campaign, reconnect_timeout_s=0.2)
+        lost = AgentLost("no heartbeat", instrument="bs_agent", command="start_sweep")
+        with pytest.raises(AgentLost, match=r"did not come back within 0\.2 s"):
+            bs.recover(lost)
+    assert "start_sweep" in NodeAgent.operations() and "configure" in NodeAgent.operations()
