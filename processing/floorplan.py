@@ -1,8 +1,9 @@
 """The floor plan a run's maps are drawn over (and scored against): walls and scatterers.
 
-Processing reads the scenario YAML (``truth/scenario.yaml`` of a dry run, or the floor plan a
-lab config names) with this light reader rather than the simulator's models, so processing a
-lab run never imports the simulator. The format is ARCHITECTURE.md's "Scenario files".
+Processing reads the scenario file (``truth/scenario.yaml`` of a dry run, or the floor plan a
+lab config names) through the scenario format, :mod:`acquisition.scenario` (one parser, one
+validation, the same errors), and keeps only what maps need. The format lives in acquisition,
+not in the simulator, so processing a lab run never imports :mod:`sims`.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from instruments.validation import ConfigError, Problem, read_yaml
+from acquisition.scenario import load_scenario
 
 
 @dataclass(frozen=True)
@@ -55,26 +56,13 @@ class FloorPlan:
 
 
 def load_floor_plan(path: str | Path) -> FloorPlan:
-    """Read the walls and scatterers of a scenario file (a ConfigError names what is wrong)."""
-    data = read_yaml(path)
-    if not isinstance(data, dict):
-        raise ConfigError(str(path), [Problem("", "expected a scenario mapping")])
-    try:
-        walls = tuple(
-            FloorWall(
-                tuple(map(float, w["a"])),
-                tuple(map(float, w["b"])),
-                str(w["material"]),
-                w.get("name"),
-            )
-            for w in data.get("walls") or []
-        )
-        scatterers = tuple(
-            FloorScatterer(str(s["name"]), tuple(map(float, s["position"])))
-            for s in data.get("scatterers") or []
-        )
-    except (KeyError, TypeError, ValueError) as exc:
-        raise ConfigError(
-            str(path), [Problem("walls/scatterers", f"malformed entry: {exc}")]
-        ) from None
-    return FloorPlan(str(data.get("name", Path(path).stem)), walls, scatterers)
+    """The walls and scatterers of a scenario file, read and validated by
+    :func:`acquisition.scenario.load_scenario` (a ConfigError names what is wrong)."""
+    scenario = load_scenario(Path(path))
+    walls = tuple(
+        FloorWall((w.a[0], w.a[1]), (w.b[0], w.b[1]), w.material, w.name) for w in scenario.walls
+    )
+    scatterers = tuple(
+        FloorScatterer(s.name, (s.position[0], s.position[1])) for s in scenario.scatterers
+    )
+    return FloorPlan(scenario.name, walls, scatterers)
