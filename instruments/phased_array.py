@@ -90,6 +90,7 @@ from instruments.base import (
     InstrumentError,
     InstrumentTimeout,
 )
+from instruments.checks import finite, positive
 from instruments.codebook import DftCodebook
 
 __all__ = [
@@ -366,9 +367,7 @@ def temperature_code_to_c(code: int) -> float:
 
 def temperature_c_to_code(temperature_c: float) -> int:
     """Die temperature to the nearest TEMPERATURE code, clipped to the 8-bit range."""
-    t = float(temperature_c)
-    if not math.isfinite(t):
-        raise ValueError(f"temperature must be finite, got {temperature_c!r}")
+    t = finite("temperature_c", temperature_c, "deg C")
     return int(min(max(round((t - TEMPERATURE_OFFSET_C) / TEMPERATURE_LSB_C), 0), 0xFF))
 
 
@@ -565,15 +564,13 @@ class PyftdiSpiLink:
         _parse_ftdi_url(url)  # bad syntax is a ValueError before any USB traffic
         if backend is not None and not isinstance(backend, IBackend):
             raise TypeError(f"backend must be a usb.backend.IBackend, got {type(backend).__name__}")
-        f = float(frequency_hz)
-        if not math.isfinite(f) or not 0 < f <= MAX_SPI_FREQUENCY_HZ:
+        f = positive("spi frequency_hz", frequency_hz, "Hz")
+        if f > MAX_SPI_FREQUENCY_HZ:
             raise ValueError(
                 f"spi frequency {frequency_hz!r} Hz outside (0, {MAX_SPI_FREQUENCY_HZ:g}] Hz"
             )
-        if not math.isfinite(float(timeout_s)) or float(timeout_s) <= 0:
-            raise ValueError(f"timeout_s must be a positive number, got {timeout_s!r}")
         self.resource = url
-        self.timeout_s = float(timeout_s)
+        self.timeout_s = positive("timeout_s", timeout_s, "s")
         self._device: usb.core.Device | None = None
         self._controller = SpiController(cs_count=cs + 1)
         timeout_ms = max(1, round(self.timeout_s * 1e3))
@@ -753,9 +750,7 @@ def strobe_sequence(
     """
     if not isinstance(tx, bool):
         raise TypeError(f"tx must be True or False, got {tx!r}")
-    setup, hold = float(setup_s), float(hold_s)
-    if not (math.isfinite(setup) and setup > 0 and math.isfinite(hold) and hold > 0):
-        raise ValueError(f"setup_s and hold_s must be positive, got {setup_s!r}, {hold_s!r}")
+    setup, hold = positive("setup_s", setup_s, "s"), positive("hold_s", hold_s, "s")
     words: list[tuple[float, int]] = []
     previous_edge_s = -math.inf
     last = None
