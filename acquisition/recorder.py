@@ -80,6 +80,8 @@ from sigmf import schema as sigmf_schema
 from sigmf.error import SigMFError
 from sigmf.sigmffile import fromfile
 
+from instruments.checks import finite, positive
+
 __all__ = [
     "CI16_FULL_SCALE",
     "EXTENSION_NAME",
@@ -252,10 +254,10 @@ class CounterPatternSource:
         real_time: bool = False,
         fifo_depth_s: float = 0.05,
     ):
-        self.sample_rate_hz = _positive_finite("sample_rate_hz", sample_rate_hz)
+        self.sample_rate_hz = positive("sample_rate_hz", sample_rate_hz, "Hz")
         self.start_time_s = float(start_time_s)
         self.real_time = bool(real_time)
-        self.fifo_depth_s = _positive_finite("fifo_depth_s", fifo_depth_s)
+        self.fifo_depth_s = positive("fifo_depth_s", fifo_depth_s, "s")
         self.position = 0  # index of the next sample the stream will deliver
         self._ramp = np.arange(0, dtype=np.uint32)
         self._t0: float | None = None
@@ -339,7 +341,7 @@ class CaptureFields:
         ):
             value = getattr(self, name)
             if value is not None:
-                out[f"mmsense:{name}"] = _finite(name, value)
+                out[f"mmsense:{name}"] = finite(name, value)
         extra = _namespaced(self.extra, "capture extra", allow_core=())
         clash = set(extra) & set(out)
         if clash:
@@ -492,6 +494,7 @@ class _Session:
         self.reason = ""
         self.first_time_s: float | None = None
         self.first_wall_s: float | None = None
+        self.timeline = 0  # samples since the first one, on the hardware clock
         self.sha512: str | None = None
         self.hashed_bytes = 0
         self.t_start = time.perf_counter()
@@ -689,10 +692,7 @@ class Recorder:
         s = self._session
         if s is None:
             raise RecorderBusyError("stop() called with no capture in progress")
-        extra = list(annotations)
-        for a in extra:
-            if not isinstance(a, Annotation):
-                raise TypeError(f"annotations must be Annotation objects, got {a!r}")
+        extra = _checked_annotations(annotations, None)
         s.annotations.extend(extra)
         s.stop_annotations = extra
         s.stop_requested.set()
@@ -733,28 +733,10 @@ class Recorder:
                 f"capture {self._session.capture_id!r} is in progress; stop it first"
             )
         capture_id = _check_capture_id(capture_id)
-        fs = _positive_finite("source.sample_rate_hz", self.source.sample_rate_hz)
-        if capture is not None and not isinstance(capture, CaptureFields):
-            raise TypeError(f"capture must be CaptureFields or None, got {capture!r}")
-        annotations = list(annotations)
-        for a in annotations:
-            if not isinstance(a, Annotation):
-                raise TypeError(f"annotations must be Annotation objects, got {a!r}")
-            if n_target is not None and a.end > n_target:
-                raise ValueError(
-                    f"annotation [{a.sample_start}, {a.end}) lies beyond the capture's "
-                    f"{n_target} samples"
-                )
-        if datetime_utc is not None and (
-            not isinstance(datetime_utc, datetime) or datetime_utc.utcoffset() is None
-        ):
-            raise ValueError(
-                f"datetime_utc must be a timezone-aware datetime, got {datetime_utc!r}"
-            )
-        capture_meta = {
-            sigmf.FREQUENCY_KEY: _finite("frequency_hz", frequency_hz),
-            **(capture.to_sigmf() if capture is not None else {}),
-        }
+        fs = positive("source.sample_rate_hz", self.source.sample_rate_hz, "Hz")
+        annotations = _checked_annotations(annotations, n_target)
+        _checked_datetime(datetime_utc)
+        capture_meta = _capture_segment(frequency_hz, capture)
         metadata = _recording_metadata(
             datatype=self.datatype,
             sample_rate_hz=fs,
@@ -901,12 +883,10 @@ class Recorder:
         return _DISCARD
 
     def _receive(self, s: _Session) -> None:
-        source = self.source
-        fs = s.sample_rate_hz
+        """Receive thread: fill free slots from the source and queue them for the writer,
+        until the target, a stop or the first loss."""
         m = self.buffer_samples
-        c = s.counters
         remaining = s.n_target
-        timeline = 0  # samples since the first one, on the hardware clock
         try:
             while not s.stop_requested.is_set() and not s.abort.is_set():
                 want = m if remaining is None else min(m, remaining)
@@ -918,65 +898,8 @@ class Recorder:
                         s.free.put(slot)
                     break
                 buf = self._discard if slot == _DISCARD else self._slots[slot]
-                filled = 0
-                lost = ""
-                while filled < want:
-                    res = source.recv_into(buf[filled:want])
-                    n = res.n_samples
-                    if (
-                        isinstance(n, bool)
-                        or not isinstance(n, (int, np.integer))
-                        or not (0 <= n <= want - filled)
-                    ):
-                        raise ValueError(
-                            f"{type(source).__name__}.recv_into returned n_samples={n!r}; "
-                            f"expected an int in [0, {want - filled}] (the buffer length)"
-                        )
-                    if res.overflows or res.dropped or res.late or res.timeouts:
-                        c.overflows += res.overflows
-                        c.dropped += res.dropped
-                        c.late += res.late
-                        c.timeouts += res.timeouts
-                        lost = _loss_reason(c)
-                    elif n == 0:
-                        c.timeouts += 1
-                        lost = "the source returned no samples and no reason (timeout)"
-                    if n:
-                        t = res.time_s
-                        if c.samples_received == 0:
-                            s.first_wall_s = time.time() - n / fs
-                            s.first_time_s = None if t is None else float(t)
-                        elif t is not None and s.first_time_s is not None:
-                            timeline += res.dropped
-                            gap_f = (t - s.first_time_s) * fs - timeline
-                            tolerance = 0.5 + 2.0 * math.ulp(abs(t)) * fs
-                            if abs(gap_f) > tolerance:
-                                gap = round(gap_f)
-                                c.discontinuities += 1
-                                c.dropped += max(gap, 0)
-                                timeline += gap
-                                lost = lost or (
-                                    f"hardware time jumped by {gap} samples "
-                                    f"({gap / fs:.3e} s) at sample {c.samples_received}"
-                                )
-                        timeline += n
-                        filled += n
-                        c.samples_received += n
-                    if lost or (remaining is None and s.stop_requested.is_set()):
-                        break  # a stream's stop() need not wait for the buffer to fill
-                if slot == _DISCARD:
-                    if not lost and filled and not s.abort.is_set():
-                        c.recorder_overruns += 1
-                        c.dropped += filled
-                        lost = (
-                            f"recorder overrun: no free buffer (pool of {self.n_buffers}); "
-                            f"{filled} samples dropped"
-                        )
-                elif filled and not lost:
-                    s.slot_len[slot] = filled
-                    s.full.put(slot)
-                else:
-                    s.free.put(slot)
+                filled, lost = self._fill(s, buf, want, open_length=remaining is None)
+                lost = self._hand_over(s, slot, filled, lost)
                 if lost:
                     s.lose(lost)
                     break
@@ -987,6 +910,77 @@ class Recorder:
         finally:
             s.t_receive_done = time.perf_counter()
             s.full.put(_SENTINEL)
+
+    def _fill(
+        self, s: _Session, buf: np.ndarray, want: int, *, open_length: bool
+    ) -> tuple[int, str]:
+        """Have the source fill ``buf[:want]`` (possibly over several calls); returns the
+        samples received and the loss that ended the fill ("" for none)."""
+        filled, lost = 0, ""
+        while filled < want:
+            res = self.source.recv_into(buf[filled:want])
+            n = self._checked_count(res, want - filled)
+            lost = _count_losses(s.counters, res, n)
+            if n:
+                jump = self._check_timeline(s, res, n)  # counted even after another loss
+                lost = lost or jump
+                filled += n
+                s.counters.samples_received += n
+            if lost or (open_length and s.stop_requested.is_set()):
+                break  # a stream's stop() need not wait for the buffer to fill
+        return filled, lost
+
+    def _checked_count(self, res: RecvResult, room: int) -> int:
+        """The sample count of one ``recv_into`` call, refused unless it fits the buffer."""
+        n = res.n_samples
+        if isinstance(n, bool) or not isinstance(n, int | np.integer) or not 0 <= n <= room:
+            raise ValueError(
+                f"{type(self.source).__name__}.recv_into returned n_samples={n!r}; "
+                f"expected an int in [0, {room}] (the buffer length)"
+            )
+        return int(n)
+
+    def _check_timeline(self, s: _Session, res: RecvResult, n: int) -> str:
+        """Follow the hardware time of the first sample of each call: a jump that the counts
+        do not explain is a discontinuity (samples lost even if no flag said so)."""
+        c, fs, t = s.counters, s.sample_rate_hz, res.time_s
+        lost = ""
+        if c.samples_received == 0:
+            s.first_wall_s = time.time() - n / fs
+            s.first_time_s = None if t is None else float(t)
+        elif t is not None and s.first_time_s is not None:
+            s.timeline += res.dropped
+            gap_f = (t - s.first_time_s) * fs - s.timeline
+            tolerance = 0.5 + 2.0 * math.ulp(abs(t)) * fs
+            if abs(gap_f) > tolerance:
+                gap = round(gap_f)
+                c.discontinuities += 1
+                c.dropped += max(gap, 0)
+                s.timeline += gap
+                lost = (
+                    f"hardware time jumped by {gap} samples ({gap / fs:.3e} s) at sample "
+                    f"{c.samples_received}"
+                )
+        s.timeline += n
+        return lost
+
+    def _hand_over(self, s: _Session, slot: int, filled: int, lost: str) -> str:
+        """Queue a filled slot for the writer (or return it to the pool); samples received
+        into the discard buffer are a recorder overrun. Returns the loss, if any."""
+        if slot == _DISCARD:
+            if not lost and filled and not s.abort.is_set():
+                s.counters.recorder_overruns += 1
+                s.counters.dropped += filled
+                lost = (
+                    f"recorder overrun: no free buffer (pool of {self.n_buffers}); "
+                    f"{filled} samples dropped"
+                )
+        elif filled and not lost:
+            s.slot_len[slot] = filled
+            s.full.put(slot)
+        else:
+            s.free.put(slot)
+        return lost
 
     def _write(self, s: _Session) -> None:
         c = s.counters
@@ -1080,31 +1074,19 @@ def save_capture(
     nearest). ``hw_time_s`` is the device time of the first sample. Data fsynced, then the
     metadata atomically, as :class:`Recorder` does.
     """
-    directory = Path(captures_dir)
     capture_id = _check_capture_id(capture_id)
-    fs = _positive_finite("sample_rate_hz", sample_rate_hz)
+    fs = positive("sample_rate_hz", sample_rate_hz, "Hz")
     if datatype not in _DATATYPES:
         raise ValueError(f"datatype is {datatype!r}; expected one of {tuple(_DATATYPES)}")
     payload = _file_layout(samples, datatype)
     n = payload.size // 2
-    if capture is not None and not isinstance(capture, CaptureFields):
-        raise TypeError(f"capture must be CaptureFields or None, got {capture!r}")
-    for a in annotations:
-        if not isinstance(a, Annotation):
-            raise TypeError(f"annotations must be Annotation objects, got {a!r}")
-        if a.end > n:
-            raise ValueError(f"annotation [{a.sample_start}, {a.end}) lies beyond {n} samples")
-    if datetime_utc is None:
-        datetime_utc = datetime.now(UTC)
-    elif not isinstance(datetime_utc, datetime) or datetime_utc.utcoffset() is None:
-        raise ValueError(f"datetime_utc must be a timezone-aware datetime, got {datetime_utc!r}")
-    segment: dict[str, Any] = {
-        sigmf.FREQUENCY_KEY: _finite("frequency_hz", frequency_hz),
-        sigmf.DATETIME_KEY: _sigmf_datetime(datetime_utc),
-        **(capture.to_sigmf() if capture is not None else {}),
+    annotations = _checked_annotations(annotations, n)
+    segment = {
+        **_capture_segment(frequency_hz, capture),
+        sigmf.DATETIME_KEY: _sigmf_datetime(_checked_datetime(datetime_utc) or datetime.now(UTC)),
     }
     if hw_time_s is not None:
-        segment[f"{EXTENSION_NAME}:hw_time_s"] = _finite("hw_time_s", hw_time_s)
+        segment[f"{EXTENSION_NAME}:hw_time_s"] = finite("hw_time_s", hw_time_s, "s")
     meta = _recording_metadata(
         datatype=datatype,
         sample_rate_hz=fs,
@@ -1113,24 +1095,10 @@ def save_capture(
         capture_fields=segment,
         annotations=annotations,
     )
-    data_path, meta_path, _ = _paths(directory, capture_id)
-    if meta_path.exists():
-        raise CaptureExistsError(f"{meta_path} exists: capture {capture_id!r} is not overwritten")
     view = memoryview(payload.view(np.uint8))
     digest = hashlib.sha512(view).hexdigest()
-    meta.set_global_field(sigmf.SHA512_KEY, digest)
-    meta.set_global_field(f"{EXTENSION_NAME}:samples", n)
-    for key in _COUNTER_KEYS:
-        meta.set_global_field(f"{EXTENSION_NAME}:{key}", 0)
-    t0 = time.perf_counter()
-    discard_incomplete(directory, capture_id)
-    try:
-        _write_file_durably(data_path, view)
-        t_written = time.perf_counter()
-        _publish_metadata(meta_path, meta.dumps() + "\n")
-    except BaseException:
-        discard_incomplete(directory, capture_id)
-        raise
+    _complete_in_memory_metadata(meta, digest, n)
+    paths, write_s, elapsed_s = _write_capture_files(Path(captures_dir), capture_id, view, meta)
     return CaptureResult(
         capture_id,
         True,
@@ -1139,11 +1107,40 @@ def save_capture(
         CaptureCounters(samples_received=n, samples_written=n),
         sha512=digest,
         hw_time_s=None if hw_time_s is None else float(hw_time_s),
-        data_path=data_path,
-        meta_path=meta_path,
-        write_s=t_written - t0,
-        elapsed_s=time.perf_counter() - t0,
+        data_path=paths[0],
+        meta_path=paths[1],
+        write_s=write_s,
+        elapsed_s=elapsed_s,
     )
+
+
+def _complete_in_memory_metadata(meta: SigMFFile, sha512: str, n_samples: int) -> None:
+    """The recorder's own global fields of a record written whole: its hash, its length and
+    zero losses."""
+    meta.set_global_field(sigmf.SHA512_KEY, sha512)
+    meta.set_global_field(f"{EXTENSION_NAME}:samples", n_samples)
+    for key in _COUNTER_KEYS:
+        meta.set_global_field(f"{EXTENSION_NAME}:{key}", 0)
+
+
+def _write_capture_files(
+    directory: Path, capture_id: str, data: memoryview, meta: SigMFFile
+) -> tuple[tuple[Path, Path], float, float]:
+    """Data fsynced, then the metadata published atomically; on any failure neither is left.
+    Returns (data path, metadata path), the seconds to the data being durable, and in all."""
+    data_path, meta_path, _ = _paths(directory, capture_id)
+    if meta_path.exists():
+        raise CaptureExistsError(f"{meta_path} exists: capture {capture_id!r} is not overwritten")
+    t0 = time.perf_counter()
+    discard_incomplete(directory, capture_id)
+    try:
+        _write_file_durably(data_path, data)
+        t_written = time.perf_counter()
+        _publish_metadata(meta_path, meta.dumps() + "\n")
+    except BaseException:
+        discard_incomplete(directory, capture_id)
+        raise
+    return (data_path, meta_path), t_written - t0, time.perf_counter() - t0
 
 
 def _file_layout(samples: object, datatype: str) -> np.ndarray:
@@ -1412,7 +1409,7 @@ def save_reference(
     tx.mkdir(parents=True, exist_ok=True)
     name = _check_capture_id(name)
     wave = _complex_array("waveform_time", waveform_time, ndim=1)
-    fs = _positive_finite("sample_rate_hz", sample_rate_hz)
+    fs = positive("sample_rate_hz", sample_rate_hz, "Hz")
     fields = dict(metadata or {})
     symbols_id = f"{name}-symbols"
     base = {"role": "tx_waveform", **fields}
@@ -1479,7 +1476,7 @@ def _save_recording(
         raise CaptureExistsError(f"{meta_path} exists with different data; not overwritten")
     capture = {}
     if frequency_hz is not None:
-        capture[sigmf.FREQUENCY_KEY] = _finite("frequency_hz", frequency_hz)
+        capture[sigmf.FREQUENCY_KEY] = finite("frequency_hz", frequency_hz, "Hz")
     meta = _recording_metadata(
         datatype="cf32_le",
         sample_rate_hz=sample_rate_hz,
@@ -1613,6 +1610,21 @@ def _sigmf_datetime(when: datetime) -> str:
     return when.astimezone(UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
 
 
+def _count_losses(c: CaptureCounters, res: RecvResult, n: int) -> str:
+    """Add one ``recv_into`` call's loss flags to ``c``; returns the loss ("" for none). A
+    call that brings no samples and no reason is a timeout."""
+    if res.overflows or res.dropped or res.late or res.timeouts:
+        c.overflows += res.overflows
+        c.dropped += res.dropped
+        c.late += res.late
+        c.timeouts += res.timeouts
+        return _loss_reason(c)
+    if n == 0:
+        c.timeouts += 1
+        return "the source returned no samples and no reason (timeout)"
+    return ""
+
+
 def _loss_reason(c: CaptureCounters) -> str:
     parts = [f"{k}={getattr(c, k)}" for k in _COUNTER_KEYS if getattr(c, k)]
     return ("samples lost: " + ", ".join(parts)) if parts else ""
@@ -1632,6 +1644,41 @@ def _check_capture_id(capture_id: object) -> str:
     return capture_id
 
 
+def _checked_annotations(
+    annotations: Sequence[Annotation], n_samples: int | None
+) -> list[Annotation]:
+    """``annotations`` as a list, each an :class:`Annotation` within ``n_samples`` (if known)."""
+    out = list(annotations)
+    for a in out:
+        if not isinstance(a, Annotation):
+            raise TypeError(f"annotations must be Annotation objects, got {a!r}")
+        if n_samples is not None and a.end > n_samples:
+            raise ValueError(
+                f"annotation [{a.sample_start}, {a.end}) lies beyond the capture's "
+                f"{n_samples} samples"
+            )
+    return out
+
+
+def _checked_datetime(datetime_utc: datetime | None) -> datetime | None:
+    """None, or a timezone-aware datetime (the UTC time of the first sample)."""
+    if datetime_utc is not None and (
+        not isinstance(datetime_utc, datetime) or datetime_utc.utcoffset() is None
+    ):
+        raise ValueError(f"datetime_utc must be a timezone-aware datetime, got {datetime_utc!r}")
+    return datetime_utc
+
+
+def _capture_segment(frequency_hz: float, capture: CaptureFields | None) -> dict[str, Any]:
+    """The capture segment's centre frequency and the caller's ``mmsense:`` fields."""
+    if capture is not None and not isinstance(capture, CaptureFields):
+        raise TypeError(f"capture must be CaptureFields or None, got {capture!r}")
+    return {
+        sigmf.FREQUENCY_KEY: finite("frequency_hz", frequency_hz, "Hz"),
+        **(capture.to_sigmf() if capture is not None else {}),
+    }
+
+
 def _index(name: str, value: object, *, low: int = 0) -> int:
     if isinstance(value, bool):
         raise TypeError(f"{name} must be an int, got {value!r}")
@@ -1642,25 +1689,6 @@ def _index(name: str, value: object, *, low: int = 0) -> int:
     if v < low:
         raise ValueError(f"{name} must be >= {low}, got {v}")
     return int(v)
-
-
-def _finite(name: str, value: object) -> float:
-    if isinstance(value, bool):
-        raise TypeError(f"{name} must be a number, got {value!r}")
-    try:
-        v = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise TypeError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return v
-
-
-def _positive_finite(name: str, value: object) -> float:
-    v = _finite(name, value)
-    if v <= 0:
-        raise ValueError(f"{name} must be > 0, got {value!r}")
-    return v
 
 
 def _complex_array(name: str, value: object, *, ndim: int) -> np.ndarray:

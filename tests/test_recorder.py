@@ -326,7 +326,9 @@ def test_continuous_stream_until_stop(captures: Path) -> None:
 
 
 def test_annotation_beyond_a_stopped_stream_discards_it(captures: Path) -> None:
-    rec = Recorder(CounterPatternSource(1e6, real_time=True), captures, buffer_samples=1000)
+    # a source that waits for the recorder: no loss on a loaded host ends the stream first
+    source = CounterPatternSource(1e6)
+    rec = Recorder(source, captures, buffer_samples=1000, backpressure=True)
     rec.start_stream("s", frequency_hz=F_RF_HZ)
     time.sleep(0.02)
     with pytest.raises(ValueError, match="beyond"):
