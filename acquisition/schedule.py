@@ -287,6 +287,69 @@ def _ssb_ends(numerology: Numerology, pattern: str) -> np.ndarray:
     return starts[symbols + SSB_N_SYMBOLS]
 
 
+def _exhaustive_beam_counts(n_bs_beams: object, n_ue_beams: object) -> tuple[int, int]:
+    """BS and UE beam counts whose pairs are the 64 SSBs of a burst, one pair each."""
+    n_bs = _check_count("n_bs_beams", n_bs_beams, 1)
+    n_ue = _check_count("n_ue_beams", n_ue_beams, 1)
+    if n_bs * n_ue != SSB_PER_BURST:
+        raise ValueError(
+            f"an exhaustive sweep needs n_bs_beams * n_ue_beams = {SSB_PER_BURST} SSBs, got "
+            f"{n_bs} * {n_ue} = {n_bs * n_ue}"
+        )
+    return n_bs, n_ue
+
+
+def _check_guard_fits(
+    numerology: Numerology,
+    pattern: str,
+    guard: int,
+    start: np.ndarray,
+    prev_end: np.ndarray,
+    changes: np.ndarray,
+) -> None:
+    """Every beam change ``guard`` samples before its SSB must come after the previous SSB
+    ends (``on_short_gap="error"``); the first that does not is named."""
+    gap = start - prev_end
+    short = np.flatnonzero(changes & (gap < guard))
+    if not short.size:
+        return
+    i = int(short[0])
+    fs = numerology.sample_rate_hz
+    prev = f"SSB {i - 1}" if i else f"SSB {start.size - 1} of the previous frame"
+    raise ValueError(
+        f"guard_samples={guard} ({guard / fs * 1e9:.0f} ns) does not fit before SSB {i} of "
+        f"the {pattern!r} burst: it starts {int(gap[i])} samples after {prev} ends "
+        f"({short.size} SSBs are affected), so the beam would change during {prev}; "
+        f"expected guard_samples <= {int(gap[short].min())}, or on_short_gap='clip' to "
+        "switch at the previous SSB's end (the transient then falls in the cyclic prefix)"
+    )
+
+
+def _check_transient_in_cp(
+    t_switch: int, switch: np.ndarray, start: np.ndarray, first_cp: np.ndarray
+) -> None:
+    """The switching transient must end within each SSB's first cyclic prefix."""
+    late = np.flatnonzero(switch + t_switch > start + first_cp)
+    if late.size:
+        i = int(late[0])
+        raise ValueError(
+            f"the {t_switch}-sample beam switching transient before SSB {i} would run "
+            f"{int(switch[i] + t_switch - start[i] - first_cp[i])} samples past its first "
+            f"cyclic prefix ({int(first_cp[i])} samples) into the FFT window; expected a "
+            f"guard of at least {t_switch - int(first_cp[i])} samples there"
+        )
+
+
+def _check_latch_fits(setup: int, hold: int, switch: np.ndarray, samples_per_frame: int) -> None:
+    """Latch setup and hold must fit between consecutive beam switches (the sweep repeats)."""
+    spacing = np.diff(np.append(switch, switch[0] + samples_per_frame))
+    if hold + setup > spacing.min():
+        raise ValueError(
+            f"latch hold + setup ({hold} + {setup} samples) must fit in the "
+            f"{int(spacing.min())} samples between consecutive beam switches"
+        )
+
+
 def ssb_sweep(
     numerology: Numerology,
     pattern: Literal["paper", "case_d"],
@@ -314,13 +377,7 @@ def ssb_sweep(
     """
     if not isinstance(numerology, Numerology):
         raise TypeError(f"numerology must be a Numerology, got {type(numerology).__name__}")
-    n_bs = _check_count("n_bs_beams", n_bs_beams, 1)
-    n_ue = _check_count("n_ue_beams", n_ue_beams, 1)
-    if n_bs * n_ue != SSB_PER_BURST:
-        raise ValueError(
-            f"an exhaustive sweep needs n_bs_beams * n_ue_beams = {SSB_PER_BURST} SSBs, got "
-            f"{n_bs} * {n_ue} = {n_bs * n_ue}"
-        )
+    n_bs, n_ue = _exhaustive_beam_counts(n_bs_beams, n_ue_beams)
     if on_short_gap not in ("error", "clip"):
         raise ValueError(f"on_short_gap must be 'error' or 'clip', got {on_short_gap!r}")
     bs_pins = BeamPinMap.coerce(GpioPinMap() if bs_pins is None else bs_pins)
@@ -337,39 +394,15 @@ def ssb_sweep(
     # the previous SSB of SSB 0 is the last SSB of the previous frame (the sweep repeats)
     prev_end = np.roll(end, 1)
     prev_end[0] -= numerology.samples_per_frame
-    gap = start - prev_end
     changes = (bs_beam != np.roll(bs_beam, 1)) | (ue_beam != np.roll(ue_beam, 1))
-    short = np.flatnonzero(changes & (gap < guard))
-    if short.size and on_short_gap == "error":
-        i = int(short[0])
-        fs = numerology.sample_rate_hz
-        prev = f"SSB {i - 1}" if i else f"SSB {start.size - 1} of the previous frame"
-        raise ValueError(
-            f"guard_samples={guard} ({guard / fs * 1e9:.0f} ns) does not fit before SSB {i} of "
-            f"the {pattern!r} burst: it starts {int(gap[i])} samples after {prev} ends "
-            f"({short.size} SSBs are affected), so the beam would change during {prev}; "
-            f"expected guard_samples <= {int(gap[short].min())}, or on_short_gap='clip' to "
-            "switch at the previous SSB's end (the transient then falls in the cyclic prefix)"
-        )
+    if on_short_gap == "error":
+        _check_guard_fits(numerology, pattern, guard, start, prev_end, changes)
     switch = np.maximum(start - guard, prev_end)
     first_cp = numerology.cp_lengths_frame().ravel()[
         ssb_start_symbols(pattern, scs_khz=numerology.scs_khz)
     ]
-    late = np.flatnonzero(switch + t_switch > start + first_cp)
-    if late.size:
-        i = int(late[0])
-        raise ValueError(
-            f"the {t_switch}-sample beam switching transient before SSB {i} would run "
-            f"{int(switch[i] + t_switch - start[i] - first_cp[i])} samples past its first "
-            f"cyclic prefix ({int(first_cp[i])} samples) into the FFT window; expected a "
-            f"guard of at least {t_switch - int(first_cp[i])} samples there"
-        )
-    spacing = np.diff(np.append(switch, switch[0] + numerology.samples_per_frame))
-    if hold + setup > spacing.min():
-        raise ValueError(
-            f"latch hold + setup ({hold} + {setup} samples) must fit in the "
-            f"{int(spacing.min())} samples between consecutive beam switches"
-        )
+    _check_transient_in_cp(t_switch, switch, start, first_cp)
+    _check_latch_fits(setup, hold, switch, numerology.samples_per_frame)
     return SsbSweep(
         numerology=numerology,
         pattern=pattern,
