@@ -29,6 +29,7 @@ Run: ``python bench/range_angle.py``
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -157,7 +158,8 @@ def main() -> None:
         f"equal objective: working-set FISTA {t_fista * 1e3:.1f} ms = {t_fista / t_bp:.1f}x the "
         f"back-projection floor; {t_ista / t_fista:.0f}x faster than Algorithm 1 "
         f"(structured), {t_ista_dense / t_fista:.0f}x than Algorithm 1 with dense products, "
-        f"{t_full / t_fista:.1f}x than full-grid FISTA"
+        f"{t_full / t_fista:.1f}x than full-grid FISTA "
+        f"[load {' '.join(f'{v:.1f}' for v in os.getloadavg())}]"
     )
 
     noise_std = ls_noise_std(model, estimate_noise_variance(y, x), x)

@@ -598,8 +598,15 @@ class RangeAngleModel:
         whatever the subcarriers): an FFT of length >= 2 C_R - 1 per column. Exact up to
         rounding (float64); equal to ``gram_range @ chart @ gram_pattern``.
         """
-        rows = np.flatnonzero(np.any(chart != 0, axis=1))
-        cols = np.flatnonzero(np.any(chart != 0, axis=0))
+        occupied = chart != 0
+        rows = np.flatnonzero(np.any(occupied, axis=1))
+        cols = np.flatnonzero(np.any(occupied, axis=0))
+        return self.normal_operator_on(chart, rows, cols)
+
+    def normal_operator_on(
+        self, chart: np.ndarray, rows: np.ndarray, cols: np.ndarray
+    ) -> np.ndarray:
+        """:meth:`normal_operator` of a chart that is zero off rows x cols (sorted, unique)."""
         out_shape = (self.gram_range.shape[0], self.gram_pattern.shape[1])
         if rows.size == 0:
             return np.zeros(out_shape, dtype=complex)
@@ -632,9 +639,10 @@ class RangeAngleModel:
         """C B G, shape (N, I): the noise-free coherent integration a chart predicts."""
         return self.steering @ chart @ self.pattern
 
-    def check_integration(self, z: ArrayLike) -> np.ndarray:
-        """``z`` as a complex (N, I) array, or a ValueError/TypeError naming what is wrong."""
-        arr = _complex_array(z, "z", (2,))
+    def check_integration(self, z: ArrayLike, *, check_finite: bool = True) -> np.ndarray:
+        """``z`` as a complex (N, I) array, or a ValueError/TypeError naming what is wrong
+        (``check_finite=False``: the caller checks a sum over it instead)."""
+        arr = _complex_array(z, "z", (2,), check_finite=check_finite)
         if arr.shape != (self.n_subcarriers, self.n_directions):
             raise ValueError(
                 f"z must be the coherent integration of shape (N, I) = "
@@ -1009,7 +1017,10 @@ class _Problem:
         if not isinstance(model, RangeAngleModel):
             raise TypeError(f"model must be a RangeAngleModel, got {type(model).__name__}")
         self.model = model
-        self.z = model.check_integration(z)
+        self.z = model.check_integration(z, check_finite=False)
+        self.z_energy = float(np.vdot(self.z, self.z).real)  # non-finite iff a sample is
+        if not math.isfinite(self.z_energy):
+            raise ValueError("z must be finite")
         beta = _real_scalar(beta, "beta", "(dimensionless)")
         if not 0.0 < beta < 1.0:
             raise ValueError(f"beta must be in (0, 1) (Algorithm 1), got {beta}")
@@ -1033,7 +1044,6 @@ class _Problem:
             raise ValueError(f"lam_scale must be 'relative' or 'absolute', got {lam_scale!r}")
         self.beta = beta
         self.eta = model.step_size(beta)
-        self.z_energy = float(np.sum(np.abs(self.z) ** 2))
         self.init = ls_chart(self.z, model) if init is None else model.check_chart(init, "init")
 
     def value(self, b: np.ndarray, hb: np.ndarray) -> float:
@@ -1238,9 +1248,9 @@ def _fista_working_set(
         if target_objective is not None and history[-1] <= target_objective:
             converged = True
             break
-        grad = np.abs(2.0 * (hb - prob.q)).ravel()
+        grad = np.abs(hb - prob.q).ravel()  # half the gradient's magnitude: |2 x| = 2 |x|
         grad[members] = 0.0
-        violators = np.flatnonzero(grad > prob.lam)  # off W, 0 not in the subdifferential
+        violators = np.flatnonzero(grad > 0.5 * prob.lam)  # off W, 0 not in the subdifferential
         if violators.size == 0 and members.size == 0:
             converged = True  # the all-zero chart is optimal: lambda empties it
             break
@@ -1279,5 +1289,6 @@ def _fista_working_set(
         b = np.zeros(model.grid.shape, dtype=complex)
         b.ravel()[members] = state.x
         members = members[state.x != 0]  # cells back at zero return only if they violate
-        hb = model.normal_operator(b)
+        rows, cols = np.divmod(members, n_angle)
+        hb = model.normal_operator_on(b, np.unique(rows), np.unique(cols))
     return SparseChart(b, iterations, converged, np.asarray(history), prob.lam, prob.eta)
