@@ -2,13 +2,15 @@
 
     .venv/bin/python bench/fidelity.py --kind monostatic [--channel image|raytrace]
         [--scenes 0,3,5] [--jobs 2] [--runs DIR] [--fresh | --score-only] [--json FILE]
+        [--scheduler ADDRESS]
 
 For every scene of the suite (:mod:`sims.scene_suite`, 24 per kind; ``--scenes`` takes indices
 into that list, as ``python -m sims.scene_suite list`` numbers them) it writes the scene's
 scenario and config, makes a dry run through the real session machinery
 (``acquisition.session.start``: simulated instruments behind the real drivers, the run
 directory, ``truth/``), processes it (``processing.monostatic.process_run`` or
-``processing.bistatic.process_bistatic_run``, one worker per job), and scores the result
+``processing.bistatic.process_bistatic_run``, one worker per job, or as tasks on the Dask
+scheduler given by ``--scheduler``: the path of ``run_campaign.py process``), and scores the result
 against the truth the dry run wrote (``sims.truth``: physics of the channel, independent of
 every processing parameter). It prints one row per scene, then the median and the 90th
 percentile of each column, the time taken, and writes a JSON summary (``--json``, default
@@ -89,7 +91,13 @@ SHORT = {"ista": "ista", "imm_filtered": "filt", "imm_smoothed": "smooth"}
 
 
 def run_scene(
-    kind: str, index: int, channel: str, runs: str, fresh: bool, score_only: bool = False
+    kind: str,
+    index: int,
+    channel: str,
+    runs: str,
+    fresh: bool,
+    score_only: bool = False,
+    scheduler: str | None = None,
 ) -> dict[str, Any]:
     """Dry run (or re-use), process and score scene ``index`` of the suite; never raises.
 
@@ -120,13 +128,13 @@ def run_scene(
                 from processing.monostatic import process_run
 
                 if not score_only:
-                    process_run(run_path, workers=1, figures=False)
+                    _process(process_run, run_path, scheduler)
                 out.update(score_monostatic(run_path))
             else:
                 from processing.bistatic import process_bistatic_run
 
                 if not score_only:
-                    process_bistatic_run(run_path, workers=1, figures=False)
+                    _process(process_bistatic_run, run_path, scheduler)
                 out.update(score_bistatic(run_path))
             out["process_s"] = round(time.perf_counter() - t1, 1)
             out["run_dir"] = str(run_path)
@@ -137,6 +145,18 @@ def run_scene(
     out["seconds"] = round(time.perf_counter() - t0, 1)
     out["cpu_s"] = round(_cpu_s(resource) - cpu0, 1)
     return out
+
+
+def _process(process_run: Any, run_path: Path, scheduler: str | None) -> None:
+    """The path of ``run_campaign.py process`` (processing.pipeline): in this job's process,
+    or as tasks on the Dask scheduler at ``scheduler`` (processing.cluster)."""
+    if scheduler is None:
+        process_run(run_path, workers=1, figures=False)
+        return
+    from processing.cluster import open_client
+
+    with open_client(scheduler) as client:
+        process_run(run_path, figures=False, client=client)
 
 
 def _cpu_s(resource: Any) -> float:
@@ -511,6 +531,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--runs", type=Path, default=Path("/tmp/mmsense-fidelity"))
     parser.add_argument("--fresh", action="store_true", help="make every dry run again")
     parser.add_argument(
+        "--scheduler", metavar="ADDRESS", help="process on this Dask scheduler (tcp://host:8786)"
+    )
+    parser.add_argument(
         "--score-only",
         action="store_true",
         help="score the kept runs' processed outputs as they are (no dry run, no processing)",
@@ -547,7 +570,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         futures = [
             pool.submit(
-                run_scene, args.kind, i, args.channel, str(args.runs), args.fresh, args.score_only
+                run_scene,
+                args.kind,
+                i,
+                args.channel,
+                str(args.runs),
+                args.fresh,
+                args.score_only,
+                args.scheduler,
             )
             for i in scenes
         ]
