@@ -74,6 +74,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.ndimage import maximum_filter
 
+from instruments.antennas import wrap_angle_deg
+from instruments.checks import finite
 from processing.range_angle import CART_BASELINE_DEG, RangeAngleGrid, RangeAngleModel, cells_to_xy
 
 __all__ = [
@@ -133,20 +135,6 @@ class LocationScan:
     detections: tuple[Detection, ...]
 
 
-def _wrap_deg(angle_deg: np.ndarray | float) -> np.ndarray:
-    wrapped = np.mod(np.asarray(angle_deg, dtype=float) + 180.0, 360.0) - 180.0
-    return np.where(wrapped == -180.0, 180.0, wrapped)
-
-
-def _finite(value: object, name: str, unit: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise TypeError(f"{name} must be a real number in {unit}, got {value!r}")
-    out = float(value)
-    if not math.isfinite(out):
-        raise ValueError(f"{name} must be finite (in {unit}), got {value!r}")
-    return out
-
-
 def _chart(value: ArrayLike, name: str, shape: tuple[int, int]) -> np.ndarray:
     arr = np.asarray(value)
     if not np.issubdtype(arr.dtype, np.number) or arr.dtype == np.bool_:
@@ -179,7 +167,7 @@ def full_circle_sector_deg(start_deg: float, n_angle: int) -> tuple[float, float
     The cells are uniform around the circle (the last one a step short of the first), so no
     bearing falls between the last column and the first.
     """
-    start = _finite(start_deg, "start_deg", "degrees")
+    start = finite("start_deg", start_deg, "degrees")
     if isinstance(n_angle, bool) or not isinstance(n_angle, int | np.integer) or n_angle < 2:
         raise ValueError(f"n_angle must be an int >= 2, got {n_angle!r}")
     return (start, start + 360.0 - 360.0 / int(n_angle))
@@ -200,7 +188,7 @@ def noise_lambda(model: RangeAngleModel, noise_variance: float, x: ArrayLike) ->
     """
     if not isinstance(model, RangeAngleModel):
         raise TypeError(f"model must be a RangeAngleModel, got {type(model).__name__}")
-    sigma2 = _finite(noise_variance, "noise_variance", "(units of |y|)^2")
+    sigma2 = finite("noise_variance", noise_variance, "(units of |y|)^2")
     if sigma2 < 0.0:
         raise ValueError(f"noise_variance must be >= 0, got {sigma2}")
     xa = np.asarray(x)
@@ -242,6 +230,10 @@ def detect_targets(
     absolute SNR floor ``min_snr_db``. Without ``noise_std`` there is no absolute floor and an
     empty scene can still yield detections. ``dynamic_range_db`` is negative (-60 dB: keep
     cells within 60 dB of the strongest cell beyond ``min_range_m``).
+
+    Steps: the candidate cells (blind zone, dynamic range, SNR floor, local maxima on the
+    possibly circular grid), non-maximum suppression with the separation rule, and the
+    detections' eq. (4)/(15) quantities.
     """
     if not isinstance(grid, RangeAngleGrid):
         raise TypeError(f"grid must be a RangeAngleGrid, got {type(grid).__name__}")
@@ -251,23 +243,18 @@ def detect_targets(
         if reference_chart is None
         else _chart(reference_chart, "reference_chart", grid.shape)
     )
-    sep_m = _finite(min_separation_m, "min_separation_m", "metres")
-    sep_deg = _finite(min_separation_deg, "min_separation_deg", "degrees")
-    if sep_m < 0.0 or sep_deg < 0.0:
-        raise ValueError(f"minimum separations must be >= 0, got {sep_m} m and {sep_deg} deg")
-    if isinstance(max_targets, bool) or not isinstance(max_targets, int | np.integer):
-        raise TypeError(f"max_targets must be an int, got {max_targets!r}")
-    if max_targets < 0:
-        raise ValueError(f"max_targets must be >= 0, got {max_targets}")
-    dr_db = _finite(dynamic_range_db, "dynamic_range_db", "dB")
+    sep_m, sep_deg = _separations(min_separation_m, min_separation_deg)
+    _check_max_targets(max_targets)
+    dr_db = finite("dynamic_range_db", dynamic_range_db, "dB")
     if dr_db > 0.0:
         raise ValueError(
             f"dynamic_range_db is relative to the strongest cell and must be <= 0 dB "
             f"(e.g. -60), got {dr_db}"
         )
-    floor_m = _finite(min_range_m, "min_range_m", "metres")
-    offset_db = _finite(rss_offset_db, "rss_offset_db", "dB")
-    snr_floor_db = _finite(min_snr_db, "min_snr_db", "dB")
+    floor_m = finite("min_range_m", min_range_m, "metres")
+    offset_db = finite("rss_offset_db", rss_offset_db, "dB")
+    snr_floor_db = finite("min_snr_db", min_snr_db, "dB")
+    heading = finite("ue_heading_deg", ue_heading_deg, "degrees")
 
     magnitude = np.abs(values)
     cell_range = grid.cell_ranges_m(d_ant_m, baseline_deg=baseline_deg)
@@ -277,61 +264,126 @@ def detect_targets(
         return []
     strongest = float(magnitude[valid].max())
     valid &= magnitude >= strongest * 10.0 ** (dr_db / 20.0)
-
-    snr_db = np.full(grid.shape, np.nan)
+    snr_db = _snr_db(reference, noise_std, grid.shape)
     if noise_std is not None:
-        sigma = np.broadcast_to(np.asarray(noise_std, dtype=float), grid.shape)
-        if not np.all(np.isfinite(sigma)) or np.any(sigma <= 0.0):
-            raise ValueError("noise_std must be positive and finite (a scalar or one per cell)")
-        with np.errstate(divide="ignore"):
-            snr_db = 20.0 * np.log10(np.abs(reference) / sigma)
         valid &= snr_db >= snr_floor_db
 
-    circular = _grid_is_circular(grid)
-    modes = ["nearest", "wrap" if circular else "nearest"]
-    local_max = magnitude == maximum_filter(magnitude, size=3, mode=modes)
-    cand = np.flatnonzero(valid & local_max)
+    cand = _local_maxima(magnitude, valid, _grid_is_circular(grid))
     if cand.size == 0:
         return []
     p_all, q_all = np.unravel_index(cand, grid.shape)
     cand_range = cell_range[p_all, q_all]
     cand_angle = grid.angles_deg[q_all]
-    strength = magnitude[p_all, q_all].copy()
+    accepted = _suppress_non_maxima(
+        magnitude[p_all, q_all], cand_range, cand_angle, sep_m, sep_deg, max_targets
+    )
+    return [
+        _detection(
+            int(p_all[k]),
+            int(q_all[k]),
+            float(cand_range[k]),
+            float(cand_angle[k]),
+            values,
+            reference,
+            snr_db,
+            ue_xy_m,
+            heading,
+            offset_db,
+        )
+        for k in accepted
+    ]
 
+
+def _separations(min_separation_m: float, min_separation_deg: float) -> tuple[float, float]:
+    sep_m = finite("min_separation_m", min_separation_m, "metres")
+    sep_deg = finite("min_separation_deg", min_separation_deg, "degrees")
+    if sep_m < 0.0 or sep_deg < 0.0:
+        raise ValueError(f"minimum separations must be >= 0, got {sep_m} m and {sep_deg} deg")
+    return sep_m, sep_deg
+
+
+def _check_max_targets(max_targets: int) -> None:
+    if isinstance(max_targets, bool) or not isinstance(max_targets, int | np.integer):
+        raise TypeError(f"max_targets must be an int, got {max_targets!r}")
+    if max_targets < 0:
+        raise ValueError(f"max_targets must be >= 0, got {max_targets}")
+
+
+def _snr_db(
+    reference: np.ndarray, noise_std: ArrayLike | None, shape: tuple[int, int]
+) -> np.ndarray:
+    """20 log10(|B_ref| / sigma) per cell (NaN everywhere without a noise level)."""
+    snr_db = np.full(shape, np.nan)
+    if noise_std is None:
+        return snr_db
+    sigma = np.broadcast_to(np.asarray(noise_std, dtype=float), shape)
+    if not np.all(np.isfinite(sigma)) or np.any(sigma <= 0.0):
+        raise ValueError("noise_std must be positive and finite (a scalar or one per cell)")
+    with np.errstate(divide="ignore"):
+        return 20.0 * np.log10(np.abs(reference) / sigma)
+
+
+def _local_maxima(magnitude: np.ndarray, valid: np.ndarray, circular: bool) -> np.ndarray:
+    """Flat indices of the valid cells that are maxima of their 3 x 3 neighbourhood (the
+    angle axis wrapped on a full circle)."""
+    modes = ["nearest", "wrap" if circular else "nearest"]
+    local_max = magnitude == maximum_filter(magnitude, size=3, mode=modes)
+    return np.flatnonzero(valid & local_max)
+
+
+def _suppress_non_maxima(
+    strength: np.ndarray,
+    range_m: np.ndarray,
+    angle_deg: np.ndarray,
+    sep_m: float,
+    sep_deg: float,
+    max_targets: int,
+) -> list[int]:
+    """Strongest first: accept, suppress every candidate within sep_m in range *and* sep_deg
+    in angle (on the circle), until ``max_targets`` are accepted or none is left."""
+    strength = strength.copy()
     accepted: list[int] = []
     while len(accepted) < max_targets:
         k = int(np.argmax(strength))
         if strength[k] <= 0.0:
             break
         accepted.append(k)
-        near = (np.abs(cand_range - cand_range[k]) < sep_m) & (
-            np.abs(_wrap_deg(cand_angle - cand_angle[k])) < sep_deg
+        near = (np.abs(range_m - range_m[k]) < sep_m) & (
+            np.abs(wrap_angle_deg(angle_deg - angle_deg[k])) < sep_deg
         )
         near[k] = True
         strength[near] = -1.0
+    return accepted
 
-    heading = _finite(ue_heading_deg, "ue_heading_deg", "degrees")
-    detections = []
-    for k in accepted:
-        p, q = int(p_all[k]), int(q_all[k])
-        x, y = cells_to_xy(cand_range[k], cand_angle[k], ue_xy_m, heading)
-        ref_amp = abs(reference[p, q])
-        rss = 20.0 * math.log10(ref_amp) + offset_db if ref_amp > 0.0 else -math.inf
-        detections.append(
-            Detection(
-                range_m=float(cand_range[k]),
-                angle_deg=float(cand_angle[k]),
-                global_angle_deg=float(_wrap_deg(cand_angle[k] + heading)),
-                x=float(x),
-                y=float(y),
-                rss_db=float(rss),
-                snr_db=float(snr_db[p, q]),
-                range_index=p,
-                angle_index=q,
-                amplitude=complex(values[p, q]),
-            )
-        )
-    return detections
+
+def _detection(
+    p: int,
+    q: int,
+    range_m: float,
+    angle_deg: float,
+    values: np.ndarray,
+    reference: np.ndarray,
+    snr_db: np.ndarray,
+    ue_xy_m: Sequence[float],
+    heading_deg: float,
+    offset_db: float,
+) -> Detection:
+    """One accepted cell as a :class:`Detection` (eq. (15) position, RSS of the reference)."""
+    x, y = cells_to_xy(range_m, angle_deg, ue_xy_m, heading_deg)
+    ref_amp = abs(reference[p, q])
+    rss = 20.0 * math.log10(ref_amp) + offset_db if ref_amp > 0.0 else -math.inf
+    return Detection(
+        range_m=range_m,
+        angle_deg=angle_deg,
+        global_angle_deg=float(wrap_angle_deg(angle_deg + heading_deg)),
+        x=float(x),
+        y=float(y),
+        rss_db=float(rss),
+        snr_db=float(snr_db[p, q]),
+        range_index=p,
+        angle_index=q,
+        amplitude=complex(values[p, q]),
+    )
 
 
 def detections_to_rows(

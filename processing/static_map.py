@@ -56,6 +56,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy import ndimage
 
+from instruments.checks import finite
 from processing.detection import LocationScan
 from processing.range_angle import CART_BASELINE_DEG, RangeAngleGrid, cells_to_xy
 
@@ -105,15 +106,6 @@ DEFAULT_THRESHOLD_REL = 0.5
 # ---------------------------------------------------------------------------------------
 # input checks
 # ---------------------------------------------------------------------------------------
-
-
-def _real(value: object, name: str, unit: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise TypeError(f"{name} must be a real number ({unit}), got {value!r}")
-    out = float(value)
-    if not math.isfinite(out):
-        raise ValueError(f"{name} must be finite ({unit}), got {value!r}")
-    return out
 
 
 def _int(value: object, name: str) -> int:
@@ -302,7 +294,7 @@ def gaussian_kernel(
             raise ValueError(
                 f"{name} must be a positive odd number of cells (a centred kernel), got {n}"
             )
-    sigma = _real(sigma_cells, "sigma_cells", "cells")
+    sigma = finite("sigma_cells", sigma_cells, "cells")
     if sigma <= 0.0:
         raise ValueError(f"sigma_cells must be > 0 cells, got {sigma}")
     u = np.arange(u_n) - (u_n - 1) / 2
@@ -465,58 +457,27 @@ def grid_static_map(
     outside the extent are dropped. ``kernel_cells`` is U = V, ``sigma_cells`` the kernel's
     sigma. The threshold is ``threshold_abs`` if given, else ``threshold_rel`` x max.
     """
-    cell = _real(cell_m, "cell_m", "metres")
+    cell = finite("cell_m", cell_m, "metres")
     if cell <= 0.0:
         raise ValueError(f"cell_m must be > 0 m, got {cell}")
     kernel = gaussian_kernel(kernel_cells, kernel_cells, sigma_cells)
-    rel = _real(threshold_rel, "threshold_rel", "fraction of the map maximum")
+    rel = finite("threshold_rel", threshold_rel, "fraction of the map maximum")
     if not 0.0 < rel <= 1.0:
         raise ValueError(f"threshold_rel must be in (0, 1] (a fraction of the maximum), got {rel}")
     if threshold_abs is not None:
-        t_abs = _real(threshold_abs, "threshold_abs", "units of the chart magnitudes")
+        t_abs = finite("threshold_abs", threshold_abs, "units of the chart magnitudes")
         if t_abs < 0.0:
             raise ValueError(f"threshold_abs must be >= 0, got {t_abs}")
     if average not in ("all", "coverage"):
         raise ValueError(f"average must be 'all' or 'coverage', got {average!r}")
     source = _chart_source(charts, n_locations, 2 if extent_m is None else 1)
 
-    if extent_m is None:
-        extent = _auto_extent(source(), cell, kernel.shape[0] // 2)
-    else:
-        e = np.asarray(_numeric(extent_m, "extent_m"), dtype=float)
-        if e.shape != (4,) or not np.all(np.isfinite(e)) or not (e[0] < e[1] and e[2] < e[3]):
-            raise ValueError(
-                f"extent_m must be (x_min, x_max, y_min, y_max) in metres with min < max, "
-                f"got {extent_m!r}"
-            )
-        extent = (float(e[0]), float(e[1]), float(e[2]), float(e[3]))
-    n_x = max(1, math.ceil((extent[1] - extent[0]) / cell - 1e-9))
-    n_y = max(1, math.ceil((extent[3] - extent[2]) / cell - 1e-9))
-    extent = (extent[0], extent[0] + n_x * cell, extent[2], extent[2] + n_y * cell)
-    n_cells = n_x * n_y
-
-    total = np.zeros(n_cells)
-    coverage = np.zeros(n_cells, dtype=int)
-    n_loc = 0
-    for chart in source():
-        c = _checked(chart)
-        n_loc += 1
-        i, j = _cell_indices(c.x_m.ravel(), c.y_m.ravel(), extent, cell, (n_y, n_x))
-        inside = i >= 0
-        flat = j[inside] * n_x + i[inside]
-        cell_max = np.zeros(n_cells)
-        np.maximum.at(cell_max, flat, c.values.ravel()[inside])
-        covered = np.zeros(n_cells, dtype=bool)
-        covered[flat] = True
-        total += cell_max
-        coverage += covered
-    if n_loc == 0:
-        raise ValueError("grid_static_map needs at least one location's chart")
-
+    extent, (n_y, n_x) = _grid_extent(source, extent_m, cell, kernel.shape[0] // 2)
+    total, coverage, n_loc = _accumulate(source(), extent, cell, (n_y, n_x))
     if average == "all":
         mean = total / n_loc
     else:
-        mean = np.divide(total, coverage, out=np.zeros(n_cells), where=coverage > 0)
+        mean = np.divide(total, coverage, out=np.zeros(total.size), where=coverage > 0)
     mean = mean.reshape(n_y, n_x)
     smoothed = ndimage.correlate(mean, kernel, mode="constant", cval=0.0)
     smoothed = np.maximum(smoothed, 0.0)  # round-off below zero where the map is empty
@@ -530,6 +491,56 @@ def grid_static_map(
         threshold=float(threshold),
         n_locations=n_loc,
     )
+
+
+def _grid_extent(
+    source: Callable[[], Iterable], extent_m: Sequence[float] | None, cell: float, pad_cells: int
+) -> tuple[tuple[float, float, float, float], tuple[int, int]]:
+    """The map's extent (given, or the charts' bounding box padded by ``pad_cells``), grown to
+    whole cells, and its shape (n_y, n_x)."""
+    if extent_m is None:
+        extent = _auto_extent(source(), cell, pad_cells)
+    else:
+        e = np.asarray(_numeric(extent_m, "extent_m"), dtype=float)
+        if e.shape != (4,) or not np.all(np.isfinite(e)) or not (e[0] < e[1] and e[2] < e[3]):
+            raise ValueError(
+                f"extent_m must be (x_min, x_max, y_min, y_max) in metres with min < max, "
+                f"got {extent_m!r}"
+            )
+        extent = (float(e[0]), float(e[1]), float(e[2]), float(e[3]))
+    n_x = max(1, math.ceil((extent[1] - extent[0]) / cell - 1e-9))
+    n_y = max(1, math.ceil((extent[3] - extent[2]) / cell - 1e-9))
+    return (extent[0], extent[0] + n_x * cell, extent[2], extent[2] + n_y * cell), (n_y, n_x)
+
+
+def _accumulate(
+    charts: Iterable,
+    extent: tuple[float, float, float, float],
+    cell: float,
+    shape: tuple[int, int],
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Steps 1-2 of the module docstring: per location the maximum sample in each cell, summed
+    over the locations; with the number of locations that covered each cell."""
+    n_y, n_x = shape
+    n_cells = n_x * n_y
+    total = np.zeros(n_cells)
+    coverage = np.zeros(n_cells, dtype=int)
+    n_loc = 0
+    for chart in charts:
+        c = _checked(chart)
+        n_loc += 1
+        i, j = _cell_indices(c.x_m.ravel(), c.y_m.ravel(), extent, cell, shape)
+        inside = i >= 0
+        flat = j[inside] * n_x + i[inside]
+        cell_max = np.zeros(n_cells)
+        np.maximum.at(cell_max, flat, c.values.ravel()[inside])
+        covered = np.zeros(n_cells, dtype=bool)
+        covered[flat] = True
+        total += cell_max
+        coverage += covered
+    if n_loc == 0:
+        raise ValueError("grid_static_map needs at least one location's chart")
+    return total, coverage, n_loc
 
 
 # ---------------------------------------------------------------------------------------
