@@ -107,6 +107,7 @@ from numpy.typing import ArrayLike
 
 from acquisition.fft_length import fast_fft_length
 from instruments.antennas import Antenna, HornAntenna, combined_pattern, wrap_angle_deg
+from instruments.checks import finite
 
 __all__ = [
     "CART_BASELINE_DEG",
@@ -166,15 +167,6 @@ def _real_array(value: ArrayLike, name: str, unit: str) -> np.ndarray:
     return arr
 
 
-def _real_scalar(value: object, name: str, unit: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise TypeError(f"{name} must be a real number in {unit}, got {value!r}")
-    out = float(value)
-    if not math.isfinite(out):
-        raise ValueError(f"{name} must be finite (in {unit}), got {value!r}")
-    return out
-
-
 def _positive_int(value: object, name: str, minimum: int = 1) -> int:
     if isinstance(value, bool) or not isinstance(value, int | np.integer):
         raise TypeError(f"{name} must be an int, got {value!r}")
@@ -199,7 +191,7 @@ def _complex_array(
 
 
 def _check_d_ant(d_ant_m: object) -> float:
-    d = _real_scalar(d_ant_m, "d_ant_m", "metres")
+    d = finite("d_ant_m", d_ant_m, "metres")
     if d < 0.0:
         raise ValueError(f"d_ant_m is the TX-RX separation and must be >= 0 m, got {d}")
     return d
@@ -246,7 +238,7 @@ def range_from_delay(
     tau = _real_array(tau_s, "tau_s", "seconds")
     phi = _real_array(angle_deg, "angle_deg", "degrees")
     d = _check_d_ant(d_ant_m)
-    baseline = _real_scalar(baseline_deg, "baseline_deg", "degrees")
+    baseline = finite("baseline_deg", baseline_deg, "degrees")
     path_m = SPEED_OF_LIGHT_M_S * tau
     cos_psi = np.cos(np.deg2rad(phi - baseline))
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -275,7 +267,7 @@ def delay_from_range(
         raise ValueError(f"range_m must be >= 0 m, got minimum {rho.min()}")
     phi = np.deg2rad(_real_array(angle_deg, "angle_deg", "degrees"))
     d = _check_d_ant(d_ant_m)
-    beta = math.radians(_real_scalar(baseline_deg, "baseline_deg", "degrees"))
+    beta = math.radians(finite("baseline_deg", baseline_deg, "degrees"))
     tx = 0.5 * d * np.array([math.cos(beta), math.sin(beta)])
     px, py = rho * np.cos(phi), rho * np.sin(phi)
     d_tx = np.hypot(px - tx[0], py - tx[1])
@@ -300,7 +292,7 @@ def cells_to_xy(
     ue = _real_array(ue_xy_m, "ue_xy_m", "metres")
     if ue.shape != (2,):
         raise ValueError(f"ue_xy_m must be one (x, y) point in metres, got shape {ue.shape}")
-    heading = _real_scalar(ue_heading_deg, "ue_heading_deg", "degrees")
+    heading = finite("ue_heading_deg", ue_heading_deg, "degrees")
     global_rad = np.deg2rad(phi + heading)
     return ue[0] + rho * np.cos(global_rad), ue[1] + rho * np.sin(global_rad)
 
@@ -327,7 +319,7 @@ class RangeAngleGrid:
     sector_deg: tuple[float, float] = (-50.0, 50.0)
 
     def __post_init__(self) -> None:
-        r = _real_scalar(self.max_range_m, "max_range_m", "metres")
+        r = finite("max_range_m", self.max_range_m, "metres")
         if r <= 0.0:
             raise ValueError(f"max_range_m must be > 0 m, got {r}")
         _positive_int(self.n_range, "n_range", 2)
@@ -889,7 +881,7 @@ def ls_noise_std(
     s_{n,i} |P_iq|^2 = (|R|^2 S |P|^2)[p, q], exactly. ``x`` is (M, N) or (D, M, N).
     """
     _check_modes(range_compression, pattern_correlation)
-    sigma2 = _real_scalar(noise_variance, "noise_variance", "(power units of y)^2")
+    sigma2 = finite("noise_variance", noise_variance, "(power units of y)^2")
     if sigma2 < 0.0:
         raise ValueError(f"noise_variance must be >= 0, got {sigma2}")
     xa = _complex_array(x, "x", (2, 3))
@@ -939,7 +931,7 @@ def objective(chart: ArrayLike, z: ArrayLike, model: RangeAngleModel, lam: float
     """
     b = model.check_chart(chart)
     za = model.check_integration(z)
-    lam_abs = _real_scalar(lam, "lam", "units of the objective")
+    lam_abs = finite("lam", lam, "units of the objective")
     residual = za - model.synthesize(b)
     return float(np.sum(np.abs(residual) ** 2) + lam_abs * np.sum(np.abs(b)))
 
@@ -975,7 +967,7 @@ def objective_eq14(b_vec: ArrayLike, y_vec: ArrayLike, phi: np.ndarray, lam: flo
     """||y - Phi b||_2^2 + lambda ||b||_1, eq. (14), with an explicit dictionary."""
     b = _complex_array(b_vec, "b_vec", (1,))
     y = _complex_array(y_vec, "y_vec", (1,))
-    lam_abs = _real_scalar(lam, "lam", "units of the objective")
+    lam_abs = finite("lam", lam, "units of the objective")
     return float(np.sum(np.abs(y - phi @ b) ** 2) + lam_abs * np.sum(np.abs(b)))
 
 
@@ -1021,18 +1013,18 @@ class _Problem:
         self.z_energy = float(np.vdot(self.z, self.z).real)  # non-finite iff a sample is
         if not math.isfinite(self.z_energy):
             raise ValueError("z must be finite")
-        beta = _real_scalar(beta, "beta", "(dimensionless)")
+        beta = finite("beta", beta, None)
         if not 0.0 < beta < 1.0:
             raise ValueError(f"beta must be in (0, 1) (Algorithm 1), got {beta}")
         if beta > beta_max:
             raise ValueError(
                 f"beta must be <= {beta_max:g} for FISTA (it needs eta <= 1/L), got {beta}"
             )
-        self.tol = _real_scalar(tol, "tol", "(relative change)")
+        self.tol = finite("tol", tol)
         if self.tol < 0.0:
             raise ValueError(f"tol must be >= 0, got {tol}")
         self.max_iter = _positive_int(max_iter, "max_iter", 1)
-        lam_value = _real_scalar(lam, "lam", "(relative) or objective units (absolute)")
+        lam_value = finite("lam", lam, "(relative) or objective units (absolute)")
         if lam_value < 0.0:
             raise ValueError(f"lam must be >= 0, got {lam_value}")
         self.q = model.back_projection(self.z)

@@ -369,6 +369,34 @@ def _default_surfaces(kind: str, walls: tuple[int, ...], scatterer: str) -> tupl
     return tuple(f"wall:{int(w)}" for w in walls)
 
 
+def _single_bounce_paths(
+    kind: str,
+    points: np.ndarray,
+    d_tx_m: np.ndarray,
+    d_rx_m: np.ndarray,
+    tx: np.ndarray,
+    rx: np.ndarray,
+    *,
+    gain: np.ndarray,
+    wall_index: Sequence[tuple[int, ...]],
+    scatterer: Sequence[str] | None = None,
+) -> Paths:
+    """First-order paths TX -> point -> RX (scatterers, diffuse patches), legs d_tx and d_rx."""
+    return _make_paths(
+        kind,
+        order=np.ones(len(points)),
+        length_m=d_tx_m + d_rx_m,
+        first_xy=points,
+        last_xy=points,
+        tx=tx,
+        rx=rx,
+        gain=gain,
+        interactions=list(points[:, None, :]),
+        wall_index=wall_index,
+        scatterer=scatterer,
+    )
+
+
 def _make_paths(
     kind: str,
     order: np.ndarray,
@@ -597,16 +625,14 @@ def _scatterer_paths(
     if not ok.any():
         return Paths.empty()
     pos, names, rcs, r_tx, r_rx = pos[ok], names[ok], rcs[ok], r_tx[ok], r_rx[ok]
-    return _make_paths(
+    return _single_bounce_paths(
         "scatterer",
-        order=np.ones(len(pos)),
-        length_m=r_tx + r_rx,
-        first_xy=pos,
-        last_xy=pos,
-        tx=tx,
-        rx=rx,
+        pos,
+        r_tx,
+        r_rx,
+        tx,
+        rx,
         gain=_bistatic_amplitude(rcs, r_tx, r_rx, lam),
-        interactions=list(pos[:, None, :]),
         wall_index=[()] * len(pos),
         scatterer=list(names),
     )
@@ -683,17 +709,8 @@ def _diffuse_paths(
     gamma = np.array([m.reflection_amplitude for m in mats])[widx]
     rcs = 4.0 * s_coef**2 * gamma**2 * area * cos_in * cos_out  # Lambertian patch RCS
     gain = _bistatic_amplitude(rcs, d_tx, d_rx, lam) * np.exp(1j * phase)
-    return _make_paths(
-        "diffuse",
-        order=np.ones(len(centres)),
-        length_m=d_tx + d_rx,
-        first_xy=centres,
-        last_xy=centres,
-        tx=tx,
-        rx=rx,
-        gain=gain,
-        interactions=list(centres[:, None, :]),
-        wall_index=[(int(w),) for w in widx],
+    return _single_bounce_paths(
+        "diffuse", centres, d_tx, d_rx, tx, rx, gain=gain, wall_index=[(int(w),) for w in widx]
     )
 
 
