@@ -405,7 +405,7 @@ def point_jobs(
 def load_bistatic(run_path: str | Path) -> tuple[RunDirectory, BistaticCampaign]:
     """The run directory and its resolved config; a non-bistatic run is an error."""
     try:
-        run_dir = RunDirectory.open(run_path)
+        run_dir = RunDirectory.open(Path(run_path).resolve())  # workers may have another cwd
     except (OSError, ValueError) as exc:
         raise BistaticProcessingError(f"{run_path}: not a run directory ({exc})") from exc
     campaign = parse_config(read_yaml(run_dir.config_path), str(run_dir.config_path))

@@ -275,7 +275,7 @@ def location_jobs(run_dir: RunDirectory, campaign: MonostaticCampaign) -> list[L
 
 
 def load_monostatic(run_path: str | Path) -> tuple[RunDirectory, MonostaticCampaign]:
-    run_dir = RunDirectory.open(run_path)
+    run_dir = RunDirectory.open(Path(run_path).resolve())  # workers may have another cwd
     campaign = parse_config(read_yaml(run_dir.config_path), str(run_dir.config_path))
     if not isinstance(campaign, MonostaticCampaign):
         raise ProcessingError(f"{run_dir.path} is a {campaign.kind} run, not monostatic")
