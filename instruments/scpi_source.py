@@ -42,6 +42,7 @@ from typing import Any, ClassVar
 from instruments.base import (
     BadReply,
     CommandRejected,
+    Control,
     InstrumentDisconnected,
     InstrumentError,
     RfOffNotConfirmed,
@@ -132,9 +133,9 @@ class ScpiSignalGenerator(TextInstrument):
     ``resource`` is a VISA resource string; ``visa_library`` the pyvisa backend (``"@py"``, or
     ``"path/model.yaml@sim"``). ``max_power_dbm`` is mandatory: there is no default RF limit.
     ``transport`` replaces the VISA transport (tests, other links); it must implement
-    :class:`~instruments.base.Transport`. Subclasses define the ``frequency_hz``,
-    ``power_dbm`` and ``rf_enabled`` controls (with :func:`check_frequency`,
-    :func:`check_power`, :func:`check_rf`), the class attributes below, and the hooks
+    :class:`~instruments.base.Transport`. The ``frequency_hz``, ``power_dbm`` and
+    ``rf_enabled`` controls are shared; subclasses set the class attributes below, add their
+    own controls (reference, modulation) and implement the hooks
     ``_check_options``, ``frequency_range_hz``, ``power_range_dbm``,
     ``_program_power_limit``, ``_read_power_limit`` and ``use_external_reference``.
     """
@@ -147,9 +148,29 @@ class ScpiSignalGenerator(TextInstrument):
     SETTLING_COMMANDS: ClassVar[tuple[str, ...]] = ()  # settings followed by *OPC?
     LIMIT_QUERY: ClassVar[str] = "?"  # the query that reads the user power limit back
 
-    frequency_hz: Any
-    power_dbm: Any
-    rf_enabled: Any
+    # the SCPI-1999 SOURce/OUTPut forms both families accept (short forms on the wire)
+    frequency_hz = Control(
+        "SOUR:FREQ:CW?",
+        "SOUR:FREQ:CW {:.3f}",
+        parse=float,
+        validator=check_frequency,
+        doc="CW output frequency in Hz (the unit's lowest .. the frequency option's ceiling).",
+    )
+    power_dbm = Control(
+        "SOUR:POW:LEV:IMM:AMPL?",
+        "SOUR:POW:LEV:IMM:AMPL {:.2f}",
+        parse=float,
+        validator=check_power,
+        doc="Output level in dBm; above max_power_dbm raises SafetyLimitError before sending.",
+    )
+    rf_enabled = Control(
+        "OUTP:STAT?",
+        "OUTP:STAT {}",
+        parse=parse_bool,
+        format=on_off,
+        validator=check_rf,
+        doc="RF output on/off; switching on first re-verifies the user power limit.",
+    )
 
     def __init__(
         self,

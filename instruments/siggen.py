@@ -46,9 +46,6 @@ from instruments.base import (
 from instruments.scpi_source import (
     POWER_STEP_DB,
     ScpiSignalGenerator,
-    check_frequency,
-    check_power,
-    check_rf,
     normalise_options,
     on_off,
     parse_error_entry,
@@ -146,28 +143,6 @@ class KeysightMXG(ScpiSignalGenerator):
     SETTLING_COMMANDS: ClassVar[tuple[str, ...]] = ("SOUR:FREQ:CW ",)
     LIMIT_QUERY: ClassVar[str] = "SOUR:POW:USER:MAX?"
 
-    frequency_hz = Control(
-        "SOUR:FREQ:CW?",
-        "SOUR:FREQ:CW {:.3f}",
-        parse=float,
-        validator=check_frequency,
-        doc="CW output frequency in Hz (9 kHz .. the frequency option's ceiling).",
-    )
-    power_dbm = Control(
-        "SOUR:POW:LEV:IMM:AMPL?",
-        "SOUR:POW:LEV:IMM:AMPL {:.2f}",
-        parse=float,
-        validator=check_power,
-        doc="Output level in dBm; above max_power_dbm raises SafetyLimitError before sending.",
-    )
-    rf_enabled = Control(
-        "OUTP:STAT?",
-        "OUTP:STAT {}",
-        parse=parse_bool,
-        format=on_off,
-        validator=check_rf,
-        doc="RF output on/off; switching on first re-verifies the user power limit.",
-    )
     modulation_enabled = Control(
         "OUTP:MOD?",
         "OUTP:MOD {}",

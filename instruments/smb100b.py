@@ -43,14 +43,10 @@ import re
 from collections.abc import Iterable
 from typing import Any, ClassVar
 
-from instruments.base import Control, parse_bool, strict_bool
+from instruments.base import Control, strict_bool
 from instruments.scpi_source import (
     ScpiSignalGenerator,
-    check_frequency,
-    check_power,
-    check_rf,
     normalise_options,
-    on_off,
     parse_reference_source,
 )
 
@@ -100,28 +96,6 @@ class RohdeSchwarzSMB100B(ScpiSignalGenerator):
     SETTLING_COMMANDS: ClassVar[tuple[str, ...]] = ("SOUR:FREQ:CW ",)
     LIMIT_QUERY: ClassVar[str] = "SOUR:POW:LIM:AMPL?"
 
-    frequency_hz = Control(
-        "SOUR:FREQ:CW?",
-        "SOUR:FREQ:CW {:.3f}",
-        parse=float,
-        validator=check_frequency,
-        doc="CW output frequency in Hz (8 kHz .. the frequency option's ceiling).",
-    )
-    power_dbm = Control(
-        "SOUR:POW:LEV:IMM:AMPL?",
-        "SOUR:POW:LEV:IMM:AMPL {:.2f}",
-        parse=float,
-        validator=check_power,
-        doc="Output level in dBm; above max_power_dbm raises SafetyLimitError before sending.",
-    )
-    rf_enabled = Control(
-        "OUTP:STAT?",
-        "OUTP:STAT {}",
-        parse=parse_bool,
-        format=on_off,
-        validator=check_rf,
-        doc="RF output on/off; switching on first re-verifies the user power limit.",
-    )
     reference_source = Control(
         "ROSC:SOUR?",
         "ROSC:SOUR {}",

@@ -446,3 +446,65 @@ SimulatedScpiInstrument.COMMON = {
     "*WAI": _Command("*WAI", (), S._noop, None),
 }
 del S
+
+
+class SimulatedSignalSource(SimulatedScpiInstrument):
+    """A simulated CW signal generator: what the MXG and SMB100B models share.
+
+    Its state has ``frequency_hz``, ``power_dbm``, ``rf_on`` and ``user_max_dbm`` (the user
+    power limit); a subclass sets ``MIN_FREQUENCY_HZ``, ``max_frequency_hz`` and the settable
+    level range ``min_power_dbm``/``max_power_dbm``, implements ``_set_power`` (how its limit
+    acts on a level) and lists :meth:`source_commands` in its ``TREE``.
+    """
+
+    MIN_FREQUENCY_HZ: ClassVar[float] = 0.0
+    max_frequency_hz: float
+    min_power_dbm: float
+    max_power_dbm: float
+
+    @classmethod
+    def source_commands(cls) -> tuple[_Command, ...]:
+        """The commands both families spell alike: error queue, CW frequency, level, RF."""
+        return (
+            command(":SYSTem:ERRor[:NEXT]", None, cls._syst_err),
+            command("[:SOURce]:FREQuency[:CW]", cls._set_frequency, cls._get_frequency),
+            command("[:SOURce]:FREQuency:FIXed", cls._set_frequency, cls._get_frequency),
+            command(
+                "[:SOURce]:POWer[:LEVel][:IMMediate][:AMPLitude]", cls._set_power, cls._get_power
+            ),
+            command(":OUTPut[:STATe]", cls._set_output, cls._get_output),
+        )
+
+    def _level(self, params: list[str]) -> float:
+        """One level parameter (dBm) in the settable range (-222 outside it)."""
+        return parse_numeric(
+            self._one(params), POWER_SUFFIX, self.min_power_dbm, self.max_power_dbm
+        )
+
+    def _set_frequency(self, params: list[str]) -> None:
+        value = parse_numeric(
+            self._one(params), FREQUENCY_SUFFIX, self.MIN_FREQUENCY_HZ, self.max_frequency_hz
+        )
+        self._set(frequency_hz=value)
+
+    def _get_frequency(self, params: list[str]) -> str:
+        self._none(params)
+        return nr3(self._state.frequency_hz)
+
+    def _set_power(self, params: list[str]) -> None:
+        raise NotImplementedError
+
+    def _get_power(self, params: list[str]) -> str:
+        self._none(params)
+        return nr3(self._state.power_dbm)
+
+    def _get_user_max(self, params: list[str]) -> str:
+        self._none(params)
+        return nr3(self._state.user_max_dbm)
+
+    def _set_output(self, params: list[str]) -> None:
+        self._set(rf_on=parse_boolean(self._one(params)))
+
+    def _get_output(self, params: list[str]) -> str:
+        self._none(params)
+        return bool_reply(self._state.rf_on)

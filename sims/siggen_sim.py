@@ -46,17 +46,13 @@ from instruments.siggen import (
 from sims.scpi_instrument import (
     ERROR_QUEUE_CAPACITY,
     FAULTS,
-    FREQUENCY_SUFFIX,
-    POWER_SUFFIX,
     SCPI_ERROR_TEXT,
     ScpiError,
     SimReply,
-    SimulatedScpiInstrument,
+    SimulatedSignalSource,
     bool_reply,
     command,
-    nr3,
     parse_boolean,
-    parse_numeric,
 )
 
 __all__ = [
@@ -107,12 +103,14 @@ class MxgState:
         return self.power_dbm if self.rf_on else -math.inf
 
 
-class SimulatedMXG(SimulatedScpiInstrument):
+class SimulatedMXG(SimulatedSignalSource):
     """The simulated N5183B: state, SCPI interpreter, error queue, fault injection.
 
     ``options`` are the ``*OPT?`` strings; exactly one frequency option (e.g. ``"520"`` for a
     20 GHz unit, ``"532"`` for 31.8 GHz) is required, ``"1E1"`` adds the step attenuator.
     """
+
+    MIN_FREQUENCY_HZ = N5183B_MIN_FREQUENCY_HZ
 
     def __init__(
         self,
@@ -174,41 +172,19 @@ class SimulatedMXG(SimulatedScpiInstrument):
             ref_auto=True,
         )
 
-    def _set_frequency(self, params: list[str]) -> None:
-        value = parse_numeric(
-            self._one(params), FREQUENCY_SUFFIX, N5183B_MIN_FREQUENCY_HZ, self.max_frequency_hz
-        )
-        self._set(frequency_hz=value)
-
-    def _get_frequency(self, params: list[str]) -> str:
-        self._none(params)
-        return nr3(self._state.frequency_hz)
-
     def _set_power(self, params: list[str]) -> None:
-        value = parse_numeric(
-            self._one(params), POWER_SUFFIX, self.min_power_dbm, self.max_power_dbm
-        )
+        value = self._level(params)
         s = self._state
         if s.user_max_enabled and value > s.user_max_dbm:
             self._set(power_dbm=s.user_max_dbm)
             raise ScpiError(-221, "power clipped to user max")
         self._set(power_dbm=value)
 
-    def _get_power(self, params: list[str]) -> str:
-        self._none(params)
-        return nr3(self._state.power_dbm)
-
     def _set_user_max(self, params: list[str]) -> None:
-        value = parse_numeric(
-            self._one(params), POWER_SUFFIX, self.min_power_dbm, self.max_power_dbm
-        )
+        value = self._level(params)
         s = self._state
         power = min(s.power_dbm, value) if s.user_max_enabled else s.power_dbm
         self._set(user_max_dbm=value, power_dbm=power)
-
-    def _get_user_max(self, params: list[str]) -> str:
-        self._none(params)
-        return nr3(self._state.user_max_dbm)
 
     def _set_user_enable(self, params: list[str]) -> None:
         enabled = parse_boolean(self._one(params))
@@ -219,13 +195,6 @@ class SimulatedMXG(SimulatedScpiInstrument):
     def _get_user_enable(self, params: list[str]) -> str:
         self._none(params)
         return bool_reply(self._state.user_max_enabled)
-
-    def _set_output(self, params: list[str]) -> None:
-        self._set(rf_on=parse_boolean(self._one(params)))
-
-    def _get_output(self, params: list[str]) -> str:
-        self._none(params)
-        return bool_reply(self._state.rf_on)
 
     def _set_modulation(self, params: list[str]) -> None:
         self._set(mod_on=parse_boolean(self._one(params)))
@@ -253,13 +222,9 @@ class SimulatedMXG(SimulatedScpiInstrument):
 
 S = SimulatedMXG
 SimulatedMXG.TREE = (
-    command(":SYSTem:ERRor[:NEXT]", None, S._syst_err),
-    command("[:SOURce]:FREQuency[:CW]", S._set_frequency, S._get_frequency),
-    command("[:SOURce]:FREQuency:FIXed", S._set_frequency, S._get_frequency),
-    command("[:SOURce]:POWer[:LEVel][:IMMediate][:AMPLitude]", S._set_power, S._get_power),
+    *S.source_commands(),
     command("[:SOURce]:POWer:USER:MAX", S._set_user_max, S._get_user_max),
     command("[:SOURce]:POWer:USER:ENABle", S._set_user_enable, S._get_user_enable),
-    command(":OUTPut[:STATe]", S._set_output, S._get_output),
     command(":OUTPut:MODulation[:STATe]", S._set_modulation, S._get_modulation),
     command("[:SOURce]:ROSCillator:SOURce", None, S._get_ref_source),
     command("[:SOURce]:ROSCillator:SOURce:AUTO", S._set_ref_auto, S._get_ref_auto),

@@ -36,15 +36,9 @@ from instruments.smb100b import (
     frequency_ceiling_hz,
 )
 from sims.scpi_instrument import (
-    FREQUENCY_SUFFIX,
-    POWER_SUFFIX,
     ScpiError,
-    SimulatedScpiInstrument,
-    bool_reply,
+    SimulatedSignalSource,
     command,
-    nr3,
-    parse_boolean,
-    parse_numeric,
 )
 
 RST_FREQUENCY_HZ = 1e9
@@ -73,9 +67,11 @@ class SmbState:
         return min(self.power_dbm, self.user_max_dbm) if self.rf_on else -math.inf
 
 
-class SimulatedSMB100B(SimulatedScpiInstrument):
+class SimulatedSMB100B(SimulatedSignalSource):
     """The simulated SMB100B; ``options`` are ``*OPT?`` codes with exactly one frequency
     option (e.g. ``"SMBB-B131"`` for a 31.8 GHz unit)."""
+
+    MIN_FREQUENCY_HZ = SMB100B_MIN_FREQUENCY_HZ
 
     def __init__(
         self,
@@ -105,6 +101,7 @@ class SimulatedSMB100B(SimulatedScpiInstrument):
         )
         self.options = opts
         self.idn = idn or f"Rohde&Schwarz,SMB100B,{serial},{firmware}"
+        self.min_power_dbm, self.max_power_dbm = MIN_SETTABLE_POWER_DBM, MAX_SETTABLE_POWER_DBM
 
     def set_external_reference(self, present: bool) -> None:
         """Connect (``present=True``) or remove the 10 MHz signal at REF IN."""
@@ -125,41 +122,11 @@ class SimulatedSMB100B(SimulatedScpiInstrument):
         self._none(params)
         return self._errors.pop(0) if self._errors else '0,"No error"'
 
-    def _level(self, params: list[str]) -> float:
-        return parse_numeric(
-            self._one(params), POWER_SUFFIX, MIN_SETTABLE_POWER_DBM, MAX_SETTABLE_POWER_DBM
-        )
-
-    def _set_frequency(self, params: list[str]) -> None:
-        value = parse_numeric(
-            self._one(params), FREQUENCY_SUFFIX, SMB100B_MIN_FREQUENCY_HZ, self.max_frequency_hz
-        )
-        self._set(frequency_hz=value)
-
-    def _get_frequency(self, params: list[str]) -> str:
-        self._none(params)
-        return nr3(self._state.frequency_hz)
-
     def _set_power(self, params: list[str]) -> None:
         self._set(power_dbm=self._level(params))  # the limit caps the output, not the setting
 
-    def _get_power(self, params: list[str]) -> str:
-        self._none(params)
-        return nr3(self._state.power_dbm)
-
     def _set_limit(self, params: list[str]) -> None:
         self._set(user_max_dbm=self._level(params))
-
-    def _get_limit(self, params: list[str]) -> str:
-        self._none(params)
-        return nr3(self._state.user_max_dbm)
-
-    def _set_output(self, params: list[str]) -> None:
-        self._set(rf_on=parse_boolean(self._one(params)))
-
-    def _get_output(self, params: list[str]) -> str:
-        self._none(params)
-        return bool_reply(self._state.rf_on)
 
     def _set_ref_source(self, params: list[str]) -> None:
         word = self._one(params).upper()
@@ -177,12 +144,8 @@ class SimulatedSMB100B(SimulatedScpiInstrument):
 
 S = SimulatedSMB100B
 SimulatedSMB100B.TREE = (
-    command(":SYSTem:ERRor[:NEXT]", None, S._syst_err),
-    command("[:SOURce]:FREQuency[:CW]", S._set_frequency, S._get_frequency),
-    command("[:SOURce]:FREQuency:FIXed", S._set_frequency, S._get_frequency),
-    command("[:SOURce]:POWer[:LEVel][:IMMediate][:AMPLitude]", S._set_power, S._get_power),
-    command("[:SOURce]:POWer:LIMit[:AMPLitude]", S._set_limit, S._get_limit),
-    command(":OUTPut[:STATe]", S._set_output, S._get_output),
+    *S.source_commands(),
+    command("[:SOURce]:POWer:LIMit[:AMPLitude]", S._set_limit, S._get_user_max),
     command("[:SOURce]:ROSCillator:SOURce", S._set_ref_source, S._get_ref_source),
 )
 del S

@@ -45,9 +45,11 @@ def server(sim):
 
 @pytest.fixture
 def gen(server):
-    g = RohdeSchwarzSMB100B(server.resource, max_power_dbm=MAX_POWER_DBM, timeout_s=TIMEOUT_S)
-    yield g
-    g.close()
+    """The driver on the simulator, closed (RF off) after the test."""
+    with RohdeSchwarzSMB100B(
+        server.resource, max_power_dbm=MAX_POWER_DBM, timeout_s=TIMEOUT_S
+    ) as g:
+        yield g
 
 
 def accepted(sim: SimulatedSMB100B, name: str) -> list[tuple[str, ...]]:
