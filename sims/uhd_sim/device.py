@@ -508,7 +508,7 @@ class SimulatedUsrpDevice:
 
     def _to_full_scale(self, y_sqrt_mw: np.ndarray) -> np.ndarray:
         scale = 1.0 / math.sqrt(10 ** (self.rx_full_scale_input_dbm() / 10))
-        return _sc16(y_sqrt_mw * scale)
+        return _sc16_in_place(y_sqrt_mw * scale)
 
     def recv(self, buffer: np.ndarray, md: RXMetadata, timeout_s: float) -> int:
         """Fill ``buffer`` (one channel) from the current burst; see ``RXStreamer.recv``."""
@@ -659,11 +659,23 @@ class SimulatedUsrpDevice:
 
 
 def _sc16(x: np.ndarray) -> np.ndarray:
-    """Clip I and Q to full scale and round them to the sc16 grid (complex128 out)."""
+    """Clip I and Q to full scale and round them to the sc16 grid (complex128 out; complex64
+    for single-precision input)."""
     x = np.asarray(x)
-    re = np.clip(np.round(x.real * SC16_FULL_SCALE), -SC16_FULL_SCALE, SC16_FULL_SCALE)
-    im = np.clip(np.round(x.imag * SC16_FULL_SCALE), -SC16_FULL_SCALE, SC16_FULL_SCALE)
-    return (re + 1j * im) / SC16_FULL_SCALE
+    single = x.dtype in (np.float32, np.complex64)
+    return _sc16_in_place(np.array(x, dtype=np.complex64 if single else np.complex128))
+
+
+def _sc16_in_place(y: np.ndarray) -> np.ndarray:
+    """:func:`_sc16` of a complex array, overwriting it: one pass per step over its I and Q
+    instead of a temporary each (the same values: the final scaling multiplies by 1 / full
+    scale, as the complex division by it did)."""
+    v = y.view(y.real.dtype)
+    v *= SC16_FULL_SCALE
+    np.rint(v, out=v)
+    np.clip(v, -SC16_FULL_SCALE, SC16_FULL_SCALE, out=v)
+    v *= v.dtype.type(1.0) / v.dtype.type(SC16_FULL_SCALE)
+    return y
 
 
 def parse_device_args(args: str) -> dict[str, str]:
