@@ -35,7 +35,7 @@ from __future__ import annotations
 import logging
 import math
 import re
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from re import Pattern
 from typing import Any, ClassVar
 
@@ -135,8 +135,7 @@ class ScpiSignalGenerator(TextInstrument):
     ``transport`` replaces the VISA transport (tests, other links); it must implement
     :class:`~instruments.base.Transport`. The ``frequency_hz``, ``power_dbm`` and
     ``rf_enabled`` controls are shared; subclasses set the class attributes below, add their
-    own controls (reference, modulation) and implement the hooks
-    ``_check_options``, ``frequency_range_hz``, ``power_range_dbm``,
+    own controls (reference, modulation) and implement the hooks ``power_range_dbm``,
     ``_program_power_limit``, ``_read_power_limit`` and ``use_external_reference``.
     """
 
@@ -147,6 +146,8 @@ class ScpiSignalGenerator(TextInstrument):
     RF_STATE: ClassVar[str] = "OUTP:STAT"
     SETTLING_COMMANDS: ClassVar[tuple[str, ...]] = ()  # settings followed by *OPC?
     LIMIT_QUERY: ClassVar[str] = "?"  # the query that reads the user power limit back
+    FREQUENCY_OPTIONS: ClassVar[Mapping[str, float]] = {}  # *OPT? code -> CW ceiling (Hz)
+    MIN_FREQUENCY_HZ: ClassVar[float] = 0.0
 
     # the SCPI-1999 SOURce/OUTPut forms both families accept (short forms on the wire)
     frequency_hz = Control(
@@ -211,12 +212,13 @@ class ScpiSignalGenerator(TextInstrument):
     # ------------------------------------------------------------------ model hooks
 
     def _check_options(self, options: set[str]) -> None:
-        """Raise ValueError when ``options`` lack what the driver needs (a frequency option)."""
+        """Raise ValueError when ``options`` hold no frequency option of the model."""
+        option_ceiling_hz(options, self.FREQUENCY_OPTIONS)
 
     @property
     def frequency_range_hz(self) -> tuple[float, float]:
-        """(lowest, highest) CW frequency of this unit."""
-        raise NotImplementedError
+        """(lowest, option ceiling) CW frequency of this unit."""
+        return self.MIN_FREQUENCY_HZ, option_ceiling_hz(self._options, self.FREQUENCY_OPTIONS)
 
     @property
     def power_range_dbm(self) -> tuple[float, float]:
@@ -471,6 +473,18 @@ class ScpiSignalGenerator(TextInstrument):
                 self.transport.close()
             except InstrumentError as exc:
                 log.warning("%s: error while closing: %s", self.name, exc)
+
+
+def option_ceiling_hz(options: Iterable[str] | str, table: Mapping[str, float]) -> float:
+    """The CW frequency ceiling bought by the frequency option (a key of ``table``) among
+    ``options``; ValueError names the options expected."""
+    found = [table[o] for o in normalise_options(options) if o in table]
+    if not found:
+        raise ValueError(
+            f"no frequency option among {sorted(normalise_options(options))}; expected one of "
+            f"{sorted(table)}"
+        )
+    return max(found)
 
 
 def normalise_options(options: Iterable[str] | str) -> set[str]:

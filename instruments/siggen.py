@@ -48,6 +48,7 @@ from instruments.scpi_source import (
     ScpiSignalGenerator,
     normalise_options,
     on_off,
+    option_ceiling_hz,
     parse_error_entry,
     parse_options,
     parse_reference_source,
@@ -95,17 +96,7 @@ STEP_ATTENUATOR_OPTION = "1E1"
 
 def frequency_ceiling_hz(options: Iterable[str]) -> float:
     """The CW frequency ceiling bought by the frequency option among ``options``."""
-    found = [
-        FREQUENCY_OPTION_CEILING_HZ[o]
-        for o in normalise_options(options)
-        if o in FREQUENCY_OPTION_CEILING_HZ
-    ]
-    if not found:
-        raise ValueError(
-            f"no frequency option among {sorted(normalise_options(options))}; expected one of "
-            f"{sorted(FREQUENCY_OPTION_CEILING_HZ)}"
-        )
-    return max(found)
+    return option_ceiling_hz(options, FREQUENCY_OPTION_CEILING_HZ)
 
 
 def power_range_dbm(options: Iterable[str]) -> tuple[float, float]:
@@ -142,6 +133,8 @@ class KeysightMXG(ScpiSignalGenerator):
     RF_STATE: ClassVar[str] = "OUTP:STAT"
     SETTLING_COMMANDS: ClassVar[tuple[str, ...]] = ("SOUR:FREQ:CW ",)
     LIMIT_QUERY: ClassVar[str] = "SOUR:POW:USER:MAX?"
+    FREQUENCY_OPTIONS = FREQUENCY_OPTION_CEILING_HZ
+    MIN_FREQUENCY_HZ = N5183B_MIN_FREQUENCY_HZ
 
     modulation_enabled = Control(
         "OUTP:MOD?",
@@ -173,14 +166,6 @@ class KeysightMXG(ScpiSignalGenerator):
     )
 
     # ------------------------------------------------------------------ model hooks
-
-    def _check_options(self, options: set[str]) -> None:
-        frequency_ceiling_hz(options)
-
-    @property
-    def frequency_range_hz(self) -> tuple[float, float]:
-        """(9 kHz, option ceiling) for this unit."""
-        return N5183B_MIN_FREQUENCY_HZ, frequency_ceiling_hz(self._options)
 
     @property
     def power_range_dbm(self) -> tuple[float, float]:

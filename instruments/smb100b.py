@@ -46,7 +46,7 @@ from typing import Any, ClassVar
 from instruments.base import Control, strict_bool
 from instruments.scpi_source import (
     ScpiSignalGenerator,
-    normalise_options,
+    option_ceiling_hz,
     parse_reference_source,
 )
 
@@ -66,17 +66,7 @@ MAX_SETTABLE_POWER_DBM = 30.0
 
 def frequency_ceiling_hz(options: Iterable[str]) -> float:
     """The CW frequency ceiling bought by the frequency option among ``options``."""
-    found = [
-        FREQUENCY_OPTION_CEILING_HZ[o]
-        for o in normalise_options(options)
-        if o in FREQUENCY_OPTION_CEILING_HZ
-    ]
-    if not found:
-        raise ValueError(
-            f"no frequency option among {sorted(normalise_options(options))}; expected one of "
-            f"{sorted(FREQUENCY_OPTION_CEILING_HZ)}"
-        )
-    return max(found)
+    return option_ceiling_hz(options, FREQUENCY_OPTION_CEILING_HZ)
 
 
 def _check_reference(inst: Any, value: Any) -> str:
@@ -95,6 +85,8 @@ class RohdeSchwarzSMB100B(ScpiSignalGenerator):
     RF_STATE: ClassVar[str] = "OUTP:STAT"
     SETTLING_COMMANDS: ClassVar[tuple[str, ...]] = ("SOUR:FREQ:CW ",)
     LIMIT_QUERY: ClassVar[str] = "SOUR:POW:LIM:AMPL?"
+    FREQUENCY_OPTIONS = FREQUENCY_OPTION_CEILING_HZ
+    MIN_FREQUENCY_HZ = SMB100B_MIN_FREQUENCY_HZ
 
     reference_source = Control(
         "ROSC:SOUR?",
@@ -109,14 +101,6 @@ class RohdeSchwarzSMB100B(ScpiSignalGenerator):
         parse=float,
         doc="The instrument's user power limit in dBm (programmed from max_power_dbm at open).",
     )
-
-    def _check_options(self, options: set[str]) -> None:
-        frequency_ceiling_hz(options)
-
-    @property
-    def frequency_range_hz(self) -> tuple[float, float]:
-        """(8 kHz, option ceiling) for this unit."""
-        return SMB100B_MIN_FREQUENCY_HZ, frequency_ceiling_hz(self._options)
 
     @property
     def power_range_dbm(self) -> tuple[float, float]:
