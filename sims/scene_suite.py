@@ -277,12 +277,54 @@ def _u(rng: np.random.Generator, lo: float, hi: float, step: float = 0.1) -> flo
 
 
 def monostatic_scene(seed: int) -> Scene:
-    """A corridor scene (module docstring) from ``seed``."""
+    """A corridor scene (module docstring) from ``seed``.
+
+    Steps, each drawing from the one generator in this order (so a seed gives the same files):
+    the corridor's walls, its side openings, glass sections, objects, and the cart track.
+    """
     rng = np.random.default_rng([seed, 10])
     shape = ("straight", "L", "T")[seed % 3]
     width = _u(rng, 1.6, 3.5)
     length = _u(rng, 18.0, 40.0, 0.5)
     ceiling = _u(rng, 2.6, 3.4)
+    c = _corridor_walls(rng, shape, width, length)
+    extra = _side_openings(rng, c)
+    _glass_sections(rng, c)
+    objects = _wall_objects(rng, c, width, ceiling)
+    points, headings, turn = _cart_track(rng, shape, c, width, length)
+    walls = [s for line in c.lines + extra for s in line.segments()]
+    name = f"corridor-{seed:03d}"
+    description = (
+        f"{shape} corridor {length:g} m x {width:g} m, {len(objects)} objects{turn}"
+        " (sims.scene_suite)"
+    )
+    base = {
+        "name": name,
+        "units": "m",
+        "ceiling_height_m": ceiling,
+        "walls": walls,
+    }
+    plan = {
+        "locations": [[_r(x), _r(y)] for x, y in points],
+        "headings_deg": [float(h) for h in headings],
+    }
+    return Scene("monostatic", seed, name, description, base, tuple(objects), plan)
+
+
+@dataclass
+class _Corridor:
+    """The corridor's wall lines while a scene is drawn: the two long walls, all lines, the
+    branch of an L or T (x0, width, length) and whether the west end is open."""
+
+    south: _Line
+    north: _Line
+    lines: list[_Line]
+    branch: tuple[float, float, float] | None
+    open_end: bool
+
+
+def _corridor_walls(rng: np.random.Generator, shape: str, width: float, length: float) -> _Corridor:
+    """The long walls, the end walls (the west one open sometimes) and an L or T branch."""
     south = _Line("south", (0.0, 0.0), (length, 0.0), "drywall")
     north = _Line("north", (0.0, width), (length, width), "drywall")
     lines = [south, north]
@@ -307,15 +349,18 @@ def monostatic_scene(seed: int) -> Scene:
             north.b = (x0, width)  # the branch takes the corridor's east end on the north side
             north.gaps.clear()
         lines.append(_Line("east-end", (length, 0.0), (length, width), "concrete"))
+    return _Corridor(south, north, lines, branch, open_end)
 
-    # side openings: a doorway, a side corridor or a side room, on the long walls; what lies
-    # behind a wall (side corridors and rooms, the branch) never overlaps
+
+def _side_openings(rng: np.random.Generator, c: _Corridor) -> list[_Line]:
+    """Side openings on the long walls: a doorway, a side corridor or a side room; what lies
+    behind a wall (side corridors and rooms, the branch) never overlaps."""
     extra: list[_Line] = []
     behind: dict[str, list[tuple[float, float]]] = {"south": [], "north": []}
-    if branch is not None:
-        behind["north"].append((branch[0], branch[0] + branch[1]))
+    if c.branch is not None:
+        behind["north"].append((c.branch[0], c.branch[0] + c.branch[1]))
     for k in range(int(rng.integers(0, 4))):
-        line = south if rng.random() < 0.5 else north
+        line = c.south if rng.random() < 0.5 else c.north
         w_open = _u(rng, 1.0, 2.5)
         t0 = _u(rng, 1.0, max(1.0, line.length_m - w_open - 1.0))
         if not line.free(t0, t0 + w_open, 1.5):
@@ -329,7 +374,7 @@ def monostatic_scene(seed: int) -> Scene:
         ):
             continue
         line.gaps.append((t0, t0 + w_open))
-        sign = -1.0 if line is south else 1.0
+        sign = -1.0 if line is c.south else 1.0
         y = line.a[1]
         if kind == "doorway":
             continue
@@ -340,20 +385,29 @@ def monostatic_scene(seed: int) -> Scene:
             _Line(f"side{k}-b", (xb, y), (xb, yd), "drywall"),
             _Line(f"side{k}-end", (xa, yd), (xb, yd), "drywall"),
         ]
-    # glass sections on the long walls
+    return extra
+
+
+def _glass_sections(rng: np.random.Generator, c: _Corridor) -> None:
+    """Up to two glass sections on the long walls, where the wall is free."""
     for _ in range(int(rng.integers(0, 3))):
-        line = south if rng.random() < 0.5 else north
+        line = c.south if rng.random() < 0.5 else c.north
         g = _u(rng, 2.0, 6.0, 0.5)
         t0 = _u(rng, 1.0, max(1.0, line.length_m - g - 1.0))
         if line.free(t0, t0 + g, 0.5):
             line.glass.append((t0, t0 + g))
 
-    # objects against the long walls: lockers, cabinets, pillars
+
+def _wall_objects(
+    rng: np.random.Generator, c: _Corridor, width: float, ceiling: float
+) -> list[_Object]:
+    """Objects against the long walls: lockers (a row of 1-3), cabinets and pillars, each
+    leaving the cart's horns their clearance and not overlapping another."""
     objects: list[_Object] = []
     max_depth = width / 2 - HORN_HALF_SEPARATION_M - CLEARANCE_M
     taken: dict[str, list[tuple[float, float]]] = {"south": [], "north": []}
     for k in range(int(rng.integers(1, 6))):
-        line = south if rng.random() < 0.5 else north
+        line = c.south if rng.random() < 0.5 else c.north
         what = ("locker", "cabinet", "pillar")[int(rng.integers(0, 3))]
         if what == "locker":
             n, size, h, mat = int(rng.integers(1, 4)), (0.9, 0.5), 1.8, "metal"
@@ -372,7 +426,7 @@ def monostatic_scene(seed: int) -> Scene:
         ):
             continue
         taken[line.name].append((t0, t0 + run))
-        sign = 1.0 if line is south else -1.0
+        sign = 1.0 if line is c.south else -1.0
         y_wall = line.a[1]
         for j in range(n):
             xc = t0 + (j + 0.5) * size[0]
@@ -387,16 +441,22 @@ def monostatic_scene(seed: int) -> Scene:
                 )
             else:
                 objects.append(_Object(name, "box", (xc, yc), h, mat, size_m=size, face_point=face))
+    return objects
 
-    # the cart track
+
+def _cart_track(
+    rng: np.random.Generator, shape: str, c: _Corridor, width: float, length: float
+) -> tuple[list[tuple[float, float]], list[float], str]:
+    """The cart's locations and headings on the centre line, and the description's turn: into
+    the branch at an L (always) or T (sometimes), there and back in a straight corridor
+    (sometimes), else straight one way or the other."""
     y_c = width / 2
     n = CART_LOCATIONS
     step = CART_STEP_M
     points: list[tuple[float, float]] = []
     headings: list[float] = []
-    turn = ""
-    if branch is not None and (shape == "L" or rng.random() < 0.6):
-        x0, bw, bl = branch
+    if c.branch is not None and (shape == "L" or rng.random() < 0.6):
+        x0, bw, _ = c.branch
         xc = x0 + bw / 2
         k1 = int(rng.integers(2, n - 1))  # locations before the turn, the corner included
         for i in range(k1):
@@ -406,45 +466,27 @@ def monostatic_scene(seed: int) -> Scene:
         for i in range(1, n - k1 + 1):
             points.append((xc, y_c + i * step))
             headings.append(90.0)
-        turn = f", turning into the {shape} branch"
-    else:
-        lo = 1.5 + (1.0 if open_end else 0.0)
-        span = (n - 1) * step
-        back = shape == "straight" and rng.random() < 0.5
-        x_start = _u(rng, lo, length - 1.5 - span, 0.5)
-        if back:
-            k1 = n // 2 + 1
-            offset = 0.25 if width >= 2.2 else 0.0
-            for i in range(k1):
-                points.append((x_start + i * step, y_c - offset))
-                headings.append(0.0)
-            for i in range(n - k1):
-                points.append((x_start + (k1 - 1 - i) * step, y_c + offset))
-                headings.append(180.0)
-            turn = ", there and back"
-        else:
-            forward = rng.random() < 0.5
-            for i in range(n):
-                x = x_start + i * step if forward else x_start + span - i * step
-                points.append((x, y_c))
-                headings.append(0.0 if forward else 180.0)
-    walls = [s for line in lines + extra for s in line.segments()]
-    name = f"corridor-{seed:03d}"
-    description = (
-        f"{shape} corridor {length:g} m x {width:g} m, {len(objects)} objects{turn}"
-        " (sims.scene_suite)"
-    )
-    base = {
-        "name": name,
-        "units": "m",
-        "ceiling_height_m": ceiling,
-        "walls": walls,
-    }
-    plan = {
-        "locations": [[_r(x), _r(y)] for x, y in points],
-        "headings_deg": [float(h) for h in headings],
-    }
-    return Scene("monostatic", seed, name, description, base, tuple(objects), plan)
+        return points, headings, f", turning into the {shape} branch"
+    lo = 1.5 + (1.0 if c.open_end else 0.0)
+    span = (n - 1) * step
+    back = shape == "straight" and rng.random() < 0.5
+    x_start = _u(rng, lo, length - 1.5 - span, 0.5)
+    if back:
+        k1 = n // 2 + 1
+        offset = 0.25 if width >= 2.2 else 0.0
+        for i in range(k1):
+            points.append((x_start + i * step, y_c - offset))
+            headings.append(0.0)
+        for i in range(n - k1):
+            points.append((x_start + (k1 - 1 - i) * step, y_c + offset))
+            headings.append(180.0)
+        return points, headings, ", there and back"
+    forward = rng.random() < 0.5
+    for i in range(n):
+        x = x_start + i * step if forward else x_start + span - i * step
+        points.append((x, y_c))
+        headings.append(0.0 if forward else 180.0)
+    return points, headings, ""
 
 
 # ------------------------------------------------------------------------------ bistatic
