@@ -165,6 +165,29 @@ def in_range(low: float, high: float, unit: str) -> Callable[[Any, Any], None]:
     return check
 
 
+def iq_rate_check(session: SimSessionBase, value: float, max_rate_hz: float) -> None:
+    """An I/Q rate the device can run: positive, finite and at most ``max_rate_hz``."""
+    if not (math.isfinite(value) and 0.0 < value <= max_rate_hz):
+        raise session._driver_error(
+            _errors.INVALID_VALUE, f"I/Q rate {value!r} outside (0, {max_rate_hz:g}] S/s."
+        )
+
+
+class Running:
+    """What ``initiate()`` returns: the acquisition or generation already started; leaving a
+    ``with`` block aborts it (nimi-python's ``_Acquisition`` / ``_Generation``)."""
+
+    def __init__(self, session: Any):
+        self._session = session
+        self._session._initiate()
+
+    def __enter__(self) -> Running:
+        return self
+
+    def __exit__(self, exc_type: Any, exc_value: Any, traceback: Any) -> None:
+        self._session.abort()
+
+
 def repeated_capability_names(item: Any, prefix: str) -> list[str]:
     """The channel names, without ``prefix``, that nimi-python's index syntax denotes.
 

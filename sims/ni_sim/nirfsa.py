@@ -35,9 +35,11 @@ import numpy as np
 from sims.ni_sim import _errors
 from sims.ni_sim._session import (
     DEFAULT_TIMEOUT,
+    Running,
     SimAttribute,
     SimSessionBase,
     in_range,
+    iq_rate_check,
     timeout_seconds,
 )
 from sims.ni_sim.device import (
@@ -118,10 +120,7 @@ class WaveformInfo:
 
 
 def _iq_rate_check(session: Session, value: float) -> None:
-    if not (math.isfinite(value) and 0.0 < value <= MAX_IQ_RATE_HZ):
-        raise session._driver_error(
-            _errors.INVALID_VALUE, f"I/Q rate {value!r} outside (0, {MAX_IQ_RATE_HZ:g}] S/s."
-        )
+    iq_rate_check(session, value, MAX_IQ_RATE_HZ)
 
 
 def _positive_count(session: Session, value: int) -> None:
@@ -129,18 +128,7 @@ def _positive_count(session: Session, value: int) -> None:
         raise session._driver_error(_errors.INVALID_VALUE, f"Count must be >= 1, got {value}.")
 
 
-class _Acquisition:
-    """What ``initiate()`` returns: acquisition already started; ``with`` exit aborts."""
-
-    def __init__(self, session: Session):
-        self._session = session
-        self._session._initiate()
-
-    def __enter__(self) -> _Acquisition:
-        return self
-
-    def __exit__(self, exc_type: Any, exc_value: Any, traceback: Any) -> None:
-        self._session.abort()
+_Acquisition = Running  # nimi-python's name for what initiate() returns
 
 
 class Session(SimSessionBase):

@@ -36,7 +36,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from sims.ni_sim import _errors
-from sims.ni_sim._session import SimAttribute, SimSessionBase, in_range
+from sims.ni_sim._session import Running, SimAttribute, SimSessionBase, in_range, iq_rate_check
 from sims.ni_sim.device import (
     FREQUENCY_RANGE_HZ,
     GENERATOR_POWER_RANGE_DBM,
@@ -81,24 +81,10 @@ def _configuration_state_only(session: Session, value: Any) -> None:
 
 def _iq_rate_check(session: Session, value: float) -> None:
     _configuration_state_only(session, value)
-    if not (math.isfinite(value) and 0.0 < value <= MAX_IQ_RATE_HZ):
-        raise session._driver_error(
-            _errors.INVALID_VALUE, f"I/Q rate {value!r} outside (0, {MAX_IQ_RATE_HZ:g}] S/s."
-        )
+    iq_rate_check(session, value, MAX_IQ_RATE_HZ)
 
 
-class _Generation:
-    """What ``initiate()`` returns: generation already started; ``with`` exit aborts."""
-
-    def __init__(self, session: Session):
-        self._session = session
-        self._session._initiate()
-
-    def __enter__(self) -> _Generation:
-        return self
-
-    def __exit__(self, exc_type: Any, exc_value: Any, traceback: Any) -> None:
-        self._session.abort()
+_Generation = Running  # nimi-python's name for what initiate() returns
 
 
 class _SessionBase(SimSessionBase):
