@@ -5,7 +5,7 @@
     python run_campaign.py schema                        # JSON Schema of configs
     python run_campaign.py dry-run CONFIG [--out DIR]    # simulated instruments, then processing
     python run_campaign.py run CONFIG [--out DIR]        # real instruments
-    python run_campaign.py resume RUN_DIR                # finish an interrupted run
+    python run_campaign.py resume RUN_DIR                # finish an interrupted run (--monitor)
     python run_campaign.py process RUN_DIR... [--workers N | --scheduler ADDRESS]  # on Dask
     python run_campaign.py status RUN_DIR                # what is done, missing, faulted
     python run_campaign.py agent --bind ENDPOINT         # remote node (bistatic BS side)
@@ -177,13 +177,11 @@ def _report(run_dir, outcome) -> int:
     return EXIT_OK
 
 
-def cmd_start(args: argparse.Namespace) -> int:
-    """dry-run / run: a new run directory, the campaign, then (dry runs) processing.
-
-    ``--monitor``: the campaign publishes its events and a child process serves the page
-    for as long as the command runs (processing included)."""
+def _with_monitor(args: argparse.Namespace, body) -> int:
+    """``body(observer)``; with ``--monitor`` the campaign publishes its events and a child
+    process serves the page for as long as the command runs (processing included)."""
     if not args.monitor:
-        return _start(args, None)
+        return body(None)
     from acquisition.monitor.cli import alongside, check_http, token_of
 
     token = token_of(args)
@@ -193,23 +191,38 @@ def cmd_start(args: argparse.Namespace) -> int:
         print(f"monitor: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     with alongside(args.http, token) as observer:
-        return _start(args, observer)
+        return body(observer)
 
 
-def _start(args: argparse.Namespace, observer) -> int:
-    from acquisition import session
-
+def _run_session(call):
+    """``call()``'s (run directory, outcome), or the exit status its error means."""
     aborted, bad_input, instrument_error = _session_errors()
     try:
-        run_dir, outcome = session.start(
-            args.config, args.out, dry=args.command == "dry-run", observer=observer
-        )
+        return call()
     except bad_input as exc:
         print(exc, file=sys.stderr)
         return EXIT_BAD_INPUT
     except (aborted, *instrument_error) as exc:
         print(f"campaign failed: {exc}", file=sys.stderr)
         return EXIT_FAILED
+
+
+def cmd_start(args: argparse.Namespace) -> int:
+    """dry-run / run: a new run directory, the campaign, then (dry runs) processing."""
+    return _with_monitor(args, lambda observer: _start(args, observer))
+
+
+def _start(args: argparse.Namespace, observer) -> int:
+    from acquisition import session
+
+    ran = _run_session(
+        lambda: session.start(
+            args.config, args.out, dry=args.command == "dry-run", observer=observer
+        )
+    )
+    if isinstance(ran, int):
+        return ran
+    run_dir, outcome = ran
     code = _report(run_dir, outcome)
     if code == EXIT_OK and args.command == "dry-run" and not args.no_process:
         from acquisition.config import parse_config
@@ -222,19 +235,19 @@ def _start(args: argparse.Namespace, observer) -> int:
 
 
 def cmd_resume(args: argparse.Namespace) -> int:
+    """resume: what is missing from a run directory, then (dry runs) processing."""
+    return _with_monitor(args, lambda observer: _resume(args, observer))
+
+
+def _resume(args: argparse.Namespace, observer) -> int:
     from acquisition import session
     from acquisition.config import parse_config
     from instruments.validation import read_yaml
 
-    aborted, bad_input, instrument_error = _session_errors()
-    try:
-        run_dir, outcome = session.resume(args.run_dir)
-    except bad_input as exc:
-        print(exc, file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except (aborted, *instrument_error) as exc:
-        print(f"campaign failed: {exc}", file=sys.stderr)
-        return EXIT_FAILED
+    ran = _run_session(lambda: session.resume(args.run_dir, observer=observer))
+    if isinstance(ran, int):
+        return ran
+    run_dir, outcome = ran
     code = _report(run_dir, outcome)
     starts = [r for r in run_dir.manifest.read().of_type("run") if r.get("event") == "start"]
     if code == EXIT_OK and starts and starts[0].get("mode") == "dry-run" and not args.no_process:
@@ -446,6 +459,15 @@ def cmd_status(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _add_monitor_option(p: argparse.ArgumentParser) -> None:
+    from acquisition.monitor.cli import add_http_arguments
+
+    p.add_argument(
+        "--monitor", action="store_true", help="serve the live monitor page (see --http)"
+    )
+    add_http_arguments(p)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         # the console script is "mmsense"; every other way in is this file
@@ -470,16 +492,12 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--out", metavar="DIR")
         if name == "dry-run":
             p.add_argument("--no-process", action="store_true", help="skip processing")
-        p.add_argument(
-            "--monitor", action="store_true", help="serve the live monitor page (see --http)"
-        )
-        from acquisition.monitor.cli import add_http_arguments
-
-        add_http_arguments(p)
+        _add_monitor_option(p)
         p.set_defaults(func=cmd_start, no_process=False)
     p = sub.add_parser("resume", help="finish an interrupted run")
     p.add_argument("run_dir")
     p.add_argument("--no-process", action="store_true", help="dry runs: skip processing")
+    _add_monitor_option(p)
     p.set_defaults(func=cmd_resume)
     p = sub.add_parser("process", help="(re)process runs' captures (on Dask)")
     p.add_argument("run_dir", nargs="+", help="run directories, processed on one cluster")

@@ -374,7 +374,7 @@ class CampaignRunner:
                 view.note(f"fault ({decision}): {exc}")
                 self._emit(lambda f=fault: dict(f), progress)
                 if decision == "retry":
-                    self._recover(step, index, exc, attempt)
+                    self._recover(step, index, exc, attempt, progress)
                     continue
                 if decision == "skip" and step is not None:
                     return False, None
@@ -384,10 +384,16 @@ class CampaignRunner:
                 raise CampaignAborted(step, exc) from exc
 
     def _recover(
-        self, step: Step | None, index: int | None, exc: InstrumentError, attempt: int
+        self,
+        step: Step | None,
+        index: int | None,
+        exc: InstrumentError,
+        attempt: int,
+        progress: Progress,
     ) -> None:
         """The executor's recovery; a fault raised while recovering (the link lost again while
-        re-opening) is recorded like any other and the next attempt decides."""
+        re-opening) is recorded like any other (and told to the monitor), and the next attempt
+        decides."""
         met: list[InstrumentError] = []
         try:
             self.executor.recover(step, exc)
@@ -396,7 +402,7 @@ class CampaignRunner:
             met.append(again)
         handled = getattr(self.executor, "recovery_faults", None)
         for fault in [*(handled() if callable(handled) else ()), *met]:
-            self.run_dir.manifest.append(
+            record = self.run_dir.manifest.append(
                 {
                     "type": "fault",
                     "step_index": index,
@@ -407,6 +413,7 @@ class CampaignRunner:
                     "action": "recover",
                 }
             )
+            self._emit(lambda r=record: dict(r), progress)
 
     def run(self, *, done: set[str] | None = None) -> RunOutcome:
         done = set(done or ())

@@ -16,6 +16,7 @@ import urllib.error
 import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 import test_campaign
@@ -407,14 +408,31 @@ def test_bistatic_sweeps_stream_their_rsrp_matrix_and_los_angles(tmp_path: Path)
     from acquisition.monitor.summaries import sweep_rsrp
 
     config = bistatic_config(tmp_path)
+    log = EventLog()
     with EventPublisher() as publisher:
-        run, _ = session.start(config, tmp_path / "run", dry=True, live=False, observer=publisher)
+        run, _ = session.start(
+            config, tmp_path / "run", dry=True, live=False, observer=_Tee(publisher, log)
+        )
     d = publisher.state.data
     assert d["status"] == "finished" and d["rsrp"]["angles"]
     assert publisher.state.blobs["rsrp"][:8] == b"\x89PNG\r\n\x1a\n"
     assert d["rsrp"]["capture_id"] == build_plan(load_config(config)).capture_ids()[-1]
+    assert d["spectrum"]["capture_id"] == d["rsrp"]["capture_id"]  # its capture's summary
+    assert len(d["spectrum"]["psd_db"]) == 256
 
     campaign = load_config(config)
+    _assert_bistatic_panel(log.events, campaign)
+    assert d["instruments"]["bs_usrp"]["rf_on"] is False  # made safe at the end
+
+    replayed = MonitorState()  # the finished run directory shows what the live stream did
+    for event in RunReplay(run.path).poll():
+        replayed.apply(event)
+    r = replayed.to_json()
+    assert r["status"] == "finished" and (r["progress"]["done"], r["progress"]["total"]) == (4, 4)
+    assert r["poses_done"] == r["poses_planned"] and len(r["poses_done"]) == 2
+    assert {k: r["spectrum"][k] for k in ("capture_id", "power_db", "psd_db")} == {
+        k: d["spectrum"][k] for k in ("capture_id", "power_db", "psd_db")
+    }
     # orientation pair 0 faces both broadsides along the LOS: its strongest path is the LOS,
     # within one step of the arrays' beam dictionary
     event = sweep_rsrp(str(run.path), "a_p000_o0")
@@ -430,3 +448,44 @@ def test_bistatic_sweeps_stream_their_rsrp_matrix_and_los_angles(tmp_path: Path)
     ):
         step_deg = float(np.max(np.diff(np.sort(codebook_for(array).dictionary_deg()))))
         assert abs((angle - los + 180) % 360 - 180) <= step_deg, (angle, los, step_deg)
+
+
+class _Tee:
+    """One observer feeding several (the publisher and an in-memory log)."""
+
+    def __init__(self, *observers: Any) -> None:
+        self.observers = observers
+
+    def emit(self, event: dict[str, Any]) -> None:
+        for observer in self.observers:
+            observer.emit(event)
+
+
+def _assert_bistatic_panel(events: list[dict[str, Any]], campaign: Any) -> None:
+    """The instrument panel while the first sweep is saved: the BS radio transmitting at the
+    configured power, both radios' RF = IF + LO at the carrier, the arrays resting on the last
+    beam of the exhaustive sweep, the rotators at their targets (within tolerance)."""
+    from acquisition.schedule import sweep_from_config
+
+    state = MonitorState()
+    panel = None
+    for event in events:
+        state.apply(event)
+        if event["type"] == "capture" and panel is None:
+            panel = json.loads(json.dumps(state.to_json()["instruments"]))
+    assert panel is not None
+    bs, ue = panel["bs_usrp"], panel["ue_usrp"]
+    assert bs["rf_on"] is True and ue["rf_on"] is False  # the UE only receives (TDD)
+    assert bs["tx_power_dbm"] == campaign.waveform.tx_power_dbm
+    assert bs["tx_gain_db"] == pytest.approx(campaign.instruments.bs_usrp.tx_gain_db)
+    assert bs["burst_acked"] is True and bs["underflows"] == 0
+    assert bs["lo_hz"] + bs["tx_if_hz"] == pytest.approx(campaign.carrier_hz)
+    assert ue["lo_hz"] + ue["rx_if_hz"] == pytest.approx(campaign.carrier_hz)
+    sweep = sweep_from_config(campaign)
+    for role, mode, beams in (("bs_array", "tx", sweep.bs_beam), ("ue_array", "rx", sweep.ue_beam)):
+        assert panel[role]["mode"] == mode and panel[role]["beam"] == int(beams[-1])
+        assert panel[role]["gpio_words"] > 0
+    for role in ("bs_rotator", "ue_rotator"):
+        cfg = getattr(campaign.instruments, role)
+        rot = panel[role]
+        assert abs((rot["azimuth_deg"] - rot["target_deg"] + 180) % 360 - 180) <= cfg.tolerance_deg

@@ -1,14 +1,17 @@
-"""The live monitor page in a real headless browser during a dry run.
+"""The live monitor page in a real headless browser during a dry run and its resume.
 
 Debian's ``chromium`` driven through its own ``chromium-driver`` (WebDriver, by selenium; no
 browser download: both come from apt, see ``.ci/setup``). ``dry-run --monitor`` serves the
 page from a child process; the browser must see the progress advance, the LOs' RF on and then
-off, the fault the config injects in the log, and a location's range-angle charts. The
-screenshot is written under pytest's tmp dir (its path is printed).
+off, the fault the config injects in the log, and a location's range-angle charts. Then the
+last two locations' recordings are lost and ``resume --monitor`` measures them again: the same
+browser sees the live page of the resumed session finish. The screenshots are written under
+pytest's tmp dir (the path is printed).
 """
 
 from __future__ import annotations
 
+import json
 import shutil
 import socket
 import subprocess
@@ -19,6 +22,9 @@ from pathlib import Path
 
 import pytest
 from test_monitor import monitor_config
+
+from acquisition.config import load_config
+from acquisition.plan import build_plan
 
 webdriver = pytest.importorskip("selenium.webdriver")
 
@@ -55,6 +61,9 @@ return {
   faults: $("faults").textContent,
   chart: chart.complete && chart.naturalWidth > 0 && !!chart.getAttribute("src"),
   chart_alt: chart.alt,
+  connection: $("connection").textContent,
+  title: $("title").textContent,
+  power: $("power").textContent,
 };
 """
 
@@ -75,67 +84,117 @@ def _browser():  # type: ignore[no-untyped-def]
     return webdriver.Chrome(service=Service(executable_path=str(CHROMEDRIVER)), options=options)
 
 
-def test_the_page_follows_a_dry_run(tmp_path: Path) -> None:
+class _Command:
+    """``run_campaign.py ARGS`` in a child process; :attr:`url` once its monitor page is up."""
+
+    def __init__(self, *args: str) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, str(ROOT / "run_campaign.py"), *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            cwd=ROOT,
+        )
+        self.lines: list[str] = []
+        self._ready = threading.Event()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line)
+            if line.startswith("monitor: http"):
+                self._ready.set()
+
+    @property
+    def url(self) -> str:
+        assert self._ready.wait(60), "".join(self.lines)
+        return next(x for x in self.lines if x.startswith("monitor: http")).split()[1]
+
+    def finish(self) -> int:
+        try:
+            self.proc.wait(timeout=180)
+        finally:
+            if self.proc.poll() is None:
+                self.proc.kill()
+        return self.proc.returncode
+
+    @property
+    def output(self) -> str:
+        return "".join(self.lines)
+
+
+def _watch(driver, until, timeout_s: float = 90) -> list[dict]:  # type: ignore[no-untyped-def]
+    """Readings of the page every 0.1 s until ``until(readings)`` or the timeout."""
+    readings: list[dict] = []
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        readings.append(driver.execute_script(PAGE_READING))  # one reading, atomically
+        if until(readings):
+            break
+        time.sleep(0.1)
+    return readings
+
+
+def test_the_page_follows_a_dry_run_and_its_resume(tmp_path: Path) -> None:
     config = monitor_config(tmp_path, locations=3, directions=2, name="browser")
+    run = tmp_path / "run"
     driver = _browser()  # started first: the campaign must not finish before the page loads
     port = _free_port()
-    proc = subprocess.Popen(
-        [
-            *(sys.executable, str(ROOT / "run_campaign.py"), "dry-run", str(config)),
-            *("--out", str(tmp_path / "run"), "--no-process", "--monitor"),
-            *("--http", f"127.0.0.1:{port}"),
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        cwd=ROOT,
-    )
-    lines: list[str] = []
-    url_ready = threading.Event()
-
-    def read() -> None:
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            lines.append(line)
-            if line.startswith("monitor: http"):
-                url_ready.set()
-
-    threading.Thread(target=read, daemon=True).start()
+    http = ("--monitor", "--http", f"127.0.0.1:{port}")
     try:
-        assert url_ready.wait(60), "".join(lines)
-        url = next(x for x in lines if x.startswith("monitor: http")).split()[1]
-        driver.get(url)
+        command = _Command("dry-run", str(config), "--out", str(run), "--no-process", *http)
+        driver.get(command.url)
 
-        progress_seen: list[str] = []
-        rf_seen: set[str] = set()
-        seen: dict = {}
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline:
-            seen = driver.execute_script(PAGE_READING)  # one reading of the page, atomically
-            if not progress_seen or progress_seen[-1] != seen["progress"]:
-                progress_seen.append(seen["progress"])
-            rf_seen.add(seen["lo_tx_rf"])
-            if seen["chart"] and seen["status"] == "finished" and "RF off" in rf_seen:
-                break
-            time.sleep(0.1)
-        faults = seen["faults"]
+        def finished(readings: list[dict]) -> bool:
+            rf = {r["lo_tx_rf"] for r in readings}
+            last = readings[-1]
+            return last["chart"] and last["status"] == "finished" and "RF off" in rf
+
+        readings = _watch(driver, finished)
         shot = tmp_path / "monitor.png"
         driver.save_screenshot(str(shot))
         print(f"monitor screenshot: {shot}")
+        assert command.finish() == 0, command.output
+
+        # the last two locations' recordings lost: resume measures them again, on a live page
+        for path in sorted((run / "captures").glob("*.sigmf-*"))[-8:]:
+            path.unlink()
+        command = _Command("resume", str(run), "--no-process", *http)
+        driver.get(command.url)
+        last_id = build_plan(load_config(config)).capture_ids()[-1]
+        resumed = _watch(
+            driver,
+            lambda r: (
+                r[-1]["status"] == "finished"
+                and r[-1]["connection"] == "live"
+                and last_id in r[-1]["power"]  # the last capture's summary is in
+            ),
+        )
+        resume_shot = tmp_path / "monitor_resume.png"
+        driver.save_screenshot(str(resume_shot))
+        assert command.finish() == 0, command.output
     finally:
         driver.quit()
-        try:
-            proc.wait(timeout=120)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
 
-    assert proc.returncode == 0, "".join(lines)
-    done = [int(p.split("/")[0]) for p in progress_seen if "/" in p]
-    assert done == sorted(done) and len(set(done)) >= 2, progress_seen  # it advanced
-    assert progress_seen[-1].startswith("6 / 6"), progress_seen
+    progress = [r["progress"] for r in readings]
+    done = [int(p.split("/")[0]) for p in progress if "/" in p]
+    assert done == sorted(done) and len(set(done)) >= 2, progress  # it advanced
+    assert progress[-1].startswith("6 / 6"), progress
+    rf_seen = {r["lo_tx_rf"] for r in readings}
     assert {"RF on", "RF off"} <= rf_seen, rf_seen  # on while measuring, off once safe
+    faults = readings[-1]["faults"]
     assert "lo_tx" in faults and "InstrumentTimeout" in faults and "recovered" in faults, faults
-    assert seen["chart"], "no range-angle chart image on the page"
-    assert "location" in seen["chart_alt"]
+    assert readings[-1]["chart"], "no range-angle chart image on the page"
+    assert "location" in readings[-1]["chart_alt"]
     assert shot.stat().st_size > 10_000
+
+    last = resumed[-1]
+    assert last["status"] == "finished" and last["connection"] == "live", last
+    assert last["progress"].startswith("6 / 6"), last
+    assert last["title"].startswith("browser"), last
+    lines = (run / "manifest.jsonl").read_text().splitlines()
+    captured = [r["capture_id"] for r in map(json.loads, lines) if r["type"] == "capture"]
+    assert captured[-4:] == build_plan(load_config(config)).capture_ids()[-4:]  # measured again
+    assert last_id in last["power"], (last, captured)  # the resumed session's last capture
+    assert last["lo_tx_rf"] == "RF off"

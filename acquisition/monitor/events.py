@@ -37,6 +37,7 @@ import base64
 import dataclasses
 import time
 from collections import deque
+from collections.abc import Callable
 from typing import Any, Protocol
 
 FAULT_LOG_LENGTH = 200  # the page's fault log keeps the newest this many entries
@@ -185,97 +186,134 @@ class MonitorState:
         """Fold one event in; the top-level keys of :meth:`to_json` that changed."""
         if "seq" in event:
             self.seq = int(event["seq"])
-        kind = event.get("type")
-        d = self.data
         changed: set[str] = {"seq"}
         if "progress" in event:
-            d["progress"] = event["progress"]
+            self.data["progress"] = event["progress"]
             changed.add("progress")
-        if kind == "start":
-            d["campaign"] = {
-                k: event.get(k) for k in ("name", "kind", "run_dir", "directions_per_location")
-            }
-            d["poses_planned"] = event.get("poses", [])
-            d["status"] = "running"
-            d["end"] = {}
-            changed |= {"campaign", "poses_planned", "status", "end"}
-        elif kind == "step":
-            d["step"] = {k: event.get(k) for k in ("index", "step", "describe", "fields")}
-            changed.add("step")
-            if event.get("step") == "orient":  # bistatic: the rotator targets commanded
-                fields = event.get("fields", {})
-                merged = dict(d["instruments"])
+        kind = event.get("type")
+        handler = _HANDLERS.get(kind) if isinstance(kind, str) else None
+        if handler is not None:
+            changed |= handler(self, event)
+        return changed
+
+    def _merge_instruments(self, roles: dict[str, dict[str, Any]]) -> set[str]:
+        merged = dict(self.data["instruments"])
+        for role, values in roles.items():
+            merged[role] = {**merged.get(role, {}), **values}
+        self.data["instruments"] = merged
+        return {"instruments"}
+
+    def _on_start(self, event: dict[str, Any]) -> set[str]:
+        d = self.data
+        d["campaign"] = {
+            k: event.get(k) for k in ("name", "kind", "run_dir", "directions_per_location")
+        }
+        d["poses_planned"] = event.get("poses", [])
+        d["status"] = "running"
+        d["end"] = {}
+        return {"campaign", "poses_planned", "status", "end"}
+
+    def _on_step(self, event: dict[str, Any]) -> set[str]:
+        d = self.data
+        d["step"] = {k: event.get(k) for k in ("index", "step", "describe", "fields")}
+        changed = {"step"}
+        fields = event.get("fields", {})
+        if event.get("step") == "orient":  # bistatic: the rotator targets commanded
+            targets = {
+                role: {"target_deg": fields[key]}
                 for role, key in (
                     ("ue_rotator", "ue_azimuth_deg"),
                     ("bs_rotator", "bs_azimuth_deg"),
-                ):
-                    if fields.get(key) is not None:
-                        merged[role] = {**merged.get(role, {}), "target_deg": fields[key]}
-                d["instruments"] = merged
-                changed.add("instruments")
-            if event.get("step") in ("move_cart", "move_ue"):
-                pos = event.get("fields", {}).get("position_m")
-                if pos is not None and pos not in d["poses_done"]:
-                    d["poses_done"] = [*d["poses_done"], pos]
-                    changed.add("poses_done")
-        elif kind == "instruments":
-            merged = dict(d["instruments"])
-            for role, values in event.get("roles", {}).items():
-                merged[role] = {**merged.get(role, {}), **values}
-            d["instruments"] = merged
-            changed.add("instruments")
-        elif kind == "safe":
-            problems = event.get("problems", [])
-            merged = {}
-            for role, values in d["instruments"].items():
-                values = dict(values)
-                if "rf_on" in values and not any(p.startswith(f"{role}:") for p in problems):
-                    values["rf_on"] = False
-                merged[role] = values
-            d["instruments"] = merged
-            changed.add("instruments")
-            if problems:
-                self._faults.append(
-                    {"type": "safe", "problems": problems, "time": event.get("time")}
                 )
-                changed.add("faults")
-        elif kind in ("fault", "recovered", "skip"):
-            self._faults.append({k: v for k, v in event.items() if k not in ("progress", "seq")})
-            changed.add("faults")
-            if kind == "fault":
-                d["fault_count"] += 1
-                changed.add("fault_count")
-            elif kind == "recovered":
-                d["recoveries"] += 1
-                changed.add("recoveries")
-        elif kind == "capture":
-            d["last_capture"] = {
-                k: v for k, v in event.items() if k not in ("progress", "seq", "type")
+                if fields.get(key) is not None
             }
-            changed.add("last_capture")
-        elif kind == "capture_summary":
-            d["spectrum"] = {k: v for k, v in event.items() if k not in ("seq", "type")}
-            changed.add("spectrum")
-        elif kind in BLOB_KINDS:
-            png = event.get("png_b64")
-            if png:
-                self.blobs[kind] = base64.b64decode(png)
-            meta = {k: v for k, v in event.items() if k not in ("png_b64", "type")}
-            meta["version"] = self.seq
-            d[kind] = meta
-            changed.add(kind)
-            points = event.get("map_points")
-            if points:
-                d["map_points"] = [*d["map_points"], *points]
-                changed.add("map_points")
-        elif kind == "map":
-            d["map_points"] = list(event.get("map_points", []))
-            changed.add("map_points")
-        elif kind == "heartbeat":
-            d["publisher"] = {k: v for k, v in event.items() if k != "type"}
-            changed.add("publisher")
-        elif kind == "end":
-            d["status"] = event.get("outcome", "finished")
-            d["end"] = {k: v for k, v in event.items() if k not in ("type", "seq", "progress")}
-            changed |= {"status", "end"}
+            changed |= self._merge_instruments(targets)
+        if event.get("step") in ("move_cart", "move_ue"):
+            pos = fields.get("position_m")
+            if pos is not None and pos not in d["poses_done"]:
+                d["poses_done"] = [*d["poses_done"], pos]
+                changed.add("poses_done")
         return changed
+
+    def _on_instruments(self, event: dict[str, Any]) -> set[str]:
+        return self._merge_instruments(event.get("roles", {}))
+
+    def _on_safe(self, event: dict[str, Any]) -> set[str]:
+        """RF off wherever it was on, but for the roles whose safe state was not confirmed."""
+        problems = event.get("problems", [])
+        merged = {}
+        for role, values in self.data["instruments"].items():
+            values = dict(values)
+            if "rf_on" in values and not any(p.startswith(f"{role}:") for p in problems):
+                values["rf_on"] = False
+            merged[role] = values
+        self.data["instruments"] = merged
+        if not problems:
+            return {"instruments"}
+        self._faults.append({"type": "safe", "problems": problems, "time": event.get("time")})
+        return {"instruments", "faults"}
+
+    def _on_fault_log(self, event: dict[str, Any]) -> set[str]:
+        """``fault``, ``recovered`` and ``skip``: an entry of the fault log (and its count)."""
+        self._faults.append({k: v for k, v in event.items() if k not in ("progress", "seq")})
+        counter = {"fault": "fault_count", "recovered": "recoveries"}.get(event["type"])
+        if counter is None:
+            return {"faults"}
+        self.data[counter] += 1
+        return {"faults", counter}
+
+    def _on_capture(self, event: dict[str, Any]) -> set[str]:
+        self.data["last_capture"] = {
+            k: v for k, v in event.items() if k not in ("progress", "seq", "type")
+        }
+        return {"last_capture"}
+
+    def _on_capture_summary(self, event: dict[str, Any]) -> set[str]:
+        self.data["spectrum"] = {k: v for k, v in event.items() if k not in ("seq", "type")}
+        return {"spectrum"}
+
+    def _on_blob(self, event: dict[str, Any]) -> set[str]:
+        """``chart`` or ``rsrp``: the PNG kept apart, its description, its map points."""
+        kind = event["type"]
+        png = event.get("png_b64")
+        if png:
+            self.blobs[kind] = base64.b64decode(png)
+        meta = {k: v for k, v in event.items() if k not in ("png_b64", "type")}
+        meta["version"] = self.seq
+        self.data[kind] = meta
+        points = event.get("map_points")
+        if not points:
+            return {kind}
+        self.data["map_points"] = [*self.data["map_points"], *points]
+        return {kind, "map_points"}
+
+    def _on_map(self, event: dict[str, Any]) -> set[str]:
+        self.data["map_points"] = list(event.get("map_points", []))
+        return {"map_points"}
+
+    def _on_heartbeat(self, event: dict[str, Any]) -> set[str]:
+        self.data["publisher"] = {k: v for k, v in event.items() if k != "type"}
+        return {"publisher"}
+
+    def _on_end(self, event: dict[str, Any]) -> set[str]:
+        self.data["status"] = event.get("outcome", "finished")
+        self.data["end"] = {k: v for k, v in event.items() if k not in ("type", "seq", "progress")}
+        return {"status", "end"}
+
+
+_HANDLERS: dict[str, Callable[[MonitorState, dict[str, Any]], set[str]]] = {
+    "start": MonitorState._on_start,
+    "step": MonitorState._on_step,
+    "instruments": MonitorState._on_instruments,
+    "safe": MonitorState._on_safe,
+    "fault": MonitorState._on_fault_log,
+    "recovered": MonitorState._on_fault_log,
+    "skip": MonitorState._on_fault_log,
+    "capture": MonitorState._on_capture,
+    "capture_summary": MonitorState._on_capture_summary,
+    "chart": MonitorState._on_blob,
+    "rsrp": MonitorState._on_blob,
+    "map": MonitorState._on_map,
+    "heartbeat": MonitorState._on_heartbeat,
+    "end": MonitorState._on_end,
+}

@@ -215,15 +215,20 @@ def floor_plan_png(state: dict[str, Any], floor_plan: Any) -> bytes:
     return buf.getvalue()
 
 
-def make_app(hub: Hub, *, token: str | None = None) -> web.Application:
-    """The page's application over ``hub`` (with the token check when ``token`` is set)."""
-    app = web.Application(middlewares=[_token_middleware(token)] if token else [])
-    cache: dict[str, Any] = {"key": None, "png": b"", "plan": None, "plan_run": None}
+class _Page:
+    """The page's request handlers over one :class:`Hub` (all GET, all read-only)."""
 
-    async def index(request: web.Request) -> web.Response:
+    def __init__(self, hub: Hub):
+        self.hub = hub
+        self._floor_key: Any = None
+        self._floor_png = b""
+        self._plan: Any = None
+        self._plan_run: str | None = None
+
+    async def index(self, request: web.Request) -> web.Response:
         return web.Response(body=_read_static("index.html"), content_type="text/html")
 
-    async def static(request: web.Request) -> web.Response:
+    async def static(self, request: web.Request) -> web.Response:
         name = request.match_info["name"]
         types = {".js": "application/javascript", ".css": "text/css"}
         suffix = Path(name).suffix
@@ -231,42 +236,39 @@ def make_app(hub: Hub, *, token: str | None = None) -> web.Application:
             raise web.HTTPNotFound()
         return web.Response(body=_read_static(name), content_type=types[suffix])
 
-    async def state(request: web.Request) -> web.Response:
-        return web.json_response(hub.full())
+    async def state(self, request: web.Request) -> web.Response:
+        return web.json_response(self.hub.full())
 
-    def blob(name: str) -> Callable[[web.Request], Awaitable[web.Response]]:
+    def blob(self, name: str) -> Callable[[web.Request], Awaitable[web.Response]]:
+        """The handler of the latest ``name`` PNG (``chart`` or ``rsrp``)."""
+
         async def handler(request: web.Request) -> web.Response:
-            data = hub.state.blobs.get(name)
+            data = self.hub.state.blobs.get(name)
             if not data:
                 raise web.HTTPNotFound(text=f"no {name} yet")
-            return web.Response(
-                body=data, content_type="image/png", headers={"Cache-Control": "no-store"}
-            )
+            return _png_response(data)
 
         return handler
 
-    async def floorplan(request: web.Request) -> web.Response:
-        d = hub.state.data
+    async def floorplan(self, request: web.Request) -> web.Response:
+        """The floor plan, drawn again (off the loop) only when what it shows has changed."""
+        loop = asyncio.get_running_loop()
+        d = self.hub.state.data
         run_dir = d.get("campaign", {}).get("run_dir")
-        if run_dir and cache["plan_run"] != run_dir:
+        if run_dir and self._plan_run != run_dir:
             from acquisition.monitor.summaries import floor_plan_of
 
-            cache["plan"] = await asyncio.get_running_loop().run_in_executor(
-                None, floor_plan_of, run_dir
-            )
-            cache["plan_run"] = run_dir
+            self._plan = await loop.run_in_executor(None, floor_plan_of, run_dir)
+            self._plan_run = run_dir
         key = (run_dir, len(d["poses_planned"]), len(d["poses_done"]), len(d["map_points"]))
-        if cache["key"] != key:
-            snapshot = {k: list(d[k]) for k in ("poses_planned", "poses_done", "map_points")}
-            cache["png"] = await asyncio.get_running_loop().run_in_executor(
-                None, floor_plan_png, snapshot, cache["plan"]
-            )
-            cache["key"] = key
-        return web.Response(
-            body=cache["png"], content_type="image/png", headers={"Cache-Control": "no-store"}
-        )
+        if self._floor_key != key:
+            shown = {k: list(d[k]) for k in ("poses_planned", "poses_done", "map_points")}
+            self._floor_png = await loop.run_in_executor(None, floor_plan_png, shown, self._plan)
+            self._floor_key = key
+        return _png_response(self._floor_png)
 
-    async def events(request: web.Request) -> web.StreamResponse:
+    async def events(self, request: web.Request) -> web.StreamResponse:
+        """Server-Sent Events: a snapshot, then patches (or a snapshot after a lag)."""
         response = web.StreamResponse(
             headers={
                 "Content-Type": "text/event-stream",
@@ -276,8 +278,8 @@ def make_app(hub: Hub, *, token: str | None = None) -> web.Application:
         )
         await response.prepare(request)
         client = _Client()
-        hub.clients.add(client)
-        client.queue.put_nowait(("snapshot", hub.full()))
+        self.hub.clients.add(client)
+        client.queue.put_nowait(("snapshot", self.hub.full()))
         try:
             while True:
                 try:
@@ -289,16 +291,25 @@ def make_app(hub: Hub, *, token: str | None = None) -> web.Application:
         except (ConnectionResetError, asyncio.CancelledError):
             pass
         finally:
-            hub.clients.discard(client)
+            self.hub.clients.discard(client)
         return response
 
-    app.router.add_get("/", index)
-    app.router.add_get("/static/{name}", static)
-    app.router.add_get("/api/state", state)
-    app.router.add_get("/api/events", events)
-    app.router.add_get("/chart.png", blob("chart"))
-    app.router.add_get("/rsrp.png", blob("rsrp"))
-    app.router.add_get("/floorplan.png", floorplan)
+
+def _png_response(data: bytes) -> web.Response:
+    return web.Response(body=data, content_type="image/png", headers={"Cache-Control": "no-store"})
+
+
+def make_app(hub: Hub, *, token: str | None = None) -> web.Application:
+    """The page's application over ``hub`` (with the token check when ``token`` is set)."""
+    app = web.Application(middlewares=[_token_middleware(token)] if token else [])
+    page = _Page(hub)
+    app.router.add_get("/", page.index)
+    app.router.add_get("/static/{name}", page.static)
+    app.router.add_get("/api/state", page.state)
+    app.router.add_get("/api/events", page.events)
+    app.router.add_get("/chart.png", page.blob("chart"))
+    app.router.add_get("/rsrp.png", page.blob("rsrp"))
+    app.router.add_get("/floorplan.png", page.floorplan)
     return app
 
 

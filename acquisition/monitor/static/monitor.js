@@ -20,9 +20,11 @@
   }
   function fmtV(k, v) {
     if (typeof v === "number") {
-      if (k.endsWith("_hz")) return (v / 1e9).toFixed(4) + " GHz";
+      if (k.endsWith("_hz")) return Math.abs(v) >= 1e9 ? (v / 1e9).toFixed(4) + " GHz" : (v / 1e6).toFixed(3) + " MHz";
       if (k.endsWith("_deg")) return v.toFixed(1) + "°";
       if (k.endsWith("_dbm")) return v.toFixed(1) + " dBm";
+      if (k.endsWith("_db")) return v.toFixed(1) + " dB";
+      if (k.endsWith("_s")) return v.toFixed(3) + " s";
       return String(v);
     }
     if (Array.isArray(v)) return "[" + v.map((x) => fmtV(k, x)).join(", ") + "]";
