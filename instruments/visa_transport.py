@@ -325,55 +325,33 @@ class VisaTransport:
         return not pending and self._peer_closed()
 
     def _map_error(self, exc: Exception, command: str | None) -> InstrumentError:
+        error, message = self._classify(exc)
+        return error(message, instrument=self.resource, command=command)
+
+    def _classify(self, exc: Exception) -> tuple[type[InstrumentError], str]:
+        """The typed error and message for an exception out of pyvisa (or its sockets)."""
         if isinstance(exc, pyvisa.errors.VisaIOError):
             if exc.error_code == StatusCode.error_timeout:
                 self._stale_input = True
                 if self._peer_closed():
-                    return InstrumentDisconnected(
-                        "the instrument closed the connection",
-                        instrument=self.resource,
-                        command=command,
-                    )
-                return InstrumentTimeout(
-                    f"no reply within {self.timeout_s:g} s",
-                    instrument=self.resource,
-                    command=command,
-                )
+                    return InstrumentDisconnected, "the instrument closed the connection"
+                return InstrumentTimeout, f"no reply within {self.timeout_s:g} s"
             if exc.error_code in _DISCONNECT_CODES:
-                return InstrumentDisconnected(
+                return (
+                    InstrumentDisconnected,
                     f"VISA I/O failed: {exc.description} ({exc.abbreviation})",
-                    instrument=self.resource,
-                    command=command,
                 )
-            return InstrumentError(
-                f"VISA error {exc.abbreviation}: {exc.description}",
-                instrument=self.resource,
-                command=command,
-            )
+            return InstrumentError, f"VISA error {exc.abbreviation}: {exc.description}"
         if isinstance(exc, pyvisa.errors.InvalidSession):
-            return InstrumentDisconnected(
-                "VISA session is no longer valid", instrument=self.resource, command=command
-            )
+            return InstrumentDisconnected, "VISA session is no longer valid"
         if isinstance(exc, socket.timeout):
             self._stale_input = True
-            return InstrumentTimeout(
-                f"no reply within {self.timeout_s:g} s",
-                instrument=self.resource,
-                command=command,
-            )
+            return InstrumentTimeout, f"no reply within {self.timeout_s:g} s"
         if isinstance(exc, (OSError, RuntimeError, EOFError)):
             # pyvisa-py lets socket errors (EPIPE, ECONNRESET) and HiSLIP's
             # "Connection was dropped by server" RuntimeError through unwrapped.
-            return InstrumentDisconnected(
-                f"connection lost: {type(exc).__name__}: {exc}",
-                instrument=self.resource,
-                command=command,
-            )
-        return InstrumentError(
-            f"VISA call failed: {type(exc).__name__}: {exc}",
-            instrument=self.resource,
-            command=command,
-        )
+            return InstrumentDisconnected, f"connection lost: {type(exc).__name__}: {exc}"
+        return InstrumentError, f"VISA call failed: {type(exc).__name__}: {exc}"
 
     def __repr__(self) -> str:
         state = "open" if self._res is not None else "closed"

@@ -25,7 +25,7 @@ import select
 import socket
 import struct
 import threading
-from typing import Any
+from typing import Any, Self
 
 from sims.scpi_instrument import SimulatedScpiInstrument
 
@@ -62,7 +62,7 @@ class _LoopbackServer:
 
     # ------------------------------------------------------------------ lifecycle
 
-    def start(self) -> _LoopbackServer:
+    def start(self) -> Self:
         """Bind, listen and start accepting (idempotent)."""
         if self._listener is not None:
             return self
@@ -111,7 +111,7 @@ class _LoopbackServer:
     def resource(self) -> str:
         raise NotImplementedError
 
-    def __enter__(self) -> Any:
+    def __enter__(self) -> Self:
         return self.start()
 
     def __exit__(self, *exc: Any) -> None:
@@ -207,13 +207,6 @@ class ScpiServer(_LoopbackServer):
     def resource(self) -> str:
         return f"TCPIP::{self.host}::{self.port}::SOCKET"
 
-    def start(self) -> ScpiServer:
-        super().start()
-        return self
-
-    def __enter__(self) -> ScpiServer:
-        return self.start()
-
     def _serve(self, conn: socket.socket) -> None:
         buffer = bytearray()
         while True:
@@ -286,13 +279,6 @@ class HislipServer(_LoopbackServer):
     @property
     def resource(self) -> str:
         return f"TCPIP::{self.host}::hislip0,{self.port}::INSTR"
-
-    def start(self) -> HislipServer:
-        super().start()
-        return self
-
-    def __enter__(self) -> HislipServer:
-        return self.start()
 
     # -- framing
     def _read_message(self, conn: socket.socket) -> tuple[int, int, int, bytes] | None:
