@@ -1199,24 +1199,47 @@ def _fista_loop(
     iterations = 0
     while iterations < budget:
         iterations += 1
-        x_new = soft_threshold(y - 2.0 * eta * (hy - q), prob.lam * eta)
+        x_new, l1 = _prox_step(y, hy, q, eta, prob.lam * eta)
         hx_new = apply_h(x_new)
         quad = prob.z_energy - 2.0 * np.real(np.vdot(q, x_new)) + np.real(np.vdot(x_new, hx_new))
-        value = float(quad + prob.lam * np.sum(np.abs(x_new)))
+        value = float(quad + prob.lam * l1)
         change = _relative_change(x_new, y)
         if restart and value > history[-1]:
             t_new, mu = 1.0, 0.0
         else:
             t_new = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * t * t))
             mu = (t - 1.0) / t_new
-        y = x_new + mu * (x_new - x)
-        hy = (1.0 + mu) * hx_new - mu * hx
+        if mu == 0.0:  # a (re)start: y is x itself
+            y, hy = x_new, hx_new
+        else:  # y = x_new + mu (x_new - x), H y = (1 + mu) H x_new - mu H x, in place
+            y = x_new - x
+            y *= mu
+            y += x_new
+            hy = hx_new * (1.0 + mu)
+            hy -= mu * hx
         x, hx, t = x_new, hx_new, t_new
         history.append(value)
         hit = target_objective is not None and value <= target_objective
         if change < tol or hit:
             return _LoopState(x, hx, iterations, True, hit)
     return _LoopState(x, hx, iterations, False, False)
+
+
+def _prox_step(
+    y: np.ndarray, hy: np.ndarray, q: np.ndarray, eta: float, alpha: float
+) -> tuple[np.ndarray, float]:
+    """(T_alpha(y - 2 eta (H y - q)), its l1 norm): :func:`soft_threshold` of the gradient
+    step with one complex and two real temporaries; the l1 norm is the sum of the shrunk
+    magnitudes, which the objective needs anyway."""
+    x = hy - q
+    x *= -2.0 * eta
+    x += y
+    magnitude = np.abs(x)
+    shrink = magnitude - alpha
+    np.maximum(shrink, 0.0, out=shrink)
+    ratio = np.divide(shrink, magnitude, out=np.zeros_like(shrink), where=shrink > 0.0)
+    x *= ratio
+    return x, float(np.sum(shrink))
 
 
 def _fista_working_set(
