@@ -180,7 +180,7 @@ def test_heartbeats_detect_a_killed_agent_and_its_restart(tmp_path: Path) -> Non
             detected_s = time.monotonic() - killed_at
             assert detected_s <= timeout_s + 0.2  # the last beat was at most 0.1 s before
             with pytest.raises(AgentLost) as lost:
-                client.request("time_now")
+                client.request("time_now_s")
             assert isinstance(lost.value, InstrumentDisconnected)
             assert lost.value.instrument == "bs_agent"
             # the agent comes back on the same endpoints: a new instance, to be set up again
@@ -190,7 +190,7 @@ def test_heartbeats_detect_a_killed_agent_and_its_restart(tmp_path: Path) -> Non
             assert client.wait_alive(10.0)
             assert client.instance == again["instance"] != info["instance"]
             with pytest.raises(AgentLost, match="restarted"):
-                client.request("time_now")
+                client.request("time_now_s")
             assert client.request("hello")["pid"] == restarted.pid
     finally:
         for p in (proc, restarted):
