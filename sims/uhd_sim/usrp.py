@@ -14,6 +14,9 @@ with UHD's exception kind in the message.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import numpy as np
 
 from sims.uhd_sim.device import (
@@ -139,6 +142,19 @@ class TXStreamer:
         if not isinstance(async_metadata, TXAsyncMetadata):
             raise TypeError(f"expected TXAsyncMetadata, got {async_metadata!r}")
         return self._dev.recv_async(async_metadata, float(timeout))
+
+
+def _channel_reader(field: str, returns: type) -> Callable[..., Any]:
+    """A ``get_*(chan=0) -> returns`` method that reads one field of the simulated device (a
+    (start, stop) pair becomes UHD's ``MetaRange`` when ``returns`` is MetaRange)."""
+
+    def read(self: MultiUSRP, chan: int = 0) -> Any:
+        self._chan(chan)
+        value = getattr(self._dev, field)
+        return MetaRange(*value) if returns is MetaRange else value
+
+    read.__annotations__["return"] = returns.__name__
+    return read
 
 
 class MultiUSRP:
@@ -312,26 +328,16 @@ class MultiUSRP:
         self._dev.rx_if_hz, result = self._tune(tune_request)
         return result
 
-    def get_rx_freq(self, chan: int = 0) -> float:
-        self._chan(chan)
-        return self._dev.rx_if_hz
-
-    def get_rx_freq_range(self, chan: int = 0) -> MetaRange:
-        self._chan(chan)
-        return MetaRange(*self._dev.if_range_hz)
+    get_rx_freq = _channel_reader("rx_if_hz", float)
+    get_rx_freq_range = _channel_reader("if_range_hz", MetaRange)
 
     def set_tx_freq(self, tune_request: TuneRequest, chan: int = 0) -> TuneResult:
         self._chan(chan)
         self._dev.tx_if_hz, result = self._tune(tune_request)
         return result
 
-    def get_tx_freq(self, chan: int = 0) -> float:
-        self._chan(chan)
-        return self._dev.tx_if_hz
-
-    def get_tx_freq_range(self, chan: int = 0) -> MetaRange:
-        self._chan(chan)
-        return MetaRange(*self._dev.if_range_hz)
+    get_tx_freq = _channel_reader("tx_if_hz", float)
+    get_tx_freq_range = _channel_reader("if_range_hz", MetaRange)
 
     # ------------------------------------------------------------------ gain
 
@@ -339,25 +345,15 @@ class MultiUSRP:
         self._chan(chan)
         self._dev.rx_gain_db = self._dev.clip_gain(gain)
 
-    def get_rx_gain(self, chan: int = 0) -> float:
-        self._chan(chan)
-        return self._dev.rx_gain_db
-
-    def get_rx_gain_range(self, chan: int = 0) -> MetaRange:
-        self._chan(chan)
-        return MetaRange(*self._dev.gain_range_db)
+    get_rx_gain = _channel_reader("rx_gain_db", float)
+    get_rx_gain_range = _channel_reader("gain_range_db", MetaRange)
 
     def set_tx_gain(self, gain: float, chan: int = 0) -> None:
         self._chan(chan)
         self._dev.tx_gain_db = self._dev.clip_gain(gain)
 
-    def get_tx_gain(self, chan: int = 0) -> float:
-        self._chan(chan)
-        return self._dev.tx_gain_db
-
-    def get_tx_gain_range(self, chan: int = 0) -> MetaRange:
-        self._chan(chan)
-        return MetaRange(*self._dev.gain_range_db)
+    get_tx_gain = _channel_reader("tx_gain_db", float)
+    get_tx_gain_range = _channel_reader("gain_range_db", MetaRange)
 
     # ------------------------------------------------------------------ rates, antennas
 
@@ -365,17 +361,13 @@ class MultiUSRP:
         self._chan(chan, allow_all=True)
         self._dev.rx_rate_hz = self._dev.coerce_rate(rate)
 
-    def get_rx_rate(self, chan: int = 0) -> float:
-        self._chan(chan)
-        return self._dev.rx_rate_hz
+    get_rx_rate = _channel_reader("rx_rate_hz", float)
 
     def set_tx_rate(self, rate: float, chan: int = ALL_CHANS) -> None:
         self._chan(chan, allow_all=True)
         self._dev.tx_rate_hz = self._dev.coerce_rate(rate)
 
-    def get_tx_rate(self, chan: int = 0) -> float:
-        self._chan(chan)
-        return self._dev.tx_rate_hz
+    get_tx_rate = _channel_reader("tx_rate_hz", float)
 
     def set_rx_antenna(self, ant: str, chan: int = 0) -> None:
         self._chan(chan)
@@ -383,9 +375,7 @@ class MultiUSRP:
             raise uhd_error("LookupError", f"RX antenna {ant!r}; expected TX/RX or RX2")
         self._dev.rx_antenna = ant
 
-    def get_rx_antenna(self, chan: int = 0) -> str:
-        self._chan(chan)
-        return self._dev.rx_antenna
+    get_rx_antenna = _channel_reader("rx_antenna", str)
 
     def get_rx_antennas(self, chan: int = 0) -> list[str]:
         self._chan(chan)
@@ -397,9 +387,7 @@ class MultiUSRP:
             raise uhd_error("LookupError", f"TX antenna {ant!r}; expected TX/RX")
         self._dev.tx_antenna = ant
 
-    def get_tx_antenna(self, chan: int = 0) -> str:
-        self._chan(chan)
-        return self._dev.tx_antenna
+    get_tx_antenna = _channel_reader("tx_antenna", str)
 
     def get_tx_antennas(self, chan: int = 0) -> list[str]:
         self._chan(chan)
