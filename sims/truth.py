@@ -147,19 +147,43 @@ def monostatic_truth(
     """
     tx, rx = np.asarray(tx_xy_m, float), np.asarray(rx_xy_m, float)
     centre = 0.5 * (tx + rx)
-    lo, hi = link.sector_deg
-    half_bw = 0.5 * link.beamwidth_deg
     single = np.flatnonzero(np.asarray(paths.order) == 1)
     if len(single) == 0:
         return {"targets": [], "diffuse": []}
+    specular: list[dict[str, Any]] = []
+    objects: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    cells: dict[tuple[str, int], list[dict[str, Any]]] = defaultdict(list)
+    for rec in _seen_single_bounces(scenario, paths, single, centre, heading_deg, link):
+        skind, _ = _surface_kind(rec["surface"])
+        if skind in ("object", "scatterer"):
+            objects[rec["surface"]].append(rec)
+        elif rec["kind"] == "reflection":
+            if rec["snr_db"] >= 0.0:
+                specular.append(rec)
+        elif rec["kind"] == "diffuse" and skind == "wall":
+            cells[(rec["surface"], rec["cell"])].append(rec)
+    targets = specular + _object_targets(objects)
+    targets.sort(key=lambda r: -r["snr_db"])
+    return {"targets": targets, "diffuse": _diffuse_cells(cells, link.range_resolution_m)}
+
+
+def _seen_single_bounces(
+    scenario: Scenario,
+    paths: Paths,
+    single: np.ndarray,
+    centre: np.ndarray,
+    heading_deg: float,
+    link: MonostaticLink,
+) -> list[dict[str, Any]]:
+    """One record per single-bounce path inside the elevation beam, the scan sector and the
+    chart's range, with its SNR after the processing gain (not yet tested against 0 dB)."""
+    lo, hi = link.sector_deg
+    half_bw = 0.5 * link.beamwidth_deg
     zod = np.asarray(paths.zod_deg, float)[single]
     zoa = np.asarray(paths.zoa_deg, float)[single]
     g_el = np.asarray(link.horn_gain_dbi(zod)) + np.asarray(link.horn_gain_dbi(zoa))
     snr_all = paths.power_db[single] + g_el + link.link_db
-
-    specular: list[dict[str, Any]] = []
-    objects: dict[str, list[dict[str, Any]]] = defaultdict(list)
-    cells: dict[tuple[str, int], list[dict[str, Any]]] = defaultdict(list)
+    out = []
     for j, p in enumerate(single):
         if abs(zod[j]) > half_bw or abs(zoa[j]) > half_bw:
             continue
@@ -169,12 +193,11 @@ def monostatic_truth(
         rng = float(paths.length_m[p]) / 2.0
         if not in_sector(bearing, lo, hi) or rng > link.max_range_m:
             continue
-        kind = str(paths.kind[p])
         surface = str(paths.surfaces[p][0]) if paths.surfaces[p] else ""
         skind, sname = _surface_kind(surface)
         z = float(paths.interaction_z_m[p][0])
         rec: dict[str, Any] = {
-            "kind": kind,
+            "kind": str(paths.kind[p]),
             "surface": surface,
             "x": float(point[0]),
             "y": float(point[1]),
@@ -190,15 +213,13 @@ def monostatic_truth(
             rec["wall_name"] = scenario.walls[w].name
             t = wall_coordinate_m(scenario, w, point)
             rec["cell"] = math.floor(t / link.range_resolution_m)
-        if skind in ("object", "scatterer"):
-            objects[surface].append(rec)
-        elif kind == "reflection":
-            if rec["snr_db"] >= 0.0:
-                specular.append(rec)
-        elif kind == "diffuse" and skind == "wall":
-            cells[(surface, rec["cell"])].append(rec)
+        out.append(rec)
+    return out
 
-    targets = list(specular)
+
+def _object_targets(objects: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """One target per seen object: its strongest path's point, the power of all its paths."""
+    targets = []
     for surface, recs in objects.items():
         total_db = _sum_db([r["snr_db"] for r in recs])
         if total_db < 0.0:
@@ -208,8 +229,14 @@ def monostatic_truth(
         t = {**best, "kind": skind, "snr_db": total_db, "n_paths": len(recs)}
         t["scatterer" if skind == "scatterer" else "object"] = sname
         targets.append(t)
-    targets.sort(key=lambda r: -r["snr_db"])
+    return targets
 
+
+def _diffuse_cells(
+    cells: dict[tuple[str, int], list[dict[str, Any]]], cell_m: float
+) -> list[dict[str, Any]]:
+    """One record per wall cell whose diffuse paths sum above the noise, at their
+    power-weighted centroid."""
     diffuse = []
     for (_surface, cell), recs in sorted(cells.items()):
         total_db = _sum_db([r["snr_db"] for r in recs])
@@ -224,7 +251,7 @@ def monostatic_truth(
                 **{k: best[k] for k in ("surface", "wall", "wall_name")},
                 "kind": "diffuse",
                 "cell": cell,
-                "cell_m": link.range_resolution_m,
+                "cell_m": cell_m,
                 "x": float(cx),
                 "y": float(cy),
                 "range_m": best["range_m"],
@@ -233,7 +260,7 @@ def monostatic_truth(
                 "n_paths": len(recs),
             }
         )
-    return {"targets": targets, "diffuse": diffuse}
+    return diffuse
 
 
 def _sum_db(values_db: Sequence[float]) -> float:
