@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/mapping.py [RUN_DIR] [--config CFG] [--workers N] [--out DIR]
                                       [--no-campaign] [--no-scale] [--quick]
+    .venv/bin/python bench/mapping.py [RUN_DIR] [--config CFG] [--quick] --scheduler [ADDRESS]
 
 ``--quick``: the same stages at a small size (``configs/corridor_dry_run.yaml``, 11 x 21
 captures, unless ``--config`` is given; smaller scale sizes, one synthetic location each).
@@ -20,6 +21,12 @@ captures, unless ``--config`` is given; smaller scale sizes, one synthetic locat
    locations and scaled to all of them (the locations are independent); and one monostatic
    capture's receive time against the number of paths: the image method with more and more
    diffuse wall patches, and the ray-tracing backend when Sionna RT can run here.
+
+3. Dask (only this, with ``--scheduler``): RUN_DIR (or a dry run of ``--config``) processed
+   as ``run_campaign.py process`` does (:mod:`processing.cluster`, figures off): in this
+   process, then on local clusters of 1 and 2 worker processes (or on the scheduler at
+   ADDRESS), and 1, 2 and 4 copies of the run (hard links) in one call on the same cluster:
+   how the wall time grows with the number of runs. Cluster start-up is timed apart.
 
 Times are wall clock on whatever else runs on the machine: read the ratios to the floors
 (each section prints the load average it ran at).
@@ -253,6 +260,78 @@ def scale_paths(quick: bool = False) -> None:
         )
 
 
+def _dask_run(args: argparse.Namespace, tmp: Path) -> Path:
+    """RUN_DIR, or a dry run of ``--config`` under ``tmp``."""
+    if args.run_dir is not None:
+        return Path(args.run_dir).resolve()
+    from acquisition import session
+
+    print(f"dry run of {args.config} ...", flush=True)
+    return session.start(args.config, tmp / "run", dry=True, live=False)[0].path
+
+
+def _run_copies(run: Path, k: int, tmp: Path) -> list[Path]:
+    """``k`` copies of ``run`` (hard links to its files, processed/ left out) under ``tmp``."""
+    out = []
+    for i in range(k):
+        dst = tmp / f"copy-{k}-{i}"
+        ignore = shutil.ignore_patterns("processed")
+        shutil.copytree(run, dst, copy_function=os.link, ignore=ignore)
+        out.append(dst)
+    return out
+
+
+def _import_pipelines() -> None:
+    import processing.bistatic
+    import processing.monostatic  # noqa: F401
+
+
+def dask_section(args: argparse.Namespace) -> None:
+    """Section 3 (module docstring): one run in this process and on Dask, then k runs."""
+    from processing.cluster import dashboard_link, open_client, process_many
+    from processing.pipeline import pipeline_for, run_in_process
+
+    near = args.out or (Path(args.run_dir).resolve().parent if args.run_dir else None)
+    tmp = Path(tempfile.mkdtemp(prefix="mmsense-bench-dask-", dir=near))  # hard links: one fs
+    try:
+        run = _dask_run(args, tmp)
+        kind = _run_kind(run)
+        pipeline = pipeline_for(kind)
+        t = time.perf_counter()
+        run_in_process(pipeline, pipeline.plan(run, figures=False))
+        print(line(f"{run.name}: process, in this process", time.perf_counter() - t))
+        local = args.scheduler == "local"
+        for workers in (1, 2) if local else (None,):
+            where = f"{workers} local worker(s)" if local else args.scheduler
+            t = time.perf_counter()
+            with open_client(None if local else args.scheduler, workers) as client:
+                client.run(_import_pipelines)  # worker start-up and imports, timed apart
+                print(line(f"cluster start-up, {where}", time.perf_counter() - t))
+                if dashboard_link(client):
+                    print(f"    dashboard {dashboard_link(client)}")
+                for k in (1, 2, 4):
+                    copies = _run_copies(run, k, tmp)
+                    runs = [(pipeline, pipeline.plan(c, figures=False)) for c in copies]
+                    t = time.perf_counter()
+                    for _, outcome in process_many(client, runs):
+                        if isinstance(outcome, BaseException):
+                            raise outcome
+                    wall = time.perf_counter() - t
+                    print(line(f"  {k} run(s) in one call, {where}", wall))
+                    print(f"    {wall / k:.1f} s per run")
+                    for c in copies:
+                        shutil.rmtree(c)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _run_kind(run: Path) -> str:
+    from acquisition.config import parse_config
+    from instruments.validation import read_yaml
+
+    return parse_config(read_yaml(run / "config.yaml"), str(run / "config.yaml")).kind
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("run_dir", nargs="?")
@@ -262,10 +341,20 @@ def main() -> int:
     parser.add_argument("--no-campaign", action="store_true")
     parser.add_argument("--no-scale", action="store_true")
     parser.add_argument("--quick", action="store_true", help="a small size (see the docstring)")
+    parser.add_argument(
+        "--scheduler",
+        nargs="?",
+        const="local",
+        metavar="ADDRESS",
+        help="only the Dask section: local clusters of 1 and 2 workers, or this scheduler",
+    )
     args = parser.parse_args()
     if args.config is None:
         name = "corridor_dry_run.yaml" if args.quick else "corridor_paper.yaml"
         args.config = str(ROOT / "configs" / name)
+    if args.scheduler:
+        dask_section(args)
+        return 0
     if not args.no_campaign:
         campaign(args)
     if not args.no_scale:
