@@ -14,7 +14,7 @@ with UHD's exception kind in the message.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -144,6 +144,38 @@ class TXStreamer:
         return self._dev.recv_async(async_metadata, float(timeout))
 
 
+def _source_setter(field: str, choices: Sequence[str], what: str) -> Callable[..., None]:
+    """``set_clock_source`` / ``set_time_source``: one of ``choices`` on one or all boards."""
+
+    def set_source(self: MultiUSRP, source: str, mboard: int = ALL_MBOARDS) -> None:
+        self._mboard(mboard, allow_all=True)
+        if source not in choices:
+            raise uhd_error("ValueError", f"{what} {source!r}; expected {choices}")
+        setattr(self._dev, field, source)
+
+    return set_source
+
+
+def _mboard_reader(field: str) -> Callable[..., str]:
+    """``get_clock_source`` / ``get_time_source``: the board's setting."""
+
+    def read(self: MultiUSRP, arg0: int, /) -> str:
+        self._mboard(arg0)
+        return getattr(self._dev, field)
+
+    return read
+
+
+def _mboard_choices(choices: Sequence[str]) -> Callable[..., list[str]]:
+    """``get_clock_sources`` / ``get_time_sources``: what the board offers."""
+
+    def offered(self: MultiUSRP, arg0: int, /) -> list[str]:
+        self._mboard(arg0)
+        return list(choices)
+
+    return offered
+
+
 def _channel_reader(field: str, returns: type) -> Callable[..., Any]:
     """A ``get_*(chan=0) -> returns`` method that reads one field of the simulated device (a
     (start, stop) pair becomes UHD's ``MetaRange`` when ``returns`` is MetaRange)."""
@@ -228,33 +260,12 @@ class MultiUSRP:
 
     # ------------------------------------------------------------------ clocking
 
-    def set_clock_source(self, source: str, mboard: int = ALL_MBOARDS) -> None:
-        self._mboard(mboard, allow_all=True)
-        if source not in CLOCK_SOURCES:
-            raise uhd_error("ValueError", f"clock source {source!r}; expected {CLOCK_SOURCES}")
-        self._dev.clock_source = source
-
-    def get_clock_source(self, arg0: int, /) -> str:
-        self._mboard(arg0)
-        return self._dev.clock_source
-
-    def get_clock_sources(self, arg0: int, /) -> list[str]:
-        self._mboard(arg0)
-        return list(CLOCK_SOURCES)
-
-    def set_time_source(self, source: str, mboard: int = ALL_MBOARDS) -> None:
-        self._mboard(mboard, allow_all=True)
-        if source not in TIME_SOURCES:
-            raise uhd_error("ValueError", f"time source {source!r}; expected {TIME_SOURCES}")
-        self._dev.time_source = source
-
-    def get_time_source(self, arg0: int, /) -> str:
-        self._mboard(arg0)
-        return self._dev.time_source
-
-    def get_time_sources(self, arg0: int, /) -> list[str]:
-        self._mboard(arg0)
-        return list(TIME_SOURCES)
+    set_clock_source = _source_setter("clock_source", CLOCK_SOURCES, "clock source")
+    get_clock_source = _mboard_reader("clock_source")
+    get_clock_sources = _mboard_choices(CLOCK_SOURCES)
+    set_time_source = _source_setter("time_source", TIME_SOURCES, "time source")
+    get_time_source = _mboard_reader("time_source")
+    get_time_sources = _mboard_choices(TIME_SOURCES)
 
     def get_mboard_sensor_names(self, mboard: int = 0) -> list[str]:
         self._mboard(mboard)
