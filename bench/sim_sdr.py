@@ -14,7 +14,9 @@ Two cases at one location, through the same path as a dry run (``World.receive``
 Prints MS/s and, as baselines measured in the same process, the rate of just drawing the
 receiver noise for the same number of samples (the floor any simulator must pay): as complex128
 from two float64 draws, and as the 2n float32 draws the world makes. The simulator and its
-floors are timed in turn, round after round (best of 9 each), so they see the same load.
+floors are timed in turn, round after round (best of 9 each), so they see the same load; once
+by wall clock and once by the process's CPU time (on a crowded machine the CPU-time ratio is
+the one preemption does not distort).
 """
 
 from __future__ import annotations
@@ -35,15 +37,22 @@ from instruments.codebook import DftCodebook
 from sims.world import World
 
 
-def interleaved_best(cases: dict[str, Callable[[], object]], repeats: int = 9) -> dict[str, float]:
+def interleaved_best(
+    cases: dict[str, Callable[[], object]],
+    repeats: int = 9,
+    clock: Callable[[], float] = time.perf_counter,
+) -> dict[str, float]:
     """Best time of each case over ``repeats`` rounds, the cases taken in turn in every round:
-    on a shared machine the simulator and its floors then see the same load."""
+    on a shared machine the simulator and its floors then see the same load. ``clock``:
+    ``time.perf_counter`` (wall) or ``time.process_time`` (this process's CPU time, which a
+    crowded machine's preemption does not inflate: a 4 ms draw fits in one time slice, a
+    40 ms simulation does not)."""
     best = dict.fromkeys(cases, math.inf)
     for _ in range(repeats):
         for name, fn in cases.items():
-            t = time.perf_counter()
+            t = clock()
             fn()
-            best[name] = min(best[name], time.perf_counter() - t)
+            best[name] = min(best[name], clock() - t)
     return best
 
 
@@ -95,15 +104,16 @@ def main() -> None:
         ("SSB sweep frame, 122.88 MS/s", ssb),
     ):
         n, receive = case()
-        best = interleaved_best({"sim": receive, **noise_floors(n)})
-        seconds, f64, f32 = best["sim"], best["f64"], best["f32"]
-        load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
-        print(
-            f"{name}: {n:,} samples in {seconds * 1e3:.1f} ms = {n / seconds / 1e6:.1f} MS/s "
-            f"simulated; noise alone {n / f64 / 1e6:.1f} MS/s complex128 (ratio "
-            f"{seconds / f64:.1f}x), {n / f32 / 1e6:.1f} MS/s as float32 draws (ratio "
-            f"{seconds / f32:.1f}x); load average {load}"
-        )
+        for clock_name, clock in (("wall", time.perf_counter), ("CPU", time.process_time)):
+            best = interleaved_best({"sim": receive, **noise_floors(n)}, clock=clock)
+            seconds, f64, f32 = best["sim"], best["f64"], best["f32"]
+            load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
+            print(
+                f"{name} ({clock_name} time): {n:,} samples in {seconds * 1e3:.1f} ms = "
+                f"{n / seconds / 1e6:.1f} MS/s simulated; noise alone {n / f64 / 1e6:.1f} MS/s "
+                f"complex128 (ratio {seconds / f64:.1f}x), {n / f32 / 1e6:.1f} MS/s as float32 "
+                f"draws (ratio {seconds / f32:.1f}x); load average {load}"
+            )
 
 
 if __name__ == "__main__":
