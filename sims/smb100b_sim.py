@@ -28,13 +28,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
-from instruments.smb100b import (
-    FREQUENCY_OPTION_CEILING_HZ,
-    MAX_SETTABLE_POWER_DBM,
-    MIN_SETTABLE_POWER_DBM,
-    SMB100B_MIN_FREQUENCY_HZ,
-    frequency_ceiling_hz,
-)
+from instruments import smb100b as model
 from sims.scpi_instrument import (
     ScpiError,
     SimulatedSignalSource,
@@ -71,7 +65,7 @@ class SimulatedSMB100B(SimulatedSignalSource):
     """The simulated SMB100B; ``options`` are ``*OPT?`` codes with exactly one frequency
     option (e.g. ``"SMBB-B131"`` for a 31.8 GHz unit)."""
 
-    MIN_FREQUENCY_HZ = SMB100B_MIN_FREQUENCY_HZ
+    MIN_FREQUENCY_HZ = model.SMB100B_MIN_FREQUENCY_HZ
 
     def __init__(
         self,
@@ -82,26 +76,29 @@ class SimulatedSMB100B(SimulatedSignalSource):
         firmware: str = "5.00.122.24",
     ):
         opts = tuple(str(o).strip().upper() for o in options)
-        freq_opts = [o for o in opts if o in FREQUENCY_OPTION_CEILING_HZ]
+        freq_opts = [o for o in opts if o in model.FREQUENCY_OPTION_CEILING_HZ]
         if len(freq_opts) != 1:
             raise ValueError(
                 f"options must contain exactly one frequency option of "
-                f"{sorted(FREQUENCY_OPTION_CEILING_HZ)}, got {list(opts)}"
+                f"{sorted(model.FREQUENCY_OPTION_CEILING_HZ)}, got {list(opts)}"
             )
-        self.max_frequency_hz = frequency_ceiling_hz(opts)
+        self.max_frequency_hz = model.frequency_ceiling_hz(opts)
         super().__init__(
             SmbState(
                 frequency_hz=min(RST_FREQUENCY_HZ, self.max_frequency_hz),
                 power_dbm=RST_POWER_DBM,
                 rf_on=False,
-                user_max_dbm=MAX_SETTABLE_POWER_DBM,  # the factory preset
+                user_max_dbm=model.MAX_SETTABLE_POWER_DBM,  # the factory preset
                 ref_source="INT",
                 ext_ref_present=False,
             )
         )
         self.options = opts
         self.idn = idn or f"Rohde&Schwarz,SMB100B,{serial},{firmware}"
-        self.min_power_dbm, self.max_power_dbm = MIN_SETTABLE_POWER_DBM, MAX_SETTABLE_POWER_DBM
+        self.min_power_dbm, self.max_power_dbm = (
+            model.MIN_SETTABLE_POWER_DBM,
+            model.MAX_SETTABLE_POWER_DBM,
+        )
 
     def set_external_reference(self, present: bool) -> None:
         """Connect (``present=True``) or remove the 10 MHz signal at REF IN."""
@@ -156,8 +153,8 @@ def for_config(cfg: Any) -> SimulatedSMB100B:
     option that covers the configured LO, the external reference present when the config asks
     for it."""
     option = min(
-        (o for o, f in FREQUENCY_OPTION_CEILING_HZ.items() if cfg.frequency_hz <= f),
-        key=FREQUENCY_OPTION_CEILING_HZ.__getitem__,
+        (o for o, f in model.FREQUENCY_OPTION_CEILING_HZ.items() if cfg.frequency_hz <= f),
+        key=model.FREQUENCY_OPTION_CEILING_HZ.__getitem__,
     )
     gen = SimulatedSMB100B(options=(option,))
     gen.set_external_reference(cfg.reference == "external")

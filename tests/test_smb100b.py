@@ -38,17 +38,12 @@ def sim() -> SimulatedSMB100B:
 
 
 @pytest.fixture
-def server(sim):
-    with ScpiServer(sim) as srv:
-        yield srv
-
-
-@pytest.fixture
-def gen(server):
-    """The driver on the simulator, closed (RF off) after the test."""
-    with RohdeSchwarzSMB100B(
-        server.resource, max_power_dbm=MAX_POWER_DBM, timeout_s=TIMEOUT_S
-    ) as g:
+def gen(sim):
+    """The driver on the simulator behind a raw SCPI socket, closed (RF off) after the test."""
+    with (
+        ScpiServer(sim) as srv,
+        RohdeSchwarzSMB100B(srv.resource, max_power_dbm=MAX_POWER_DBM, timeout_s=TIMEOUT_S) as g,
+    ):
         yield g
 
 
@@ -117,9 +112,12 @@ def test_the_error_queue_is_drained_after_every_setting(sim, gen):
     assert sim.error_queue == []
 
 
-def test_rf_left_on_is_switched_off_when_the_driver_opens(sim, server):
+def test_rf_left_on_is_switched_off_when_the_driver_opens(sim):
     sim.handle("OUTP ON")
-    with RohdeSchwarzSMB100B(server.resource, max_power_dbm=0.0, timeout_s=TIMEOUT_S):
+    with (
+        ScpiServer(sim) as srv,
+        RohdeSchwarzSMB100B(srv.resource, max_power_dbm=0.0, timeout_s=TIMEOUT_S),
+    ):
         assert not sim.state.rf_on
     assert not sim.state.rf_on
 
