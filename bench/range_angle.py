@@ -86,12 +86,19 @@ def synthesize_capture(wf: UplinkRadarWaveform, scan_deg: np.ndarray, seed: int 
     return y
 
 
-def timed(fn, repeats: int = 1):
+#: Best CPU time (this process, all threads) of each timed call, by the label given.
+CPU_S: dict[str, float] = {}
+
+
+def timed(fn, repeats: int = 1, label: str | None = None):
+    """(result, best wall time) over ``repeats``; the best CPU time goes to CPU_S[label]."""
     best, out = math.inf, None
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
         best = min(best, time.perf_counter() - t0)
+        if label:
+            CPU_S[label] = min(CPU_S.get(label, math.inf), time.process_time() - c0)
     return out, best
 
 
@@ -122,15 +129,19 @@ def main() -> None:
         f"{wf.n_symbols} x {wf.fft_size} samples {t_fft * 1e3:.0f} ms; ratio {t_ci / t_fft:.2f}x"
     )
     ls, t_ls = timed(lambda: ls_chart(z, model), 3)
-    _, t_bp = timed(lambda: model.back_projection(z), 3)
+    _, t_bp = timed(lambda: model.back_projection(z), 3, "bp")
     print(f"LS chart (chirp-z + pattern) {t_ls * 1e3:.0f} ms; back-projection {t_bp * 1e3:.0f} ms")
 
-    ista, t_ista = timed(lambda: ista_chart(z, model, beta=0.5, tol=TOL, max_iter=MAX_ITER))
+    ista, t_ista = timed(
+        lambda: ista_chart(z, model, beta=0.5, tol=TOL, max_iter=MAX_ITER), label="ista"
+    )
     target = ista.final_objective
     _, t_dense = timed(lambda: model.gram_range @ ls @ model.gram_pattern, 3)
     t_ista_dense = t_dense * ista.iterations
     fista, t_fista = timed(
-        lambda: fista_chart(z, model, tol=0.0, max_iter=MAX_ITER, target_objective=target), 3
+        lambda: fista_chart(z, model, tol=0.0, max_iter=MAX_ITER, target_objective=target),
+        3,
+        "fista",
     )
     full, t_full = timed(
         lambda: fista_chart(
@@ -160,6 +171,12 @@ def main() -> None:
         f"(structured), {t_ista_dense / t_fista:.0f}x than Algorithm 1 with dense products, "
         f"{t_full / t_fista:.1f}x than full-grid FISTA "
         f"[load {' '.join(f'{v:.1f}' for v in os.getloadavg())}]"
+    )
+    cpu = CPU_S
+    print(
+        f"same by CPU time: working-set FISTA {cpu['fista'] * 1e3:.1f} ms = "
+        f"{cpu['fista'] / cpu['bp']:.1f}x the back-projection's {cpu['bp'] * 1e3:.1f} ms; "
+        f"Algorithm 1 (structured) {cpu['ista'] * 1e3:.0f} ms, {cpu['ista'] / cpu['fista']:.0f}x"
     )
 
     noise_std = ls_noise_std(model, estimate_noise_variance(y, x), x)
