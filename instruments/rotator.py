@@ -39,10 +39,10 @@ import numpy as np
 from instruments.base import (
     BadReply,
     CommandRejected,
-    Instrument,
     InstrumentError,
     InstrumentTimeout,
     SafetyLimitError,
+    TextInstrument,
     Transport,
 )
 from instruments.checks import finite as _finite
@@ -122,7 +122,7 @@ def nearest_equivalent_deg(
 # =========================================================================== interface
 
 
-class Rotator(Instrument, abc.ABC):
+class Rotator(TextInstrument, abc.ABC):
     """What every azimuth positioner offers; subclasses implement the protocol hooks.
 
     ``device_range_deg`` is what the protocol can express at all (GS-232B: 0..450);
@@ -130,6 +130,12 @@ class Rotator(Instrument, abc.ABC):
     """
 
     protocol: ClassVar[str] = "?"
+
+    @classmethod
+    def link_options(cls, cfg: Any) -> dict[str, Any]:
+        """Constructor arguments of the link, from a rotator config section (a serial line:
+        its baud rate)."""
+        return {"baudrate": cfg.baudrate}
 
     def __init__(
         self,
@@ -236,6 +242,14 @@ class Rotator(Instrument, abc.ABC):
     def stop(self) -> None:
         """Stop all motion now."""
         self._command_stop()
+
+    def settings(self) -> dict[str, Any]:
+        """Azimuth now, soft limits, and the last commanded target."""
+        return {
+            "azimuth_deg": self.azimuth_deg,
+            "limits_deg": list(self.limits_deg),
+            "last_target_deg": self.last_target_deg,
+        }
 
     def _make_safe(self) -> None:
         try:
@@ -640,6 +654,10 @@ class RotctldRotator(Rotator):
 
     protocol = "rotctld"
 
+    @classmethod
+    def link_options(cls, cfg: Any) -> dict[str, Any]:
+        return {}  # a TCP link to the daemon: no baud rate
+
     def __init__(
         self,
         port: str,
@@ -748,21 +766,12 @@ class RotctldRotator(Rotator):
 
 # =========================================================================== factory
 
-ROTATOR_DRIVERS: dict[str, type[Rotator]] = {
-    "gs232b": GS232Rotator,
-    "ptu": PTURotator,
-    "rotctld": RotctldRotator,
-}
-
-
 def open_rotator(driver: str, port: str, **kw: Any) -> Rotator:
-    """Open a rotator by driver name (``"gs232b"``, ``"ptu"`` or ``"rotctld"``)."""
-    try:
-        cls = ROTATOR_DRIVERS[driver]
-    except (KeyError, TypeError):
-        raise ValueError(
-            f"unknown rotator driver {driver!r}; expected one of {', '.join(ROTATOR_DRIVERS)}"
-        ) from None
+    """Open a rotator by its driver name in the registry (:mod:`instruments.catalog`:
+    ``"gs232b"``, ``"ptu"``, ``"rotctld"``, ...)."""
+    from instruments.catalog import driver as registry_entry
+
+    cls = registry_entry(driver, "rotator").load()
     try:
         return cls(port, **kw)
     except InstrumentError as exc:  # the port could not be opened: name the role, not the port

@@ -440,6 +440,20 @@ class RotatorSimulator:
     delimiters: ClassVar[bytes] = rb"\r"  # regex of command delimiters
     ignored: ClassVar[bytes] = b"\n"  # bytes dropped from commands
 
+    @classmethod
+    def for_config(cls, cfg: Any, *, clock: Clock = WALL_CLOCK) -> RotatorSimulator:
+        """The simulator of a rotator config section (the driver registry's dry-run hook): at
+        rest the antenna faces the node's 0 deg direction."""
+        return cls(**cls._config_kwargs(cfg), clock=clock)
+
+    @classmethod
+    def _config_kwargs(cls, cfg: Any) -> dict[str, Any]:
+        return {
+            "slew_rate_deg_s": cfg.slew_deg_s,
+            "initial_azimuth_deg": cfg.azimuth_for(0.0),
+            "soft_limits_deg": cfg.limits_deg,
+        }
+
     def __init__(
         self,
         *,
@@ -629,6 +643,12 @@ class GS232Simulator(RotatorSimulator):
 
     _MOVE = re.compile(r"^M(\d{3})$")
     _MOVE_AZEL = re.compile(r"^W(\d{3}) (\d{3})$")
+
+    @classmethod
+    def _config_kwargs(cls, cfg: Any) -> dict[str, Any]:
+        kw = super()._config_kwargs(cfg)
+        del kw["soft_limits_deg"]  # the controller's own 0..450 range: no soft limits to set
+        return kw
 
     def __init__(
         self,
