@@ -46,6 +46,12 @@
     s.className = "badge " + (state.status || "");
     const c = state.campaign || {};
     if (c.name) $("title").textContent = `${c.name} (${c.kind})`;
+    if (c.kind) {  // monostatic: range-angle charts; bistatic: the sweeps' RSRP matrices
+      const mono = c.kind === "monostatic";
+      $("chart").hidden = !mono;
+      $("rsrp").hidden = mono;
+      if (!mono && (state.rsrp || {}).version === undefined) $("chart-title").textContent = "RSRP matrix";
+    }
     const src = state.source || {};
     const conn = $("connection");
     if (src.mode === "replay") { conn.textContent = "replay of " + src.run_dir; conn.className = "badge"; }
