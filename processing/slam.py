@@ -640,6 +640,19 @@ def _measurements_rad(measurements: ArrayLike) -> np.ndarray:
     return np.radians(z)
 
 
+class _Passes(NamedTuple):
+    """What one step's message passing leaves for the updates (:meth:`AngleSlam.step`)."""
+
+    log_w: np.ndarray  # (N,) log messages of all legacy features to the UE particles
+    to_feature: np.ndarray  # (K, N) UE belief as each legacy feature sees it
+    to_new: np.ndarray  # (N,) UE belief given all legacy features
+    wf: np.ndarray  # (K, N) legacy feature messages
+    nu_new: np.ndarray  # (M,) ν_m of eq. (34)
+    assoc: Association
+    new_xy: np.ndarray  # (M, 2, N) samples of the potential new features
+    new_w: np.ndarray  # (M, N) their importance weights
+
+
 class AngleSlam:
     """Particle BP-SLAM on angle-only measurements, one UE, one PA (module docstring).
 
@@ -924,32 +937,11 @@ class AngleSlam:
             raise ValueError("angle standard deviations must be > 0 (set angle_std_floor_deg)")
         return np.radians(std)
 
-    def step(
-        self,
-        measurements: ArrayLike,
-        imu_accel: ArrayLike | None = None,
-        angle_std_deg: ArrayLike | None = None,
-    ) -> SlamEstimate:
-        """Process one sweep's measurements (L, 2) of [aod_deg, aoa_deg] (global angles).
-
-        ``imu_accel``: the accelerometer reading ζ_{t-1} (m/s², global x, y) over the interval
-        since the previous step, used in the prediction by eq. (21); ignored at the first
-        step, where the UE is at its known initial position. ``angle_std_deg`` (L, 2): the
-        standard deviation of each measurement's AoD and AoA (e.g. from the beam-pattern fit
-        of :mod:`processing.angle_extract`); ``None``: ``params.angle_std_deg`` for all.
-        Either way ``params.angle_std_floor_deg`` is added in quadrature.
-        """
-        z = _measurements_rad(measurements)
-        std_rad = self._angle_std_rad(z.shape[0], angle_std_deg)
-        kappa = 1.0 / std_rad**2
-        accel = None
-        if imu_accel is not None:
-            accel = np.asarray(imu_accel, dtype=float)
-            if accel.shape != (2,) or not np.all(np.isfinite(accel)):
-                raise ValueError(f"imu_accel must be [ax, ay] in m/s^2, got {imu_accel!r}")
-        prm, rng = self.params, self._rng
-        if self._step > 0:
-            self._predict(accel)
+    def _message_passing(self, z: np.ndarray, std_rad: np.ndarray, kappa: np.ndarray) -> _Passes:
+        """Steps 2-4 of the module docstring: measurement evaluation (eqs. 33-34), the
+        association (Appendix A) and the legacy features' messages to the UE, repeated
+        ``message_iterations`` times."""
+        prm = self.params
         m, n = z.shape[0], prm.n_particles
         r = self._existence
         k_feat = len(r)
@@ -993,35 +985,45 @@ class AngleSlam:
             if it + 1 < prm.message_iterations:
                 to_feature = _normalised_exp(log_w[None, :] - log_t)
                 to_new = _normalised_exp(log_w)
+        return _Passes(log_w, to_feature, to_new, wf, nu_new, assoc, new_xy, new_w)
 
-        # UE: MMSE estimate (eq. 15) and resampling
+    def _update_ue(self, log_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The UE's MMSE estimate (eq. 15) and covariance; its particles resampled."""
         w = _normalised_exp(log_w)
         mean = w @ self._agent
         dxy = self._agent[:, :2] - mean[:2]
         cov = (dxy * w[:, None]).T @ dxy
-        self._agent = self._agent[_systematic_resample(w[None, :], rng)[0]]
+        self._agent = self._agent[_systematic_resample(w[None, :], self._rng)[0]]
+        return mean, cov
 
-        # Features: existence of legacy features (eq. 16) and of new ones, P(b_m = 0) ν_m /
-        # (1 + ν_m); features below the unreliability threshold are pruned, the others'
-        # beliefs resampled (only those, to save the work on the many pruned candidates).
+    def _update_features(self, passes: _Passes, m: int) -> None:
+        """Existence of the legacy features (eq. 16) and of the new ones, P(b_m = 0) ν_m /
+        (1 + ν_m); features below the unreliability threshold are pruned, the others'
+        beliefs resampled (only those, to save the work on the many pruned candidates)."""
+        prm, rng = self.params, self._rng
+        n = prm.n_particles
+        r = self._existence
+        k_feat = len(r)
         thr = prm.unreliability_threshold
         parts_xy, parts_r, parts_id = [], [], []
         if k_feat:
-            alive = r * np.sum(to_feature * wf, axis=1)
+            weights = passes.to_feature * passes.wf
+            alive = r * np.sum(weights, axis=1)
             r_leg = alive / (alive + (1.0 - r))
             keep = r_leg >= thr
             self._n_pa = int(np.count_nonzero(keep[: self._n_pa]))
             if np.any(keep):
-                idx = _systematic_resample((to_feature * wf)[keep], rng)
+                idx = _systematic_resample(weights[keep], rng)
                 parts_xy.append(_gather(self._xy[keep], idx))
                 parts_r.append(r_leg[keep])
                 parts_id.append(self._ids[keep])
         if m:
-            r_new = assoc.p_not_legacy * nu_new / (1.0 + nu_new)
+            nu_new = passes.nu_new
+            r_new = passes.assoc.p_not_legacy * nu_new / (1.0 + nu_new)
             keep = r_new >= thr
             if np.any(keep):
-                idx = _systematic_resample(new_w[keep] * to_new[None, :], rng)
-                parts_xy.append(_gather(new_xy[keep], idx))
+                idx = _systematic_resample(passes.new_w[keep] * passes.to_new[None, :], rng)
+                parts_xy.append(_gather(passes.new_xy[keep], idx))
                 parts_r.append(r_new[keep])
                 parts_id.append(self._next_id + np.flatnonzero(keep))
             self._next_id += m
@@ -1033,7 +1035,36 @@ class AngleSlam:
             self._xy = np.zeros((0, 2, n))
             self._existence = np.zeros(0)
             self._ids = np.zeros(0, dtype=np.int64)
-        self._undetected *= 1.0 - prm.p_detect
+
+    def step(
+        self,
+        measurements: ArrayLike,
+        imu_accel: ArrayLike | None = None,
+        angle_std_deg: ArrayLike | None = None,
+    ) -> SlamEstimate:
+        """Process one sweep's measurements (L, 2) of [aod_deg, aoa_deg] (global angles).
+
+        ``imu_accel``: the accelerometer reading ζ_{t-1} (m/s², global x, y) over the interval
+        since the previous step, used in the prediction by eq. (21); ignored at the first
+        step, where the UE is at its known initial position. ``angle_std_deg`` (L, 2): the
+        standard deviation of each measurement's AoD and AoA (e.g. from the beam-pattern fit
+        of :mod:`processing.angle_extract`); ``None``: ``params.angle_std_deg`` for all.
+        Either way ``params.angle_std_floor_deg`` is added in quadrature.
+        """
+        z = _measurements_rad(measurements)
+        std_rad = self._angle_std_rad(z.shape[0], angle_std_deg)
+        kappa = 1.0 / std_rad**2
+        accel = None
+        if imu_accel is not None:
+            accel = np.asarray(imu_accel, dtype=float)
+            if accel.shape != (2,) or not np.all(np.isfinite(accel)):
+                raise ValueError(f"imu_accel must be [ax, ay] in m/s^2, got {imu_accel!r}")
+        if self._step > 0:
+            self._predict(accel)
+        passes = self._message_passing(z, std_rad, kappa)
+        mean, cov = self._update_ue(passes.log_w)
+        self._update_features(passes, z.shape[0])
+        self._undetected *= 1.0 - self.params.p_detect
         self._pa_hat = self._pa_estimate()
         self._step += 1
         return SlamEstimate(
