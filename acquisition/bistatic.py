@@ -688,7 +688,7 @@ class BistaticExecutor:
         settle = max(
             (r.settle_s for r in (inst.ue_rotator, inst.bs_rotator) if r is not None), default=0.0
         )
-        time.sleep(settle / self.time_scale)  # let the mounts stop swinging
+        self.lab.clock.sleep(settle)  # let the mounts stop swinging (on the lab's clock)
 
     def _sweep(self, step: SweepCapture) -> tuple[float, Any, dict[str, Any]]:
         """Both halves of one sweep from the next frame start ``t0``: (t0, the UE's capture,

@@ -23,12 +23,12 @@ from __future__ import annotations
 import contextlib
 import errno
 import logging
+import math
 import shutil
 import signal
 import threading
-import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
@@ -36,7 +36,6 @@ import numpy as np
 from acquisition.config import BistaticCampaign, Campaign, FaultPolicy, MonostaticCampaign
 from acquisition.lab import Lab
 from acquisition.monitor import events as monitor_events
-from acquisition.nr import UplinkRadarWaveform
 from acquisition.plan import Capture, MoveCart, MoveUe, Orient, Plan, PointHorns, Step
 from acquisition.recorder import CaptureFields, discard_incomplete, save_capture, save_reference
 from acquisition.run_dir import RunDirectory
@@ -46,6 +45,7 @@ from instruments.base import (
     InstrumentError,
     SafetyLimitError,
 )
+from instruments.clock import WALL_CLOCK, Clock
 
 log = logging.getLogger("mmsense.campaign")
 
@@ -168,23 +168,35 @@ def capture_record(step: Capture | Any, sha512: str, **fields: Any) -> dict[str,
 
 @dataclass
 class Progress:
-    """What the live display shows; updated by the runner, rendered by :class:`ProgressView`."""
+    """What the live display shows; updated by the runner, rendered by :class:`ProgressView`.
+
+    Times are on the lab clock (:mod:`instruments.clock`): in a dry run on the virtual clock the
+    rate and the ETA are those the lab would see, not the simulation's.
+    """
 
     total_captures: int
     done_captures: int = 0
     skipped_captures: int = 0
     faults: int = 0
     bytes_written: int = 0
-    started_s: float = field(default_factory=time.monotonic)
+    clock: Clock = WALL_CLOCK
+    started_s: float = math.nan  # on ``clock``; nan: now
     current: str = ""
     location: str = ""
 
+    def __post_init__(self) -> None:
+        if math.isnan(self.started_s):
+            self.started_s = self.clock.monotonic()
+
+    def elapsed_s(self) -> float:
+        return self.clock.monotonic() - self.started_s
+
     def rate_mb_s(self) -> float:
-        elapsed = time.monotonic() - self.started_s
+        elapsed = self.elapsed_s()
         return self.bytes_written / elapsed / 1e6 if elapsed > 0 else 0.0
 
     def eta_s(self, done_this_run: int) -> float | None:
-        elapsed = time.monotonic() - self.started_s
+        elapsed = self.elapsed_s()
         left = self.total_captures - self.done_captures - self.skipped_captures
         if done_this_run <= 0:
             return None
@@ -296,7 +308,12 @@ class RunOutcome:
 
 
 class CampaignRunner:
-    """Executes ``plan`` with ``executor``, recording into ``run_dir``."""
+    """Executes ``plan`` with ``executor``, recording into ``run_dir``.
+
+    Every capture record carries ``elapsed_s`` (lab time since this session started, on
+    ``clock``) and ``duration_s`` (lab time since the previous capture of this session, or the
+    start: the moves, settles and the capture that led to it).
+    """
 
     def __init__(
         self,
@@ -308,9 +325,11 @@ class CampaignRunner:
         hooks: Hooks | None = None,
         live: bool | None = None,
         observer: monitor_events.Observer | None = None,
+        clock: Clock = WALL_CLOCK,
     ):
         self.plan, self.executor, self.run_dir = plan, executor, run_dir
         self.policy, self.hooks, self.live = policy, hooks, live
+        self.clock = clock
         self.observer = observer  # a live monitor (acquisition.monitor); None costs nothing
         self._done_at_start = 0
 
@@ -360,19 +379,8 @@ class CampaignRunner:
                 retry = attempt <= self.policy.max_retries and not isinstance(exc, NEVER_RETRY)
                 decision = "retry" if retry else self.policy.on_exhausted
                 progress.faults += 1
-                fault = self.run_dir.manifest.append(
-                    {
-                        "type": "fault",
-                        "step_index": index,
-                        "step": step.kind if step is not None else "prepare",
-                        "capture_id": getattr(step, "capture_id", None),
-                        "attempt": attempt,
-                        "error": exc.to_record(),
-                        "action": decision,
-                    }
-                )
                 view.note(f"fault ({decision}): {exc}")
-                self._emit(lambda f=fault: dict(f), progress)
+                self._record_fault(step, index, attempt, exc, decision, progress)
                 if decision == "retry":
                     self._recover(step, index, exc, attempt, progress)
                     continue
@@ -402,18 +410,31 @@ class CampaignRunner:
             met.append(again)
         handled = getattr(self.executor, "recovery_faults", None)
         for fault in [*(handled() if callable(handled) else ()), *met]:
-            record = self.run_dir.manifest.append(
-                {
-                    "type": "fault",
-                    "step_index": index,
-                    "step": step.kind if step is not None else "prepare",
-                    "capture_id": getattr(step, "capture_id", None),
-                    "attempt": attempt,
-                    "error": fault.to_record(),
-                    "action": "recover",
-                }
-            )
-            self._emit(lambda r=record: dict(r), progress)
+            self._record_fault(step, index, attempt, fault, "recover", progress)
+
+    def _record_fault(
+        self,
+        step: Step | None,
+        index: int | None,
+        attempt: int,
+        error: InstrumentError,
+        action: str,
+        progress: Progress,
+    ) -> None:
+        """One fault line in the manifest (what failed, at which attempt, what was done about
+        it), told to the monitor too."""
+        record = self.run_dir.manifest.append(
+            {
+                "type": "fault",
+                "step_index": index,
+                "step": step.kind if step is not None else "prepare",
+                "capture_id": getattr(step, "capture_id", None),
+                "attempt": attempt,
+                "error": error.to_record(),
+                "action": action,
+            }
+        )
+        self._emit(lambda: dict(record), progress)
 
     def run(self, *, done: set[str] | None = None) -> RunOutcome:
         done = set(done or ())
@@ -423,7 +444,9 @@ class CampaignRunner:
         progress = Progress(
             total_captures=len(captures),
             done_captures=sum(1 for c in captures if c.capture_id in done),
+            clock=self.clock,
         )
+        last_capture_s = 0.0
         completed: list[str] = []
         skipped: list[str] = []
         self._done_at_start = progress.done_captures
@@ -455,6 +478,13 @@ class CampaignRunner:
                     if capture_id is None:
                         continue
                     if ok and record is not None:
+                        elapsed = progress.elapsed_s()
+                        record = {
+                            **record,
+                            "elapsed_s": round(elapsed, 6),
+                            "duration_s": round(elapsed - last_capture_s, 6),
+                        }
+                        last_capture_s = elapsed
                         self.run_dir.manifest.append({"type": "capture", **record})
                         completed.append(capture_id)
                         progress.done_captures += 1
@@ -514,20 +544,10 @@ class MonostaticExecutor:
         person: Person,
         *,
         reopen: Callable[[str], Any] | None = None,
-        time_scale: float = 1.0,
     ):
         self.c, self.lab, self.run_dir, self.person = campaign, lab, run_dir, person
         self.reopen = reopen
-        self.time_scale = time_scale  # > 1 in dry runs, whose rotators slew that much faster
-        w = campaign.waveform
-        self.waveform = UplinkRadarWaveform(
-            n_active=w.n_active,
-            fft_size=w.fft_size,
-            scs_khz=w.scs_khz,
-            n_symbols=w.n_symbols,
-            modulation=w.modulation,
-            seed=w.seed,
-        )
+        self.waveform = campaign.waveform.build()
         self._buffer = np.zeros(self.waveform.n_samples, dtype=np.complex64)
         self._heading_deg = 0.0
         self._prepared = False  # False after a re-open until prepare() has completed again
@@ -549,7 +569,7 @@ class MonostaticExecutor:
         inst, lab = self.c.instruments, self.lab
         for role in ("lo_tx", "lo_rx"):
             cfg, lo = getattr(inst, role), getattr(lab, role)
-            lo.reference_auto = cfg.reference == "external"
+            lo.use_external_reference(cfg.reference == "external")
             lo.frequency_hz = cfg.frequency_hz
             lo.power_dbm = cfg.power_dbm
             lo.rf_enabled = True
@@ -649,7 +669,7 @@ class MonostaticExecutor:
             settle = max(
                 self.c.instruments.rotator_tx.settle_s, self.c.instruments.rotator_rx.settle_s
             )
-            time.sleep(settle / self.time_scale)  # let the mounts stop swinging
+            self.lab.clock.sleep(settle)  # let the mounts stop swinging (on the lab's clock)
             self._observed["rotator_tx"] = {"target_deg": step.tx_azimuth_deg}
             self._observed["rotator_rx"] = {"target_deg": step.rx_azimuth_deg}
             return None
@@ -701,7 +721,7 @@ def executor_for(
     campaign: Campaign, lab: Lab, run_dir: RunDirectory, person: Person, **kw: Any
 ) -> Executor:
     """The executor of ``campaign``'s kind. Keyword arguments go to its constructor
-    (``reopen``, ``time_scale``; bistatic also ``bs``, the BS half, e.g. a node agent's)."""
+    (``reopen``; bistatic also ``bs``, the BS half, e.g. a node agent's)."""
     if isinstance(campaign, MonostaticCampaign):
         return MonostaticExecutor(campaign, lab, run_dir, person, **kw)
     if isinstance(campaign, BistaticCampaign):

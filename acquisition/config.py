@@ -859,6 +859,12 @@ class SimulationConfig(StrictModel):
         description="channel backend of the simulated world: 'image' (2-D image method, fast) "
         "or 'raytrace' (3-D Sionna RT scene of the scenario, sims.raytrace)",
     )
+    clock: Literal["virtual", "real"] = Field(
+        "virtual",
+        description="lab clock of the dry run (instruments.clock): 'virtual' (slews, settles and "
+        "cart moves take their modelled time at once; ETA and manifest durations are lab time) "
+        "or 'real' (every wait lasts as long as in the lab: a rehearsal in real time)",
+    )
 
 
 class MonostaticInstruments(StrictModel):

@@ -32,9 +32,14 @@ is opened (the run then stops with the array's typed error); any other ``at_capt
 refused. ``pll_unlock`` is simulated (STATUS.PLL_LOCK reads 0) but no driver reads that flag
 yet, so asking for it is refused rather than silently testing nothing.
 
-Time compression: simulated rotators slew ``time_scale`` times faster than the configured rate
-(the wall-time estimate of ``check`` still uses the real rate), so a dry run of a campaign that
-takes an hour in the lab takes minutes.
+The lab clock (``simulation.clock``, :mod:`instruments.clock`): by default a
+:class:`~instruments.clock.VirtualClock` shared by the drivers, the executors and the rotator
+simulators, so a slew, a mount's settle time and the person's cart move (``plan.relocation_s``)
+take their modelled lab time at once, while the real drivers still poll the simulators over
+their protocols at their own poll intervals. The runner's ETA and the manifest's per-capture
+``duration_s`` are then the lab's; captures are byte-identical to a dry run on the real clock
+(``simulation.clock: real``, every wait as long as in the lab). With ``bs_agent`` the clock is
+kept in a file the node agent's process shares (:meth:`SimulatedLab.agent_simulation`).
 """
 
 from __future__ import annotations
@@ -44,6 +49,7 @@ import json
 import logging
 import math
 import shutil
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -65,6 +71,7 @@ from acquisition.lab import Backends, codebook_for
 from acquisition.plan import Capture, MoveCart, MoveUe, Orient, Step, SweepCapture, build_plan
 from acquisition.scenario import Scenario
 from instruments.antennas import HornAntenna
+from instruments.clock import WALL_CLOCK, Clock, VirtualClock, clock_from_spec
 from sims.rotator_sim import GS232Simulator, PTUSimulator, RotatorSimulator, RotctldSimulator
 from sims.scpi_server import ScpiServer
 from sims.siggen_sim import SimulatedMXG
@@ -73,7 +80,6 @@ from sims.world_service import RemoteWorld, WorldServer
 
 log = logging.getLogger("mmsense.dry_run")
 
-DEFAULT_TIME_SCALE = 20.0
 CAPTURE_SLOT_S = 1.0  # world time between the starts of consecutive captures' slots
 # Bistatic captures: the radios' common timebase is set at the first PPS edge (world 1 s), and
 # a capture with retries, or a timebase set again after a lost radio (the next whole second),
@@ -87,18 +93,24 @@ ARRAY_OPEN_TIME_FAULTS = ("no_device", "unpowered", "corrupt_readback", "stuck_b
 ARRAY_UNCHECKED_FAULTS = ("pll_unlock",)
 
 
-def _rotator_simulator(cfg: RotatorConfig, time_scale: float) -> RotatorSimulator:
-    rate = cfg.slew_deg_s * time_scale
+def _rotator_simulator(cfg: RotatorConfig, clock: Clock) -> RotatorSimulator:
+    rate = cfg.slew_deg_s
     start = cfg.azimuth_for(0.0)  # at rest the antenna faces the node's 0 deg direction
     if cfg.driver == "gs232b":
-        return GS232Simulator(slew_rate_deg_s=rate, initial_azimuth_deg=start)
+        return GS232Simulator(slew_rate_deg_s=rate, initial_azimuth_deg=start, clock=clock)
     if cfg.driver == "ptu":
         return PTUSimulator(
-            slew_rate_deg_s=rate, initial_azimuth_deg=start, soft_limits_deg=cfg.limits_deg
+            slew_rate_deg_s=rate,
+            initial_azimuth_deg=start,
+            soft_limits_deg=cfg.limits_deg,
+            clock=clock,
         )
     if cfg.driver == "rotctld":
         return RotctldSimulator(
-            slew_rate_deg_s=rate, initial_azimuth_deg=start, soft_limits_deg=cfg.limits_deg
+            slew_rate_deg_s=rate,
+            initial_azimuth_deg=start,
+            soft_limits_deg=cfg.limits_deg,
+            clock=clock,
         )
     raise ValueError(f"no simulator for rotator driver {cfg.driver!r}")
 
@@ -122,12 +134,12 @@ class SimulatedLab:
         scenario: Scenario,
         *,
         scenario_path: Path | None = None,
-        time_scale: float = DEFAULT_TIME_SCALE,
     ):
         self.campaign = campaign
         self.scenario = scenario
         self.scenario_path = scenario_path
-        self.time_scale = time_scale
+        self._clock_dir: Path | None = None
+        self.clock = self._lab_clock(campaign)
         self.world = World(
             scenario,
             carrier_hz=campaign.carrier_hz,
@@ -135,7 +147,7 @@ class SimulatedLab:
             max_reflection_order=campaign.simulation.max_reflection_order,
             channel=campaign.simulation.channel,
         )
-        self.backends = Backends(visa_library="@py", rotator_poll_interval_s=0.02)
+        self.backends = Backends(visa_library="@py", clock=self.clock)
         self.servers: dict[str, ScpiServer] = {}
         self.signal_generators: dict[str, SimulatedMXG] = {}
         self.rotators: dict[str, RotatorSimulator] = {}
@@ -189,6 +201,16 @@ class SimulatedLab:
                 _BridgeFaults(self.bridges[spec.instrument]).inject(spec.fault, spec.count)
 
     # ------------------------------------------------------------------ building
+    def _lab_clock(self, campaign: Campaign) -> Clock:
+        """``simulation.clock``: the wall clock, or a virtual one (in a file the node agent
+        shares when the BS half runs there)."""
+        if campaign.simulation.clock == "real":
+            return WALL_CLOCK
+        if isinstance(campaign, BistaticCampaign) and campaign.instruments.bs_agent:
+            self._clock_dir = Path(tempfile.mkdtemp(prefix="mmsense-clock-"))
+            return VirtualClock(path=self._clock_dir / "lab_clock")
+        return VirtualClock()
+
     def _start_signal_generator(self, role: str, cfg: SignalGeneratorConfig) -> SimulatedMXG:
         mxg = _mxg_simulator(cfg)
         server = ScpiServer(mxg).start()
@@ -197,7 +219,7 @@ class SimulatedLab:
         return mxg
 
     def _start_rotator(self, role: str, cfg: RotatorConfig) -> RotatorSimulator:
-        sim = _rotator_simulator(cfg, self.time_scale).start()
+        sim = _rotator_simulator(cfg, self.clock).start()
         self.rotators[role] = sim
         self.backends.addresses[role] = sim.port
         return sim
@@ -280,6 +302,7 @@ class SimulatedLab:
         return {
             "world_endpoint": self.world_server.endpoint,
             "clock": self.world.clock,
+            "lab_clock": self.clock.spec(),
             "addresses": addresses,
             "rotator_poll_interval_s": self.backends.rotator_poll_interval_s,
         }
@@ -304,9 +327,16 @@ class SimulatedLab:
         return heading
 
     # ------------------------------------------------------------------ the person
+    def _relocate(self) -> None:
+        """The person's walk to the next location takes ``plan.relocation_s`` of lab time (the
+        first placement of a session is where the run starts, as in ``check``'s estimate)."""
+        if self._poses:
+            self.clock.sleep(self.campaign.plan.relocation_s)
+
     def move_cart(self, step: MoveCart) -> None:
         """In a dry run the simulator moves the cart (in the lab a person does)."""
         c = self.campaign
+        self._relocate()
         tx_xy, rx_xy = cart_antenna_positions(
             step.position_m, step.heading_deg, c.antenna_separation_m
         )
@@ -325,6 +355,7 @@ class SimulatedLab:
 
     def move_ue(self, step: MoveUe) -> None:
         """In a dry run the simulator carries the UE to its next point (in the lab a person)."""
+        self._relocate()
         self.world.set_pose("ue", step.position_m)
         self._poses.append(
             {
@@ -502,6 +533,11 @@ class SimulatedLab:
         self.servers.clear()
         self.rotators.clear()
         self.devices.clear()
+        if self._clock_dir is not None:  # the node agent has stopped with the session
+            if isinstance(self.clock, VirtualClock):
+                self.clock.close()
+            shutil.rmtree(self._clock_dir, ignore_errors=True)
+            self._clock_dir = None
 
     def __enter__(self) -> SimulatedLab:
         return self
@@ -536,6 +572,7 @@ class RemoteNodeSimulation:
                 uhd_module=uhd_sim,
                 usb_backend=FtdiUsbBackend(),
                 rotator_poll_interval_s=spec.get("rotator_poll_interval_s"),
+                clock=clock_from_spec(spec.get("lab_clock", WALL_CLOCK.spec()), "lab_clock"),
             )
             self.devices = {
                 "bs_usrp": uhd_sim.register_device(
@@ -569,6 +606,8 @@ class RemoteNodeSimulation:
 
     def close(self) -> None:
         self.world.close()
+        if isinstance(self.backends.clock, VirtualClock):
+            self.backends.clock.close()  # the controller's file: stop sharing it
 
 
 class _AgentWorld(RemoteWorld):

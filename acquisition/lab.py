@@ -21,6 +21,7 @@ from acquisition.config import (
     SignalGeneratorConfig,
 )
 from instruments.base import Instrument, InstrumentError
+from instruments.clock import WALL_CLOCK, Clock
 from instruments.codebook import codebook_for
 
 log = logging.getLogger("mmsense.lab")
@@ -37,6 +38,7 @@ class Backends:
     uhd_module: Any = None
     usb_backend: Any = None
     rotator_poll_interval_s: float | None = None
+    clock: Clock = WALL_CLOCK  # what drivers and executors wait on (a dry run's is virtual)
 
     def address(self, role: str, configured: str) -> str:
         return self.addresses.get(role, configured)
@@ -57,7 +59,7 @@ def open_signal_generator(role: str, cfg: SignalGeneratorConfig, backends: Backe
 def open_rotator_for(role: str, cfg: RotatorConfig, backends: Backends) -> Any:
     from instruments.rotator import open_rotator
 
-    kwargs: dict[str, Any] = {"limits_deg": cfg.limits_deg, "name": role}
+    kwargs: dict[str, Any] = {"limits_deg": cfg.limits_deg, "name": role, "clock": backends.clock}
     if backends.rotator_poll_interval_s is not None:
         kwargs["poll_interval_s"] = backends.rotator_poll_interval_s
     if cfg.driver != "rotctld":
@@ -66,10 +68,15 @@ def open_rotator_for(role: str, cfg: RotatorConfig, backends: Backends) -> Any:
 
 
 class Lab:
-    """The opened instruments of one campaign, by role. Close it to make everything safe."""
+    """The opened instruments of one campaign, by role. Close it to make everything safe.
 
-    def __init__(self) -> None:
+    ``clock`` is the lab clock the instruments run on (``Backends.clock``): what executors wait
+    on for what takes time in the lab (a mount settling).
+    """
+
+    def __init__(self, clock: Clock = WALL_CLOCK) -> None:
         self.instruments: dict[str, Any] = {}
+        self.clock = clock
 
     def add(self, role: str, instrument: Any) -> Any:
         """Add (or, after a lost link, replace) the instrument of ``role``."""
@@ -110,7 +117,7 @@ class Lab:
 def open_lab(campaign: Campaign, backends: Backends | None = None) -> Lab:
     """Open every instrument ``campaign`` names; on any failure close what was opened."""
     backends = backends or Backends()
-    lab = Lab()
+    lab = Lab(backends.clock)
     try:
         if isinstance(campaign, MonostaticCampaign):
             _open_monostatic(lab, campaign, backends)

@@ -110,16 +110,16 @@ def _execute(
             sim = stack.enter_context(
                 SimulatedLab(campaign, load_scenario(scenario_path), scenario_path=scenario_path)
             )
-            backends, person, hooks, time_scale = sim.backends, sim, sim, sim.time_scale
+            backends, person, hooks = sim.backends, sim, sim
         else:
-            backends, person, hooks, time_scale = Backends(), PromptPerson(), None, 1.0
-        kw: dict[str, Any] = {"time_scale": time_scale}
+            backends, person, hooks = Backends(), PromptPerson(), None
+        kw: dict[str, Any] = {}
         if isinstance(campaign, BistaticCampaign):
             from acquisition.bistatic import open_node_role
 
             kw["reopen"] = lambda role: open_node_role(campaign, role, backends)
             if campaign.instruments.bs_agent:
-                kw["bs"] = _remote_bs(campaign, run_dir, stack, sim, time_scale)
+                kw["bs"] = _remote_bs(campaign, run_dir, stack, sim)
         else:
             kw["reopen"] = lambda role: open_role(campaign, role, backends)
         lab = stack.enter_context(open_lab(campaign, backends))
@@ -132,6 +132,7 @@ def _execute(
             hooks=hooks,
             live=live,
             observer=observer,
+            clock=backends.clock,
         )
         try:
             return runner.run(done=done)
@@ -156,7 +157,6 @@ def _remote_bs(
     run_dir: RunDirectory,
     stack: contextlib.ExitStack,
     sim: Any,
-    time_scale: float,
 ) -> Any:
     """The BS half in a node agent: started here for a dry run, reached at the configured
     endpoint for a lab run. Closed with ``stack``."""
@@ -182,7 +182,7 @@ def _remote_bs(
     else:
         client = stack.enter_context(NodeClient(endpoint, **client_keys_from_env()).start())
         simulation = None
-    return RemoteBs(client, campaign, simulation=simulation, time_scale=time_scale)
+    return RemoteBs(client, campaign, simulation=simulation)
 
 
 def start(

@@ -21,6 +21,8 @@ within ``tolerance_deg`` of the commanded target. A rotator that stops short (no
 more than ``stall_progress_deg`` over ``stall_polls`` polls) or that has not arrived after
 ``timeout_s`` raises :class:`MoveTimeout` (an :class:`InstrumentTimeout`) carrying the last
 azimuth read; motion is stopped before raising.
+Polls and timeouts are on the rotator's ``clock`` (:mod:`instruments.clock`): the host's clock
+in the lab, a dry run's virtual lab clock, on which a slew takes its modelled time at once.
 """
 
 from __future__ import annotations
@@ -29,7 +31,6 @@ import abc
 import logging
 import math
 import re
-import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Any, ClassVar
@@ -47,6 +48,7 @@ from instruments.base import (
 )
 from instruments.checks import finite as _finite
 from instruments.checks import positive as _positive
+from instruments.clock import WALL_CLOCK, Clock
 from instruments.serial_transport import SerialTransport
 
 log = logging.getLogger("mmsense.instruments.rotator")
@@ -145,8 +147,10 @@ class Rotator(TextInstrument, abc.ABC):
         poll_interval_s: float = 0.2,
         stall_polls: int = 3,
         stall_progress_deg: float = 0.1,
+        clock: Clock = WALL_CLOCK,
     ):
         super().__init__(transport, name=name)
+        self.clock = clock  # what polling waits on (instruments.clock: a dry run's is virtual)
         self.poll_interval_s = _positive("poll_interval_s", poll_interval_s)
         if isinstance(stall_polls, bool) or not isinstance(stall_polls, int) or stall_polls < 1:
             raise ValueError(f"stall_polls must be a positive integer, got {stall_polls!r}")
@@ -258,7 +262,8 @@ class Rotator(TextInstrument, abc.ABC):
             log.warning("%s: could not stop on close: %s", self.name, exc)
 
     def _wait_until_at(self, target: float, command: str, tolerance: float, limit_s: float) -> None:
-        deadline = time.monotonic() + limit_s
+        clock = self.clock
+        deadline = clock.monotonic() + limit_s
         recent: deque[float] = deque(maxlen=self.stall_polls + 1)
         while True:
             az = self.azimuth_deg
@@ -268,7 +273,7 @@ class Rotator(TextInstrument, abc.ABC):
             stalled = len(recent) == recent.maxlen and max(recent) - min(recent) < (
                 self.stall_progress_deg
             )
-            late = time.monotonic() >= deadline
+            late = clock.monotonic() >= deadline
             if stalled or late:
                 self._make_safe()
                 why = (
@@ -285,7 +290,7 @@ class Rotator(TextInstrument, abc.ABC):
                     last_azimuth_deg=az,
                     stalled=stalled,
                 )
-            time.sleep(min(self.poll_interval_s, max(0.0, deadline - time.monotonic())))
+            clock.sleep(min(self.poll_interval_s, max(0.0, deadline - clock.monotonic())))
 
     # -- protocol hooks
     @abc.abstractmethod
@@ -361,6 +366,7 @@ class GS232Rotator(Rotator):
         stall_polls: int = 3,
         stall_progress_deg: float = 0.5,
         ack_window_s: float = 0.2,
+        clock: Clock = WALL_CLOCK,
     ):
         self.ack_window_s = _positive("ack_window_s", ack_window_s)
         transport = SerialTransport(
@@ -376,6 +382,7 @@ class GS232Rotator(Rotator):
             poll_interval_s=poll_interval_s,
             stall_polls=stall_polls,
             stall_progress_deg=stall_progress_deg,
+            clock=clock,
         )
         self.device_range_deg = self.DEVICE_RANGE_DEG
         try:
@@ -480,6 +487,7 @@ class PTURotator(Rotator):
         reset_timeout_s: float = 60.0,
         stall_polls: int = 3,
         stall_progress_deg: float = 0.1,
+        clock: Clock = WALL_CLOCK,
     ):
         transport = SerialTransport(
             port,
@@ -494,6 +502,7 @@ class PTURotator(Rotator):
             poll_interval_s=poll_interval_s,
             stall_polls=stall_polls,
             stall_progress_deg=stall_progress_deg,
+            clock=clock,
         )
         self.startup_timeout_s = _positive("startup_timeout_s", startup_timeout_s)
         self.reset_timeout_s = _positive("reset_timeout_s", reset_timeout_s)
@@ -527,15 +536,19 @@ class PTURotator(Rotator):
 
     def _handshake(self, reset: bool) -> None:
         self.write("")  # a bare delimiter ends any partial command left in the unit
-        time.sleep(0.05)
+        self.clock.sleep(0.05)
         self._link(self.transport.flush_input)
-        deadline = time.monotonic() + self.startup_timeout_s
+        deadline = self.clock.monotonic() + self.startup_timeout_s
         while True:  # the unit is silent until its power-up reset has finished
+            asked_s = self.clock.monotonic()
             try:
                 self._exchange("ED")
                 break
             except InstrumentTimeout:
-                if time.monotonic() >= deadline:
+                # the unanswered command took its timeout, on whichever clock the run keeps
+                waited_s = self.clock.monotonic() - asked_s
+                self.clock.sleep(max(0.0, self.transport.timeout_s - waited_s))
+                if self.clock.monotonic() >= deadline:
                     raise InstrumentTimeout(
                         f"no answer within startup_timeout_s={self.startup_timeout_s:g} s "
                         "(still resetting after power-up, or wrong port/baud rate?)",
@@ -669,6 +682,7 @@ class RotctldRotator(Rotator):
         elevation_deg: float = 0.0,
         stall_polls: int = 3,
         stall_progress_deg: float = 0.1,
+        clock: Clock = WALL_CLOCK,
     ):
         transport = SerialTransport(
             port, timeout_s=timeout_s, write_termination="\n", read_termination="\n"
@@ -679,6 +693,7 @@ class RotctldRotator(Rotator):
             poll_interval_s=poll_interval_s,
             stall_polls=stall_polls,
             stall_progress_deg=stall_progress_deg,
+            clock=clock,
         )
         self.elevation_deg = _finite("elevation_deg", elevation_deg)
         try:

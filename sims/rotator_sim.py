@@ -59,6 +59,7 @@ import numpy as np
 from instruments.checks import finite as _finite
 from instruments.checks import nonnegative as _nonnegative
 from instruments.checks import positive as _positive
+from instruments.clock import WALL_CLOCK, Clock
 
 log = logging.getLogger("mmsense.sims.rotator")
 
@@ -74,7 +75,8 @@ _GARBAGE = b"\xff\xfe\x80\x9b"  # invalid in ASCII (and in UTF-8)
 class RotatorMotion:
     """One constant-rate motion segment: from ``start_deg`` at ``t0_s`` towards ``target_deg``.
 
-    Times are on the simulator's clock (``time.monotonic`` unless another was given).
+    Times are on the simulator's clock (``time.monotonic`` unless another was given; a dry
+    run's virtual lab clock, :mod:`instruments.clock`).
     """
 
     t0_s: float
@@ -462,7 +464,7 @@ class RotatorSimulator:
         soft_limits_deg: tuple[float, float],
         hard_limits_deg: tuple[float, float] | None = None,
         stall_short_deg: float = 3.0,
-        clock: Callable[[], float] = time.monotonic,
+        clock: Clock = WALL_CLOCK,
     ):
         self.soft_limits_deg = _limits_pair("soft_limits_deg", soft_limits_deg)
         hard = self.soft_limits_deg if hard_limits_deg is None else hard_limits_deg
@@ -470,10 +472,11 @@ class RotatorSimulator:
             slew_rate_deg_s=slew_rate_deg_s,
             initial_azimuth_deg=initial_azimuth_deg,
             hard_limits_deg=_limits_pair("hard_limits_deg", hard, allow_infinite=True),
-            clock=clock,
+            clock=clock.monotonic,
         )
         self.stall_short_deg = _positive("stall_short_deg", stall_short_deg)
-        self._clock = clock
+        self.clock = clock  # shared with the drivers in a dry run (instruments.clock)
+        self._clock = clock.monotonic
         self._faults = _FaultQueue()
         self._received: list[str] = []
         self._received_lock = threading.Lock()
@@ -563,8 +566,9 @@ class RotatorSimulator:
         return self.rotor.move_to(target_deg, short_by_deg=short)
 
     def wait(self, seconds: float) -> bool:
-        """Sleep ``seconds`` unless the simulator is stopping (then return True early)."""
-        return self._stop.wait(max(0.0, seconds))
+        """Let ``seconds`` pass on the simulator's clock unless it is stopping (then return
+        True, early on the wall clock)."""
+        return self.clock.wait(self._stop, max(0.0, seconds))
 
     # -- framing and fault dispatch
     def _new_session(self) -> Feed:
@@ -658,7 +662,7 @@ class GS232Simulator(RotatorSimulator):
         range_450: bool = True,
         hard_limits_deg: tuple[float, float] | None = None,
         stall_short_deg: float = 3.0,
-        clock: Callable[[], float] = time.monotonic,
+        clock: Clock = WALL_CLOCK,
         setting_reply: bool = True,
     ):
         super().__init__(
@@ -761,7 +765,7 @@ class PTUSimulator(RotatorSimulator):
         stall_short_deg: float = 3.0,
         startup_s: float = 0.0,
         reset_duration_s: float = 0.0,
-        clock: Callable[[], float] = time.monotonic,
+        clock: Clock = WALL_CLOCK,
     ):
         super().__init__(
             slew_rate_deg_s=slew_rate_deg_s,
@@ -902,7 +906,7 @@ class RotctldSimulator(RotatorSimulator):
         elevation_limits_deg: tuple[float, float] = (0.0, 90.0),
         hard_limits_deg: tuple[float, float] | None = None,
         stall_short_deg: float = 3.0,
-        clock: Callable[[], float] = time.monotonic,
+        clock: Clock = WALL_CLOCK,
     ):
         super().__init__(
             slew_rate_deg_s=slew_rate_deg_s,

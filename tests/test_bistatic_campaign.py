@@ -15,9 +15,9 @@ import time
 from pathlib import Path
 from unittest.mock import MagicMock
 
+import builders
 import numpy as np
 import pytest
-import yaml
 
 from acquisition import session
 from acquisition.bistatic import (
@@ -44,32 +44,10 @@ FS_HZ = 122.88e6
 C_M_S = 299_792_458.0
 
 
-def small_config(
-    tmp_path: Path, *, faults: list[dict] | None = None, name: str = "hall-small", **instruments
-) -> Path:
-    """The hall SLAM dry run cut to 2 UE points x 2 orientation pairs (4 captures).
-
-    Pair 0 (UE -45 deg, BS 135 deg) faces both arrays' broadsides roughly along the LOS (Table
-    I's O4 at points 1-25); pair 1 (45, 225) puts the LOS near endfire. The BS rotator slews
-    faster than in the lab config so that the test spends its time on the radio, not the mount.
-    """
-    data = yaml.safe_load((ROOT / "configs" / "hall_slam_dry_run.yaml").read_text())
-    data["name"] = name
-    data["plan"]["ue_tracks"] = [{"name": "a", "points_m": [[3.267, 3.090], [4.067, 3.090]]}]
-    data["plan"]["orientations"] = [
-        {"ue_deg": -45.0, "bs_deg": 135.0},
-        {"ue_deg": 45.0, "bs_deg": 225.0},
-    ]
-    data["instruments"]["bs_rotator"]["slew_deg_s"] = 30.0
-    data["instruments"].update(instruments)
-    data["simulation"]["inject_faults"] = faults or []
-    path = tmp_path / f"{name}.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path
-
-
-def data_bytes(run: Path) -> dict[str, bytes]:
-    return {p.stem: p.read_bytes() for p in sorted((run / "captures").glob("*.sigmf-data"))}
+# one definition of each, in builders.py (the conftest fixtures small_hall_config and
+# data_bytes), under the names this module's tests and its importers use
+small_config = builders.hall_config
+data_bytes = builders.capture_data_bytes
 
 
 @pytest.fixture(scope="module")

@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+import builders
 import pytest
 import yaml
 
@@ -23,27 +24,13 @@ from acquisition.recorder import verify_capture
 from acquisition.run_dir import Manifest
 
 ROOT = Path(__file__).resolve().parents[1]
+# one definition, in builders.py (the conftest fixtures small_config, data_bytes); re-exported
+# for the modules that still import them from here (test_monitor, test_dask, test_smb100b)
+small_config = builders.corridor_config
+data_bytes = builders.capture_data_bytes
 
 
-def small_config(tmp_path: Path, *, faults: list[dict] | None = None, name: str = "small") -> Path:
-    """The corridor dry run cut to 2 locations x 3 directions (6 captures)."""
-    data = yaml.safe_load((ROOT / "configs" / "corridor_dry_run.yaml").read_text())
-    data["name"] = name
-    data["scenario"] = "tampere_corridor"
-    data["plan"]["locations"] = {"start_m": [40.0, 1.0], "step_m": [1.0, 0.0], "count": 2}
-    data["plan"]["scan"] = {"start_deg": -10.0, "stop_deg": 10.0, "step_deg": 10.0}
-    data["simulation"]["inject_faults"] = faults or []
-    data["simulation"]["channel"] = "image"  # the runner is under test, not the channel
-    path = tmp_path / f"{name}.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path
-
-
-def data_bytes(run: Path) -> dict[str, bytes]:
-    return {p.stem: p.read_bytes() for p in sorted((run / "captures").glob("*.sigmf-data"))}
-
-
-def test_needed_steps_skip_done_captures_and_their_moves(tmp_path: Path) -> None:
+def test_needed_steps_skip_done_captures_and_their_moves(small_config, tmp_path: Path) -> None:
     plan = build_plan(load_config(small_config(tmp_path)))
     ids = [c.capture_id for c in plan.captures()]
     steps = plan.steps
@@ -62,7 +49,7 @@ def test_needed_steps_skip_done_captures_and_their_moves(tmp_path: Path) -> None
     assert not any(needed_steps(steps, set(ids)))
 
 
-def test_dry_run_records_verified_captures(tmp_path: Path) -> None:
+def test_dry_run_records_verified_captures(small_config, tmp_path: Path) -> None:
     run, outcome = session.start(small_config(tmp_path), tmp_path / "run", dry=True, live=False)
     assert outcome.interrupted is None and not outcome.skipped
     reading = run.manifest.read()
@@ -83,7 +70,7 @@ def test_dry_run_records_verified_captures(tmp_path: Path) -> None:
     assert [r["event"] for r in reading.of_type("run")] == ["start", "finished"]
 
 
-def test_every_injected_fault_is_recovered_and_recorded(tmp_path: Path) -> None:
+def test_every_injected_fault_is_recovered_and_recorded(small_config, tmp_path: Path) -> None:
     faults = [
         {"instrument": "lo_tx", "fault": "no_reply", "at_capture": 1},  # VISA timeout
         {"instrument": "lo_rx", "fault": "scpi_error", "at_capture": 2},  # at the next tune
@@ -112,7 +99,7 @@ def test_every_injected_fault_is_recovered_and_recorded(tmp_path: Path) -> None:
     assert all(f["action"] == "retry" for f in reading.faults())
 
 
-def test_unknown_fault_target_is_a_clear_error(tmp_path: Path) -> None:
+def test_unknown_fault_target_is_a_clear_error(small_config, tmp_path: Path) -> None:
     cfg = small_config(tmp_path, faults=[{"instrument": "lo_x", "fault": "no_reply"}])
     with pytest.raises(ValueError, match="no simulated instrument 'lo_x'"):
         session.start(cfg, tmp_path / "run", dry=True, live=False)
@@ -151,7 +138,9 @@ def _wait_for_captures(run: Path, n: int, proc: subprocess.Popen, timeout_s: flo
 
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_signal_during_capture_leaves_rf_off(tmp_path: Path, sig: signal.Signals) -> None:
+def test_signal_during_capture_leaves_rf_off(
+    small_config, tmp_path: Path, sig: signal.Signals
+) -> None:
     config = small_config(tmp_path)
     run = tmp_path / "run"
     proc = _dry_run_process(config, run)
@@ -174,7 +163,9 @@ def test_signal_during_capture_leaves_rf_off(tmp_path: Path, sig: signal.Signals
 
 
 @pytest.mark.slow
-def test_resume_after_sigkill_equals_uninterrupted_run(tmp_path: Path) -> None:
+def test_resume_after_sigkill_equals_uninterrupted_run(
+    small_config, data_bytes, tmp_path: Path
+) -> None:
     config = small_config(tmp_path)
     reference, _ = session.start(config, tmp_path / "reference", dry=True, live=False)
     expected = data_bytes(reference.path)
@@ -247,7 +238,9 @@ def _flaky_reopen(monkeypatch: pytest.MonkeyPatch, role: str, failures: int | No
     return calls
 
 
-def test_a_link_lost_again_while_re_opening_is_retried(tmp_path: Path, monkeypatch) -> None:
+def test_a_link_lost_again_while_re_opening_is_retried(
+    small_config, tmp_path: Path, monkeypatch
+) -> None:
     faults = [{"instrument": "rotator_tx", "fault": "disconnect", "at_capture": 1}]
     _flaky_reopen(monkeypatch, "rotator_tx", failures=1)
     run, outcome = session.start(
@@ -259,7 +252,7 @@ def test_a_link_lost_again_while_re_opening_is_retried(tmp_path: Path, monkeypat
 
 
 def test_a_link_that_never_comes_back_is_skipped_under_on_exhausted_skip(
-    tmp_path: Path, monkeypatch
+    small_config, tmp_path: Path, monkeypatch
 ) -> None:
     config = small_config(tmp_path, faults=[{"instrument": "rotator_tx", "fault": "disconnect"}])
     data = yaml.safe_load(config.read_text())

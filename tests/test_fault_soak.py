@@ -17,8 +17,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-import test_bistatic_campaign
-import test_campaign
 import yaml
 
 from acquisition import session
@@ -97,8 +95,8 @@ def _soak(
 
 
 @pytest.mark.slow
-def test_monostatic_survives_every_fault_type_at_once(tmp_path: Path) -> None:
-    config = test_campaign.small_config(tmp_path, name="soak-mono")
+def test_monostatic_survives_every_fault_type_at_once(small_config, tmp_path: Path) -> None:
+    config = small_config(tmp_path, name="soak-mono")
     data = yaml.safe_load(config.read_text())
     data["plan"]["locations"]["count"] = 3  # 9 captures, 3 per location
     data["faults"] = {"max_retries": 8, "on_exhausted": "skip"}
@@ -142,8 +140,10 @@ USRP_TX = {"underflow": "BurstError", "tx_late": "BurstError"}
 
 @pytest.mark.slow
 @pytest.mark.parametrize("bs_in_agent", [False, True], ids=["local", "node-agent"])
-def test_bistatic_survives_every_fault_type_at_once(tmp_path: Path, bs_in_agent: bool) -> None:
-    config = test_bistatic_campaign.small_config(tmp_path, name="soak-bi")
+def test_bistatic_survives_every_fault_type_at_once(
+    small_hall_config, tmp_path: Path, bs_in_agent: bool
+) -> None:
+    config = small_hall_config(tmp_path, name="soak-bi")
     data = yaml.safe_load(config.read_text())
     if bs_in_agent:  # the BS radio and bridge in a node agent: its faults come back over ZMQ
         data["instruments"]["bs_agent"] = "tcp://127.0.0.1:5555"

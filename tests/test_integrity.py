@@ -19,7 +19,7 @@ from typing import Any
 
 import pytest
 import yaml
-from test_campaign import ROOT, data_bytes, small_config
+from builders import ROOT
 
 from acquisition import session
 from acquisition.config import load_config
@@ -42,7 +42,7 @@ _spec.loader.exec_module(run_campaign)
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def reference(small_config, tmp_path_factory: pytest.TempPathFactory) -> Path:
     tmp = tmp_path_factory.mktemp("reference")
     config = small_config(tmp)  # 3 locations x 3 directions: a location keeps 2 after damage
     data = yaml.safe_load(config.read_text())
@@ -128,7 +128,7 @@ def test_process_refuses_when_no_capture_is_intact(
 
 
 def test_resume_measures_exactly_the_damaged_captures_again(
-    reference: Path, tmp_path: Path
+    data_bytes, reference: Path, tmp_path: Path
 ) -> None:
     run, damage = damaged_copy(reference, tmp_path)
     before = {
@@ -199,7 +199,7 @@ class FullDisk:
 
 
 def test_disk_full_is_a_clear_message_and_resume_finishes(
-    reference: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: Any
+    data_bytes, reference: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: Any
 ) -> None:
     config = tmp_path / "small.yaml"
     shutil.copyfile(next(reference.parent.glob("*.yaml")), config)

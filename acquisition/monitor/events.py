@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import base64
 import dataclasses
-import time
 from collections import deque
 from collections.abc import Callable
 from typing import Any, Protocol
@@ -92,7 +91,7 @@ def progress_fields(progress: Any, done_this_run: int) -> dict[str, Any]:
         "faults": progress.faults,
         "bytes": progress.bytes_written,
         "rate_mb_s": round(progress.rate_mb_s(), 3),
-        "elapsed_s": round(time.monotonic() - progress.started_s, 3),
+        "elapsed_s": round(progress.elapsed_s(), 3),  # lab time (instruments.clock)
         "eta_s": None if eta is None else round(eta, 1),
         "location": progress.location,
         "current": progress.current,

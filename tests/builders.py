@@ -1,0 +1,66 @@
+"""Builders the test modules share: small dry-run configs, a run's capture bytes, a free port.
+
+``conftest.py`` offers each as a fixture; helpers that are not tests import them from here
+(test modules never import each other).
+"""
+
+from __future__ import annotations
+
+import socket
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def corridor_config(
+    tmp_path: Path, *, faults: list[dict] | None = None, name: str = "small"
+) -> Path:
+    """The corridor dry run cut to 2 locations x 3 directions (6 captures)."""
+    data = yaml.safe_load((ROOT / "configs" / "corridor_dry_run.yaml").read_text())
+    data["name"] = name
+    data["scenario"] = "tampere_corridor"
+    data["plan"]["locations"] = {"start_m": [40.0, 1.0], "step_m": [1.0, 0.0], "count": 2}
+    data["plan"]["scan"] = {"start_deg": -10.0, "stop_deg": 10.0, "step_deg": 10.0}
+    data["simulation"]["inject_faults"] = faults or []
+    data["simulation"]["channel"] = "image"  # the runner is under test, not the channel
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def hall_config(
+    tmp_path: Path, *, faults: list[dict] | None = None, name: str = "hall-small", **instruments
+) -> Path:
+    """The hall SLAM dry run cut to 2 UE points x 2 orientation pairs (4 captures).
+
+    Pair 0 (UE -45 deg, BS 135 deg) faces both arrays' broadsides roughly along the LOS (Table
+    I's O4 at points 1-25); pair 1 (45, 225) puts the LOS near endfire. The BS rotator slews
+    faster than in the lab config so that the test spends its time on the radio, not the mount.
+    """
+    data = yaml.safe_load((ROOT / "configs" / "hall_slam_dry_run.yaml").read_text())
+    data["name"] = name
+    data["plan"]["ue_tracks"] = [{"name": "a", "points_m": [[3.267, 3.090], [4.067, 3.090]]}]
+    data["plan"]["orientations"] = [
+        {"ue_deg": -45.0, "bs_deg": 135.0},
+        {"ue_deg": 45.0, "bs_deg": 225.0},
+    ]
+    data["instruments"]["bs_rotator"]["slew_deg_s"] = 30.0
+    data["instruments"].update(instruments)
+    data["simulation"]["inject_faults"] = faults or []
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def capture_data_bytes(run: Path) -> dict[str, bytes]:
+    """Every capture's data file of a run directory, by capture id."""
+    return {p.stem: p.read_bytes() for p in sorted((run / "captures").glob("*.sigmf-data"))}
+
+
+def free_tcp_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
