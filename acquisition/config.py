@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 import re
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 from urllib.parse import urlsplit
 
 from pydantic import (
@@ -47,6 +47,9 @@ from instruments.validation import (
     read_yaml,
     validate_model,
 )
+
+if TYPE_CHECKING:
+    from acquisition.nr import UplinkRadarWaveform
 
 # ----------------------------------------------------------------------------- limits
 # Everything a config can make big is bounded, so that check, run and the simulators never
@@ -502,6 +505,20 @@ class OfdmRadarWaveform(StrictModel):
     @property
     def sample_rate_hz(self) -> float:
         return self.fft_size * self.scs_khz * 1e3
+
+    def build(self) -> UplinkRadarWaveform:
+        """The waveform this section describes (the one the VST transmits, and the dry run's
+        link budget reads)."""
+        from acquisition.nr import UplinkRadarWaveform
+
+        return UplinkRadarWaveform(
+            n_active=self.n_active,
+            fft_size=self.fft_size,
+            scs_khz=self.scs_khz,
+            n_symbols=self.n_symbols,
+            modulation=self.modulation,
+            seed=self.seed,
+        )
 
 
 class SsbWaveform(StrictModel):

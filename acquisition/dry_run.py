@@ -664,19 +664,11 @@ def monostatic_link(c: MonostaticCampaign) -> Any:
     pattern (gain, 3 dB beamwidth) applies at each path's elevation; the scan sector (the full
     circle for a -180..170 deg scan) and the chart's ``max_range_m`` bound what is seen.
     """
-    from acquisition.nr import UplinkRadarWaveform
     from sims.channel import thermal_noise_dbm
     from sims.truth import MonostaticLink, range_resolution_m
 
     w = c.waveform
-    x = UplinkRadarWaveform(
-        n_active=w.n_active,
-        fft_size=w.fft_size,
-        scs_khz=w.scs_khz,
-        n_symbols=w.n_symbols,
-        modulation=w.modulation,
-        seed=w.seed,
-    ).time_samples()
+    x = w.build().time_samples()
     papr_db = 10 * math.log10(float(np.max(np.abs(x) ** 2) / np.mean(np.abs(x) ** 2)))
     tx_mean_dbm = c.instruments.vst.tx_power_dbm - papr_db
     noise_dbm = thermal_noise_dbm(w.scs_khz * 1e3, c.simulation.noise_figure_db)
