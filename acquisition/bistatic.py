@@ -307,7 +307,6 @@ class LocalBs(BsNode):
         lab: Lab,
         *,
         reopen: Callable[[str], Any] | None = None,
-        time_scale: float = 1.0,
     ):
         if not isinstance(campaign, BistaticCampaign):
             raise TypeError(f"campaign must be a BistaticCampaign, got {type(campaign).__name__}")
@@ -317,7 +316,6 @@ class LocalBs(BsNode):
         self.c = campaign
         self.lab = lab
         self.reopen = reopen
-        self.time_scale = float(time_scale)
         self.sweep = sweep_from_config(campaign)
         self.frames = campaign.waveform.frames_per_capture
         self.sample_rate_hz = campaign.waveform.sample_rate_hz
@@ -473,7 +471,6 @@ class BistaticExecutor:
         *,
         bs: BsNode | None = None,
         reopen: Callable[[str], Any] | None = None,
-        time_scale: float = 1.0,
         lead_s: float = DEFAULT_LEAD_S,
     ):
         if not isinstance(campaign, BistaticCampaign):
@@ -486,11 +483,10 @@ class BistaticExecutor:
                     f"instruments.bs_agent is {campaign.instruments.bs_agent!r}: the BS half runs "
                     "in the node agent, so pass bs=acquisition.node.RemoteBs(...)"
                 )
-            bs = LocalBs(campaign, lab, reopen=reopen, time_scale=time_scale)
+            bs = LocalBs(campaign, lab, reopen=reopen)
         self.c, self.lab, self.run_dir, self.person = campaign, lab, run_dir, person
         self.bs = bs
         self.reopen = reopen
-        self.time_scale = float(time_scale)
         self.lead_s = float(lead_s)
         self.sweep = sweep_from_config(campaign)
         self.frames = campaign.waveform.frames_per_capture

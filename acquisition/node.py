@@ -650,7 +650,6 @@ class NodeAgent:
         self,
         config: dict[str, Any],
         simulation: dict[str, Any] | None = None,
-        time_scale: float = 1.0,
     ) -> dict[str, Any]:
         """Open and prepare the BS half of ``config`` (the controller's resolved config)."""
         campaign = parse_config(config, "config from the controller")
@@ -680,7 +679,6 @@ class NodeAgent:
                 campaign,
                 self.lab,
                 reopen=functools.partial(open_node_role, campaign, backends=backends),
-                time_scale=time_scale,
             )
             info = self.station.prepare()
         except BaseException:
@@ -1092,14 +1090,12 @@ class RemoteBs(BsNode):
         campaign: BistaticCampaign,
         *,
         simulation: dict[str, Any] | None = None,
-        time_scale: float = 1.0,
         reconnect_timeout_s: float = DEFAULT_RECONNECT_TIMEOUT_S,
         startup_timeout_s: float = DEFAULT_REQUEST_TIMEOUT_S,
     ):
         self.client = client
         self.c = campaign
         self.simulation = simulation
-        self.time_scale = float(time_scale)
         self.reconnect_timeout_s = float(reconnect_timeout_s)
         self.startup_timeout_s = float(startup_timeout_s)
         rot = campaign.instruments.bs_rotator
@@ -1117,7 +1113,6 @@ class RemoteBs(BsNode):
             "configure",
             config=self.c.model_dump(mode="json"),
             simulation=self.simulation,
-            time_scale=self.time_scale,
             timeout_s=max(self.client.request_timeout_s, 120.0),
         )
         self.client.configured_instance = result["instance"]
