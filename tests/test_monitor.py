@@ -405,7 +405,8 @@ def test_bistatic_sweeps_stream_their_rsrp_matrix_and_los_angles(tmp_path: Path)
     from test_bistatic_campaign import small_config as bistatic_config
 
     from acquisition.lab import codebook_for
-    from acquisition.monitor.summaries import sweep_rsrp
+    from acquisition.monitor.server import floor_plan_png
+    from acquisition.monitor.summaries import floor_plan_of, sweep_rsrp
 
     config = bistatic_config(tmp_path)
     log = EventLog()
@@ -422,6 +423,8 @@ def test_bistatic_sweeps_stream_their_rsrp_matrix_and_los_angles(tmp_path: Path)
 
     campaign = load_config(config)
     _assert_bistatic_panel(log.events, campaign)
+    assert d["campaign"]["bs_position_m"] == list(campaign.plan.bs_position_m)
+    assert floor_plan_png(d, floor_plan_of(run.path))[:8] == b"\x89PNG\r\n\x1a\n"  # with the BS
     assert d["instruments"]["bs_usrp"]["rf_on"] is False  # made safe at the end
 
     replayed = MonitorState()  # the finished run directory shows what the live stream did

@@ -108,7 +108,8 @@ def planned_poses(plan: Any) -> list[list[float]]:
 
 
 def start_event(plan: Any, run_path: Any) -> dict[str, Any]:
-    """The ``start`` event of a run of ``plan`` (an :class:`acquisition.plan.Plan`)."""
+    """The ``start`` event of a run of ``plan`` (an :class:`acquisition.plan.Plan`); a
+    bistatic run's also says where the BS (the physical anchor) stands."""
     from pathlib import Path
 
     per_pose: dict[Any, int] = {}
@@ -123,6 +124,7 @@ def start_event(plan: Any, run_path: Any) -> dict[str, Any]:
         "run_dir": str(Path(run_path).resolve()),
         "poses": planned_poses(plan),
         "directions_per_location": max(per_pose.values(), default=0),
+        "bs_position_m": _jsonable(getattr(plan.campaign.plan, "bs_position_m", None)),
     }
 
 
@@ -205,7 +207,8 @@ class MonitorState:
     def _on_start(self, event: dict[str, Any]) -> set[str]:
         d = self.data
         d["campaign"] = {
-            k: event.get(k) for k in ("name", "kind", "run_dir", "directions_per_location")
+            k: event.get(k)
+            for k in ("name", "kind", "run_dir", "directions_per_location", "bs_position_m")
         }
         d["poses_planned"] = event.get("poses", [])
         d["status"] = "running"

@@ -181,7 +181,8 @@ def _read_static(name: str) -> bytes:
 
 
 def floor_plan_png(state: dict[str, Any], floor_plan: Any) -> bytes:
-    """The floor plan, the planned poses (grey), those visited (green) and the map points."""
+    """The floor plan, the planned poses (grey), those visited (green), the map points and,
+    for a bistatic run, the BS."""
     from matplotlib.figure import Figure
 
     from processing.plan_figure import draw_floor_plan
@@ -204,10 +205,13 @@ def floor_plan_png(state: dict[str, Any], floor_plan: Any) -> bytes:
         ax.plot(
             *zip(*points, strict=True), ".", color="tab:red", ms=4, label=f"map ({len(points)})"
         )
+    bs = state.get("bs_position_m")
+    if bs:
+        ax.plot(*bs[:2], "^", color="tab:blue", ms=9, label="BS")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    if planned or done or points:
+    if planned or done or points or bs:
         ax.legend(fontsize=7, loc="upper right")
     buf = io.BytesIO()
     fig.tight_layout()
@@ -262,7 +266,10 @@ class _Page:
             self._plan_run = run_dir
         key = (run_dir, len(d["poses_planned"]), len(d["poses_done"]), len(d["map_points"]))
         if self._floor_key != key:
-            shown = {k: list(d[k]) for k in ("poses_planned", "poses_done", "map_points")}
+            shown: dict[str, Any] = {
+                k: list(d[k]) for k in ("poses_planned", "poses_done", "map_points")
+            }
+            shown["bs_position_m"] = d.get("campaign", {}).get("bs_position_m")
             self._floor_png = await loop.run_in_executor(None, floor_plan_png, shown, self._plan)
             self._floor_key = key
         return _png_response(self._floor_png)
