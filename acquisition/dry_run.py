@@ -71,10 +71,11 @@ from acquisition.lab import Backends, codebook_for
 from acquisition.plan import Capture, MoveCart, MoveUe, Orient, Step, SweepCapture, build_plan
 from acquisition.scenario import Scenario
 from instruments.antennas import HornAntenna
+from instruments.catalog import driver
 from instruments.clock import WALL_CLOCK, Clock, VirtualClock, clock_from_spec
-from sims.rotator_sim import GS232Simulator, PTUSimulator, RotatorSimulator, RotctldSimulator
+from sims.rotator_sim import RotatorSimulator
+from sims.scpi_instrument import SimulatedScpiInstrument
 from sims.scpi_server import ScpiServer
-from sims.siggen_sim import SimulatedMXG
 from sims.world import World, cart_antenna_positions
 from sims.world_service import RemoteWorld, WorldServer
 
@@ -93,36 +94,11 @@ ARRAY_OPEN_TIME_FAULTS = ("no_device", "unpowered", "corrupt_readback", "stuck_b
 ARRAY_UNCHECKED_FAULTS = ("pll_unlock",)
 
 
-def _rotator_simulator(cfg: RotatorConfig, clock: Clock) -> RotatorSimulator:
-    rate = cfg.slew_deg_s
-    start = cfg.azimuth_for(0.0)  # at rest the antenna faces the node's 0 deg direction
-    if cfg.driver == "gs232b":
-        return GS232Simulator(slew_rate_deg_s=rate, initial_azimuth_deg=start, clock=clock)
-    if cfg.driver == "ptu":
-        return PTUSimulator(
-            slew_rate_deg_s=rate,
-            initial_azimuth_deg=start,
-            soft_limits_deg=cfg.limits_deg,
-            clock=clock,
-        )
-    if cfg.driver == "rotctld":
-        return RotctldSimulator(
-            slew_rate_deg_s=rate,
-            initial_azimuth_deg=start,
-            soft_limits_deg=cfg.limits_deg,
-            clock=clock,
-        )
-    raise ValueError(f"no simulator for rotator driver {cfg.driver!r}")
-
-
-def _mxg_simulator(cfg: SignalGeneratorConfig) -> SimulatedMXG:
-    # a unit whose frequency option covers the configured LO (520: 20 GHz, 532: 31.8, 540: 40)
-    option = next(
-        o for o, f in (("520", 20e9), ("532", 31.8e9), ("540", 40e9)) if cfg.frequency_hz <= f
-    )
-    mxg = SimulatedMXG(options=("1E1", "1EA", option, "UNT"))
-    mxg.set_external_reference(cfg.reference == "external")
-    return mxg
+def _simulator_for(kind: str, cfg: Any, **context: Any) -> Any:
+    """The dry-run simulator of one config section, built as its driver's registry entry says
+    (:mod:`instruments.catalog`): a signal generator's SCPI model, a rotator protocol's
+    controller on ``context['clock']``."""
+    return driver(cfg.driver, kind).load_simulator()(cfg, **context)
 
 
 class SimulatedLab:
@@ -149,7 +125,7 @@ class SimulatedLab:
         )
         self.backends = Backends(visa_library="@py", clock=self.clock)
         self.servers: dict[str, ScpiServer] = {}
-        self.signal_generators: dict[str, SimulatedMXG] = {}
+        self.signal_generators: dict[str, SimulatedScpiInstrument] = {}
         self.rotators: dict[str, RotatorSimulator] = {}
         self.devices: dict[str, Any] = {}
         self._pending_faults = list(campaign.simulation.inject_faults)
@@ -211,15 +187,17 @@ class SimulatedLab:
             return VirtualClock(path=self._clock_dir / "lab_clock")
         return VirtualClock()
 
-    def _start_signal_generator(self, role: str, cfg: SignalGeneratorConfig) -> SimulatedMXG:
-        mxg = _mxg_simulator(cfg)
-        server = ScpiServer(mxg).start()
-        self.signal_generators[role], self.servers[role] = mxg, server
+    def _start_signal_generator(
+        self, role: str, cfg: SignalGeneratorConfig
+    ) -> SimulatedScpiInstrument:
+        gen = _simulator_for("signal_generator", cfg)
+        server = ScpiServer(gen).start()
+        self.signal_generators[role], self.servers[role] = gen, server
         self.backends.addresses[role] = server.resource
-        return mxg
+        return gen
 
     def _start_rotator(self, role: str, cfg: RotatorConfig) -> RotatorSimulator:
-        sim = _rotator_simulator(cfg, self.clock).start()
+        sim = _simulator_for("rotator", cfg, clock=self.clock).start()
         self.rotators[role] = sim
         self.backends.addresses[role] = sim.port
         return sim

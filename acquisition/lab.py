@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Generic, TypeVar, cast
 
 from acquisition.config import (
     BistaticCampaign,
@@ -20,9 +20,11 @@ from acquisition.config import (
     RotatorConfig,
     SignalGeneratorConfig,
 )
-from instruments.base import Instrument, InstrumentError
+from instruments.base import InstrumentError
+from instruments.catalog import driver
 from instruments.clock import WALL_CLOCK, Clock
 from instruments.codebook import codebook_for
+from instruments.roles import BeamSwitch, Positioner, SdrRadio, SignalGenerator, Transceiver
 
 log = logging.getLogger("mmsense.lab")
 
@@ -44,10 +46,13 @@ class Backends:
         return self.addresses.get(role, configured)
 
 
-def open_signal_generator(role: str, cfg: SignalGeneratorConfig, backends: Backends) -> Any:
-    from instruments.siggen import KeysightMXG
-
-    return KeysightMXG(
+def open_signal_generator(
+    role: str, cfg: SignalGeneratorConfig, backends: Backends
+) -> SignalGenerator:
+    """The signal generator of ``role``, by its driver's registry entry (every signal
+    generator driver takes these arguments: ``instruments.roles``)."""
+    cls = driver(cfg.driver, "signal_generator").load()
+    return cls(
         backends.address(role, cfg.resource),
         visa_library=backends.visa_library or cfg.visa_library,
         max_power_dbm=cfg.max_power_dbm,
@@ -56,15 +61,38 @@ def open_signal_generator(role: str, cfg: SignalGeneratorConfig, backends: Backe
     )
 
 
-def open_rotator_for(role: str, cfg: RotatorConfig, backends: Backends) -> Any:
+def open_rotator_for(role: str, cfg: RotatorConfig, backends: Backends) -> Positioner:
+    """The rotator of ``role``, by its driver's registry entry."""
     from instruments.rotator import open_rotator
 
+    cls = driver(cfg.driver, "rotator").load()
     kwargs: dict[str, Any] = {"limits_deg": cfg.limits_deg, "name": role, "clock": backends.clock}
     if backends.rotator_poll_interval_s is not None:
         kwargs["poll_interval_s"] = backends.rotator_poll_interval_s
-    if cfg.driver != "rotctld":
-        kwargs["baudrate"] = cfg.baudrate
+    kwargs.update(cls.link_options(cfg))
     return open_rotator(cfg.driver, backends.address(role, cfg.port), **kwargs)
+
+
+R = TypeVar("R")
+
+
+class _Role(Generic[R]):
+    """A typed attribute of :class:`Lab`: the instrument opened for one role."""
+
+    def __init__(self, role_type: type[R]):
+        self.role_type = role_type
+        self.role = "?"
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.role = name
+
+    def __get__(self, lab: Lab | None, owner: type | None = None) -> R:
+        if lab is None:
+            return self  # type: ignore[return-value]  # the descriptor itself, on the class
+        try:
+            return cast(R, lab.instruments[self.role])
+        except KeyError:
+            raise AttributeError(f"no instrument {self.role!r} is open in this lab") from None
 
 
 class Lab:
@@ -83,11 +111,23 @@ class Lab:
         self.instruments[role] = instrument
         return instrument
 
-    def __getattr__(self, role: str) -> Any:
-        try:
-            return self.__dict__["instruments"][role]
-        except KeyError:
-            raise AttributeError(role) from None
+    # the roles, typed by what the executors use of them (instruments.roles)
+    lo_tx = _Role(SignalGenerator)
+    lo_rx = _Role(SignalGenerator)
+    rotator_tx = _Role(Positioner)
+    rotator_rx = _Role(Positioner)
+    vst = _Role(Transceiver)
+    bs_usrp = _Role(SdrRadio)
+    ue_usrp = _Role(SdrRadio)
+    bs_array = _Role(BeamSwitch)
+    ue_array = _Role(BeamSwitch)
+    bs_rotator = _Role(Positioner)
+    ue_rotator = _Role(Positioner)
+
+    def snapshot(self) -> dict[str, dict[str, Any]]:
+        """role -> QCoDeS-style snapshot (driver, identity, present settings), for the run's
+        manifest at the start of a run (``Instrument.snapshot``)."""
+        return {role: inst.snapshot() for role, inst in self.instruments.items()}
 
     def make_safe(self) -> list[str]:
         """RF off on every source, motion stopped; returns what could not be confirmed."""
@@ -200,14 +240,3 @@ def _open_bistatic_ue(lab: Lab, c: BistaticCampaign, backends: Backends) -> None
             role = f"{side}_{kind}"
             if kind != "rotator" or getattr(inst, role) is not None:
                 lab.add(role, open_role(c, role, backends))
-
-
-def instrument_roles(lab: Lab) -> dict[str, str]:
-    """role -> identity string, for the run's manifest."""
-    out = {}
-    for role, inst in lab.instruments.items():
-        try:
-            out[role] = inst.identify() if isinstance(inst, Instrument) else repr(inst)
-        except InstrumentError as exc:
-            out[role] = f"(identify failed: {exc})"
-    return out

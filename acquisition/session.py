@@ -123,6 +123,8 @@ def _execute(
         else:
             kw["reopen"] = lambda role: open_role(campaign, role, backends)
         lab = stack.enter_context(open_lab(campaign, backends))
+        # what was measured with: each instrument's identity and settings as the run starts
+        run_dir.manifest.append({"type": "instrument_snapshot", "roles": lab.snapshot()})
         executor = executor_for(campaign, lab, run_dir, person, **kw)
         runner = CampaignRunner(
             plan,
