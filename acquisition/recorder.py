@@ -660,13 +660,7 @@ class Recorder:
         s = self._open(
             capture_id, n, frequency_hz, capture, global_fields, annotations, datetime_utc
         )
-        try:
-            s.threads[0].join()
-        except BaseException:
-            s.lose("interrupted")
-            self._close_session(s)
-            raise
-        return self._finish(s)
+        return self._await(s)
 
     def start_stream(
         self,
@@ -696,6 +690,11 @@ class Recorder:
         s.annotations.extend(extra)
         s.stop_annotations = extra
         s.stop_requested.set()
+        return self._await(s)
+
+    def _await(self, s: _Session) -> CaptureResult:
+        """Wait until the receive thread ends (target reached, stopped, or a loss), then
+        finalise; an interrupt while waiting abandons the capture."""
         try:
             s.threads[0].join()
         except BaseException:
