@@ -19,6 +19,7 @@ import yaml
 import zmq
 
 from acquisition import session
+from acquisition.bistatic import BsNode
 from acquisition.config import load_config
 from acquisition.node import (
     AgentLost,
@@ -419,4 +420,12 @@ def test_a_recovery_that_waits_in_vain_for_the_agent_fails(tmp_path: Path) -> No
         lost = AgentLost("no heartbeat", instrument="bs_agent", command="start_sweep")
         with pytest.raises(AgentLost, match=r"did not come back within 0\.2 s"):
             bs.recover(lost)
-    assert "start_sweep" in NodeAgent.operations() and "configure" in NodeAgent.operations()
+
+
+def test_every_call_of_the_bs_node_interface_reaches_the_agent() -> None:
+    """Each BsNode method is an agent operation: by its own name, or (prepare) as configure."""
+    assert BsNode.__abstractmethods__ == {*BsNode.REMOTE_CALLS, "prepare", "recover", "make_safe"}
+    assert {*BsNode.REMOTE_CALLS, "configure", "recover", "make_safe"} <= set(
+        NodeAgent.operations()
+    )
+    assert not RemoteBs.__abstractmethods__  # the remote implementation has every call
