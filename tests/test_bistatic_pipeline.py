@@ -23,7 +23,13 @@ from acquisition import session
 from acquisition.config import load_config
 from acquisition.run_dir import RunDirectory
 from instruments.codebook import DftCodebook
-from processing.bistatic import BistaticProcessingError, process_bistatic_run
+from processing.angle_extract import paths_to_rows
+from processing.bistatic import (
+    BistaticProcessingError,
+    plan_run,
+    process_bistatic_run,
+    process_point,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 HALL = ROOT / "configs" / "hall_slam_dry_run.yaml"
@@ -53,7 +59,7 @@ def small_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     cfg.write_text(yaml.safe_dump(data, sort_keys=False))
     run, outcome = session.start(cfg, tmp / "run", dry=True, live=False)
     assert outcome.faults == 0 and not outcome.skipped
-    metrics = process_bistatic_run(run.path, workers=2, n_particles=2000)
+    metrics = process_bistatic_run(run.path, workers=1, n_particles=2000)  # Dask: test_dask
     return run.path, metrics
 
 
@@ -131,6 +137,22 @@ def test_unprocessable_runs_are_clear_errors(small_run, tmp_path: Path) -> None:
         process_bistatic_run(mono_run.path, figures=False)
     with pytest.raises(BistaticProcessingError, match="n_particles"):
         process_bistatic_run(run, n_particles=3)
+
+
+def test_a_point_is_a_stage_that_runs_alone(small_run) -> None:
+    """The plan's job of one UE point, run alone by process_point, gives the angles the whole
+    pipeline wrote for that point (the stage a Dask task runs)."""
+    run, _ = small_run
+    plan = plan_run(run, figures=False)
+    assert [(j.track, j.step) for j in plan.parts] == [("a", s) for s in range(N_POINTS)]
+    assert all(len(j.captures) == 4 for j in plan.parts)  # its four orientation pairs
+    result = process_point(plan.parts[2])
+    assert [c.capture_id for c in result.captures] == [c.capture_id for c in plan.parts[2].captures]
+    _, angles = _read_csv(run / "processed" / "angles.csv")
+    rows = paths_to_rows(result.paths.paths, ue="a", step=2)
+    assert [{k: str(v) for k, v in r.items()} for r in rows] == [
+        r for r in angles if r["step"] == "2"
+    ]
 
 
 #: Suite scenes of the slow test (sims.scene_suite seeds), 8-13 track points each, none of

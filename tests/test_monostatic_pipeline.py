@@ -18,10 +18,37 @@ import pytest
 
 from acquisition import session
 from acquisition.recorder import verify_capture
-from processing.monostatic import process_run
+from processing.detection import detections_to_rows
+from processing.monostatic import map_by_tracking, plan_run, process_location, process_run
 from sims.scene_suite import MONOSTATIC_SEEDS, scene
 
 SCENES = MONOSTATIC_SEEDS[:3]
+
+
+def test_each_stage_runs_alone_and_gives_what_the_pipeline_wrote(tmp_path: Path) -> None:
+    """The runner tests' small corridor (2 locations x 3 directions, coarse charts): the
+    plan's per-location jobs run alone by process_location give detections.csv's rows, and the
+    tracking stage over them the pipeline's track counts."""
+    import test_campaign
+    import yaml
+
+    config = test_campaign.small_config(tmp_path)
+    data = yaml.safe_load(config.read_text())
+    data["processing"].update({"range_cells": 131, "angle_cells": 41})
+    config.write_text(yaml.safe_dump(data, sort_keys=False))
+    run, _ = session.start(config, tmp_path / "run", dry=True, live=False)
+    metrics = process_run(run.path, workers=1, figures=False)
+    plan = plan_run(run.path)
+    assert [j.location for j in plan.parts] == [0, 1]
+    assert all(len(j.capture_ids) == 3 for j in plan.parts)
+    scans = [process_location(job).scan for job in plan.parts]
+    with open(run.path / "processed" / "detections.csv", newline="") as f:
+        written = list(csv.DictReader(f))
+    rows = [r for s in scans for r in detections_to_rows(s.location, s.detections)]
+    assert [{k: str(v) for k, v in r.items()} for r in rows] == written
+    tracking = map_by_tracking(scans, plan.campaign.processing)
+    assert len(tracking.tracker.histories) == metrics["tracks"]
+    assert len(tracking.smoothed) == metrics["smoothed_points"]
 
 
 @pytest.fixture(scope="module")
