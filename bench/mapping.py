@@ -25,8 +25,9 @@ captures, unless ``--config`` is given; smaller scale sizes, one synthetic locat
 3. Dask (only this, with ``--scheduler``): RUN_DIR (or a dry run of ``--config``) processed
    as ``run_campaign.py process`` does (:mod:`processing.cluster`, figures off): in this
    process, then on local clusters of 1 and 2 worker processes (or on the scheduler at
-   ADDRESS), and 1, 2 and 4 copies of the run (hard links) in one call on the same cluster:
-   how the wall time grows with the number of runs. Cluster start-up is timed apart.
+   ADDRESS), and 1, 2 and 4 copies of the run (hard links) in one call on the 2-worker (or
+   given) cluster: how the wall time grows with the number of runs. Cluster start-up is timed
+   apart.
 
 Times are wall clock on whatever else runs on the machine: read the ratios to the floors
 (each section prints the load average it ran at).
@@ -309,7 +310,7 @@ def dask_section(args: argparse.Namespace) -> None:
                 print(line(f"cluster start-up, {where}", time.perf_counter() - t))
                 if dashboard_link(client):
                     print(f"    dashboard {dashboard_link(client)}")
-                for k in (1, 2, 4):
+                for k in (1, 2, 4) if workers != 1 else (1,):
                     copies = _run_copies(run, k, tmp)
                     runs = [(pipeline, pipeline.plan(c, figures=False)) for c in copies]
                     t = time.perf_counter()
