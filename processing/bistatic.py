@@ -273,8 +273,8 @@ def capture_jobs(run_dir: RunDirectory, campaign: BistaticCampaign) -> list[Capt
 
 
 def map_captures(jobs: Sequence[CaptureJob], workers: int | None = 1) -> list[CaptureResult]:
-    """:func:`process_capture` of every job (in this process for ``workers=1``, otherwise as
-    the per-point parts of :data:`PIPELINE` on a local Dask cluster), in job order."""
+    """:func:`process_capture` of every job, in job order: in this process for ``workers=1``
+    (the default), otherwise as tasks on a local Dask cluster of ``workers`` processes."""
     if workers == 1 or len(jobs) <= 1:
         return [process_capture(j) for j in jobs]
     from processing.cluster import local_client
