@@ -145,7 +145,7 @@ class _LoopbackServer:
     def _serve_and_close(self, conn: socket.socket) -> None:
         try:
             self._serve(conn)
-        except OSError as exc:  # peer reset, socket closed by stop()
+        except (OSError, ValueError) as exc:  # peer reset; closed by stop() (select: fd -1)
             log.debug("%s: connection ended: %s", self, exc)
         finally:
             self._forget(conn)
