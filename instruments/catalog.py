@@ -10,7 +10,7 @@ time; the driver enforces the *configured* limit again at run time (see
 
 Adding a signal generator or a rotator protocol is one driver module, one entry here and its
 simulator (a module with ``for_config``): the config's validators, the lab
-(:func:`acquisition.lab.open_role`), the dry run and preflight all read this table.
+(:func:`acquisition.lab.open_role`) and the dry run all read this table.
 Every driver of a role takes the same constructor arguments (``instruments.roles``).
 """
 
