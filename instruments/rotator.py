@@ -44,7 +44,6 @@ from instruments.base import (
     InstrumentTimeout,
     SafetyLimitError,
     TextInstrument,
-    Transport,
 )
 from instruments.checks import finite as _finite
 from instruments.checks import positive as _positive
@@ -132,6 +131,16 @@ class Rotator(TextInstrument, abc.ABC):
     """
 
     protocol: ClassVar[str] = "?"
+    # the link: command and reply terminations of the protocol
+    write_termination: ClassVar[str] = "\n"
+    read_termination: ClassVar[str] = "\n"
+    # what ``timeout_s``, ``poll_interval_s`` and ``stall_progress_deg`` default to (None)
+    default_timeout_s: ClassVar[float] = 1.0
+    default_poll_interval_s: ClassVar[float] = 0.2
+    default_stall_progress_deg: ClassVar[float] = 0.1
+    # what the protocol can express at all; soft limits when ``limits_deg`` is None
+    device_range: ClassVar[tuple[float, float]] = (-math.inf, math.inf)
+    default_limits_deg: ClassVar[tuple[float, float] | None] = None
 
     @classmethod
     def link_options(cls, cfg: Any) -> dict[str, Any]:
@@ -141,24 +150,52 @@ class Rotator(TextInstrument, abc.ABC):
 
     def __init__(
         self,
-        transport: Transport,
+        port: str,
         *,
+        limits_deg: Sequence[float] | None = None,
         name: str | None = None,
-        poll_interval_s: float = 0.2,
+        timeout_s: float | None = None,
+        poll_interval_s: float | None = None,
+        baudrate: int = 9600,
         stall_polls: int = 3,
-        stall_progress_deg: float = 0.1,
+        stall_progress_deg: float | None = None,
         clock: Clock = WALL_CLOCK,
     ):
+        """Open the link on ``port``, run the protocol's :meth:`_handshake`, set the soft
+        limits (None: ``default_limits_deg``, else the device range). A ``None`` option takes
+        the protocol's default (the ``default_*`` class attributes); ``baudrate`` is the
+        serial line's (a TCP link has none)."""
+        transport = SerialTransport(
+            port,
+            baudrate=baudrate,
+            timeout_s=self.default_timeout_s if timeout_s is None else timeout_s,
+            write_termination=self.write_termination,
+            read_termination=self.read_termination,
+        )
         super().__init__(transport, name=name)
         self.clock = clock  # what polling waits on (instruments.clock: a dry run's is virtual)
-        self.poll_interval_s = _positive("poll_interval_s", poll_interval_s)
-        if isinstance(stall_polls, bool) or not isinstance(stall_polls, int) or stall_polls < 1:
-            raise ValueError(f"stall_polls must be a positive integer, got {stall_polls!r}")
-        self.stall_polls = stall_polls
-        self.stall_progress_deg = _positive("stall_progress_deg", stall_progress_deg)
-        self.device_range_deg: tuple[float, float] = (-math.inf, math.inf)
+        self.device_range_deg: tuple[float, float] = self.device_range
         self._limits_deg: tuple[float, float] = (0.0, FULL_TURN_DEG)
         self.last_target_deg: float | None = None
+        try:
+            self.poll_interval_s = _positive(
+                "poll_interval_s",
+                self.default_poll_interval_s if poll_interval_s is None else poll_interval_s,
+            )
+            if isinstance(stall_polls, bool) or not isinstance(stall_polls, int) or stall_polls < 1:
+                raise ValueError(f"stall_polls must be a positive integer, got {stall_polls!r}")
+            self.stall_polls = stall_polls
+            self.stall_progress_deg = _positive(
+                "stall_progress_deg",
+                self.default_stall_progress_deg
+                if stall_progress_deg is None
+                else stall_progress_deg,
+            )
+            self._handshake()
+            self._set_limits(self.default_limits_deg if limits_deg is None else limits_deg)
+        except Exception:
+            self._open_failed()
+            raise
 
     # -- limits
     @property
@@ -311,6 +348,10 @@ class Rotator(TextInstrument, abc.ABC):
         """How far soft limits may poke past ``device_range_deg`` (its quantisation)."""
         return _EPS_DEG
 
+    def _handshake(self) -> None:
+        """What the protocol does at open, before the soft limits are set (default: nothing;
+        a protocol that reads its range sets ``device_range_deg`` here)."""
+
     def _link(self, call: Callable[..., Any], *args: Any, **kw: Any) -> Any:
         """A transport call outside ``write``/``query``, its errors naming the rotator by its
         name (the role, e.g. ``bs_rotator``) as those do, not by the port: the runner re-opens
@@ -349,47 +390,19 @@ class GS232Rotator(Rotator):
     """
 
     protocol = "gs232b"
-    DEVICE_RANGE_DEG = (0.0, 450.0)
+    write_termination = "\r"
+    read_termination = "\r"
+    default_stall_progress_deg = 0.5
+    device_range = (0.0, 450.0)
+    default_limits_deg = (0.0, FULL_TURN_DEG)
 
     _AZ_B = re.compile(r"AZ=\s*([-+]?\d+(?:\.\d+)?)")
     _AZ_A = re.compile(r"^\+(\d{4})")
 
-    def __init__(
-        self,
-        port: str,
-        *,
-        limits_deg: Sequence[float] | None = None,
-        name: str | None = None,
-        timeout_s: float = 1.0,
-        poll_interval_s: float = 0.2,
-        baudrate: int = 9600,
-        stall_polls: int = 3,
-        stall_progress_deg: float = 0.5,
-        ack_window_s: float = 0.2,
-        clock: Clock = WALL_CLOCK,
-    ):
+    def __init__(self, port: str, *, ack_window_s: float = 0.2, **options: Any):
+        """``options``: those of :class:`Rotator`."""
         self.ack_window_s = _positive("ack_window_s", ack_window_s)
-        transport = SerialTransport(
-            port,
-            baudrate=baudrate,
-            timeout_s=timeout_s,
-            write_termination="\r",
-            read_termination="\r",
-        )
-        super().__init__(
-            transport,
-            name=name,
-            poll_interval_s=poll_interval_s,
-            stall_polls=stall_polls,
-            stall_progress_deg=stall_progress_deg,
-            clock=clock,
-        )
-        self.device_range_deg = self.DEVICE_RANGE_DEG
-        try:
-            self._set_limits((0.0, FULL_TURN_DEG) if limits_deg is None else limits_deg)
-        except Exception:
-            self._open_failed()
-            raise
+        super().__init__(port, **options)
 
     def identify(self) -> str:
         return f"Yaesu GS-232B (no identification command) on {self.transport.resource}"
@@ -470,6 +483,9 @@ class PTURotator(Rotator):
     """
 
     protocol = "ptu"
+    write_termination = " "
+    read_termination = "\n"
+    default_poll_interval_s = 0.1
 
     _NUMBER = re.compile(r"[-+]?\d+(?:\.\d+)?")
 
@@ -477,43 +493,18 @@ class PTURotator(Rotator):
         self,
         port: str,
         *,
-        limits_deg: Sequence[float] | None = None,
-        name: str | None = None,
-        timeout_s: float = 1.0,
-        poll_interval_s: float = 0.1,
-        baudrate: int = 9600,
         startup_timeout_s: float = 30.0,
         reset_on_open: bool = False,
         reset_timeout_s: float = 60.0,
-        stall_polls: int = 3,
-        stall_progress_deg: float = 0.1,
-        clock: Clock = WALL_CLOCK,
+        **options: Any,
     ):
-        transport = SerialTransport(
-            port,
-            baudrate=baudrate,
-            timeout_s=timeout_s,
-            write_termination=" ",
-            read_termination="\n",
-        )
-        super().__init__(
-            transport,
-            name=name,
-            poll_interval_s=poll_interval_s,
-            stall_polls=stall_polls,
-            stall_progress_deg=stall_progress_deg,
-            clock=clock,
-        )
+        """``options``: those of :class:`Rotator`."""
         self.startup_timeout_s = _positive("startup_timeout_s", startup_timeout_s)
         self.reset_timeout_s = _positive("reset_timeout_s", reset_timeout_s)
+        self.reset_on_open = bool(reset_on_open)
         self.resolution_arcsec = math.nan
         self._pan_limits = (0, 0)
-        try:
-            self._handshake(reset_on_open)
-            self._set_limits(limits_deg)
-        except Exception:
-            self._open_failed()
-            raise
+        super().__init__(port, **options)
 
     @property
     def resolution_deg(self) -> float:
@@ -534,7 +525,7 @@ class PTURotator(Rotator):
         )
         log.info("%s: reset done (%s)", self.name, lines[-1])
 
-    def _handshake(self, reset: bool) -> None:
+    def _handshake(self) -> None:
         self.write("")  # a bare delimiter ends any partial command left in the unit
         self.clock.sleep(0.05)
         self._link(self.transport.flush_input)
@@ -555,7 +546,7 @@ class PTURotator(Rotator):
                         instrument=self.name,
                         command="ED",
                     ) from None
-        if reset:
+        if self.reset_on_open:
             self.reset()
         self._exchange("FT")
         self._exchange("CI")
@@ -666,50 +657,25 @@ class RotctldRotator(Rotator):
     """
 
     protocol = "rotctld"
+    default_timeout_s = 2.0
 
     @classmethod
     def link_options(cls, cfg: Any) -> dict[str, Any]:
         return {}  # a TCP link to the daemon: no baud rate
 
-    def __init__(
-        self,
-        port: str,
-        *,
-        limits_deg: Sequence[float] | None = None,
-        name: str | None = None,
-        timeout_s: float = 2.0,
-        poll_interval_s: float = 0.2,
-        elevation_deg: float = 0.0,
-        stall_polls: int = 3,
-        stall_progress_deg: float = 0.1,
-        clock: Clock = WALL_CLOCK,
-    ):
-        transport = SerialTransport(
-            port, timeout_s=timeout_s, write_termination="\n", read_termination="\n"
-        )
-        super().__init__(
-            transport,
-            name=name,
-            poll_interval_s=poll_interval_s,
-            stall_polls=stall_polls,
-            stall_progress_deg=stall_progress_deg,
-            clock=clock,
-        )
+    def __init__(self, port: str, *, elevation_deg: float = 0.0, **options: Any):
+        """``options``: those of :class:`Rotator` (its ``baudrate`` unused: a TCP link)."""
         self.elevation_deg = _finite("elevation_deg", elevation_deg)
+        super().__init__(port, **options)
+
+    def _handshake(self) -> None:
+        state = self.dump_state()
         try:
-            state = self.dump_state()
             self.device_range_deg = (float(state["min_az"]), float(state["max_az"]))
-            self._set_limits(limits_deg)
-        except (KeyError, ValueError) as exc:
-            self._open_failed()
-            if isinstance(exc, KeyError):
-                raise BadReply(
-                    f"\\dump_state lacks {exc}", instrument=self.name, command="\\dump_state"
-                ) from None
-            raise
-        except Exception:
-            self._open_failed()
-            raise
+        except KeyError as exc:
+            raise BadReply(
+                f"\\dump_state lacks {exc}", instrument=self.name, command="\\dump_state"
+            ) from None
 
     def identify(self) -> str:
         info = self._checked(self.query("_"), "_")
@@ -780,6 +746,7 @@ class RotctldRotator(Rotator):
 
 
 # =========================================================================== factory
+
 
 def open_rotator(driver: str, port: str, **kw: Any) -> Rotator:
     """Open a rotator by its driver name in the registry (:mod:`instruments.catalog`:
