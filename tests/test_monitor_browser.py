@@ -1,12 +1,14 @@
 """The live monitor page in a real headless browser during a dry run and its resume.
 
 Debian's ``chromium`` driven through its own ``chromium-driver`` (WebDriver, by selenium; no
-browser download: both come from apt, see ``.ci/setup``). ``dry-run --monitor`` serves the
-page from a child process; the browser must see the progress advance, the LOs' RF on and then
-off, the fault the config injects in the log, and a location's range-angle charts. Then the
-last two locations' recordings are lost and ``resume --monitor`` measures them again: the same
-browser sees the live page of the resumed session finish. The screenshots are written under
-pytest's tmp dir (the path is printed).
+browser download: both come from apt, see ``.ci/setup``). ``run_campaign.py monitor --connect``
+serves the page of a dry run's event stream from a child process, and the dry run starts once
+the page follows it (on the virtual lab clock it takes seconds); the browser must see the
+progress advance, the LOs' RF on and then off, the fault the config injects in the log, and a
+location's range-angle charts. Then the last two locations' recordings are lost and ``resume
+--monitor`` (the same code path as ``dry-run --monitor``) measures them again: the same browser
+sees the live page of the resumed session finish. The screenshots are written under pytest's
+tmp dir (the path is printed).
 """
 
 from __future__ import annotations
@@ -23,7 +25,9 @@ from pathlib import Path
 import pytest
 from test_monitor import monitor_config
 
+from acquisition import session
 from acquisition.config import load_config
+from acquisition.monitor.publisher import EventPublisher
 from acquisition.plan import build_plan
 
 webdriver = pytest.importorskip("selenium.webdriver")
@@ -111,6 +115,14 @@ class _Command:
         assert self._ready.wait(60), "".join(self.lines)
         return next(x for x in self.lines if x.startswith("monitor: http")).split()[1]
 
+    def stop(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
     def finish(self) -> int:
         try:
             self.proc.wait(timeout=180)
@@ -139,28 +151,44 @@ def _watch(driver, until, timeout_s: float = 90) -> list[dict]:  # type: ignore[
 def test_the_page_follows_a_dry_run_and_its_resume(tmp_path: Path) -> None:
     config = monitor_config(tmp_path, locations=3, directions=2, name="browser")
     run = tmp_path / "run"
-    driver = _browser()  # started first: the campaign must not finish before the page loads
+    driver = _browser()
     port = _free_port()
-    http = ("--monitor", "--http", f"127.0.0.1:{port}")
+    http = ("--http", f"127.0.0.1:{port}")
+    outcome: list = []
+
+    def finished(readings: list[dict]) -> bool:
+        rf = {r["lo_tx_rf"] for r in readings}
+        last = readings[-1]
+        return last["chart"] and last["status"] == "finished" and "RF off" in rf
+
     try:
-        command = _Command("dry-run", str(config), "--out", str(run), "--no-process", *http)
-        driver.get(command.url)
-
-        def finished(readings: list[dict]) -> bool:
-            rf = {r["lo_tx_rf"] for r in readings}
-            last = readings[-1]
-            return last["chart"] and last["status"] == "finished" and "RF off" in rf
-
-        readings = _watch(driver, finished)
-        shot = tmp_path / "monitor.png"
-        driver.save_screenshot(str(shot))
-        print(f"monitor screenshot: {shot}")
-        assert command.finish() == 0, command.output
+        # on the lab's virtual clock a dry run takes seconds: the campaign starts once the page
+        # (run_campaign.py monitor --connect, on this publisher) follows the stream
+        with EventPublisher() as publisher:
+            page = _Command("monitor", "--connect", publisher.endpoint, *http)
+            try:
+                driver.get(page.url)
+                _watch(driver, lambda r: r[-1]["connection"] == "live", 60)
+                campaign = threading.Thread(
+                    target=lambda: outcome.append(
+                        session.start(config, run, dry=True, live=False, observer=publisher)
+                    ),
+                    daemon=True,
+                )
+                campaign.start()
+                readings = _watch(driver, finished)
+                campaign.join(timeout=120)
+                shot = tmp_path / "monitor.png"
+                driver.save_screenshot(str(shot))
+                print(f"monitor screenshot: {shot}")
+            finally:
+                page.stop()
+        assert outcome and not outcome[0][1].skipped, outcome
 
         # the last two locations' recordings lost: resume measures them again, on a live page
         for path in sorted((run / "captures").glob("*.sigmf-*"))[-8:]:
             path.unlink()
-        command = _Command("resume", str(run), "--no-process", *http)
+        command = _Command("resume", str(run), "--monitor", *http)  # processing after it, too
         driver.get(command.url)
         last_id = build_plan(load_config(config)).capture_ids()[-1]
         resumed = _watch(
