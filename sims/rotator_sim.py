@@ -441,6 +441,9 @@ class RotatorSimulator:
     link_kind: ClassVar[str] = "pty"
     delimiters: ClassVar[bytes] = rb"\r"  # regex of command delimiters
     ignored: ClassVar[bytes] = b"\n"  # bytes dropped from commands
+    # what ``slew_rate_deg_s`` and ``soft_limits_deg`` default to (None)
+    default_slew_rate_deg_s: ClassVar[float] = 20.0
+    default_soft_limits_deg: ClassVar[tuple[float, float]] = (-180.0, 450.0)
 
     @classmethod
     def for_config(cls, cfg: Any, *, clock: Clock = WALL_CLOCK) -> RotatorSimulator:
@@ -459,13 +462,19 @@ class RotatorSimulator:
     def __init__(
         self,
         *,
-        slew_rate_deg_s: float,
+        slew_rate_deg_s: float | None = None,
         initial_azimuth_deg: float = 0.0,
-        soft_limits_deg: tuple[float, float],
+        soft_limits_deg: tuple[float, float] | None = None,
         hard_limits_deg: tuple[float, float] | None = None,
         stall_short_deg: float = 3.0,
         clock: Clock = WALL_CLOCK,
     ):
+        """``None`` takes the protocol's default (``default_*``); hard limits default to the
+        soft ones."""
+        if slew_rate_deg_s is None:
+            slew_rate_deg_s = self.default_slew_rate_deg_s
+        if soft_limits_deg is None:
+            soft_limits_deg = self.default_soft_limits_deg
         self.soft_limits_deg = _limits_pair("soft_limits_deg", soft_limits_deg)
         hard = self.soft_limits_deg if hard_limits_deg is None else hard_limits_deg
         self.rotor = SimulatedRotor(
@@ -644,6 +653,7 @@ class GS232Simulator(RotatorSimulator):
     link_kind = "pty"
     delimiters = rb"\r"
     ignored = b"\n"
+    default_slew_rate_deg_s = 6.0
 
     _MOVE = re.compile(r"^M(\d{3})$")
     _MOVE_AZEL = re.compile(r"^W(\d{3}) (\d{3})$")
@@ -657,21 +667,17 @@ class GS232Simulator(RotatorSimulator):
     def __init__(
         self,
         *,
-        slew_rate_deg_s: float = 6.0,
-        initial_azimuth_deg: float = 0.0,
         range_450: bool = True,
         hard_limits_deg: tuple[float, float] | None = None,
-        stall_short_deg: float = 3.0,
-        clock: Clock = WALL_CLOCK,
         setting_reply: bool = True,
+        **options: Any,
     ):
+        """``options``: those of :class:`RotatorSimulator` but ``soft_limits_deg`` (the range
+        ``range_450`` selects)."""
         super().__init__(
-            slew_rate_deg_s=slew_rate_deg_s,
-            initial_azimuth_deg=initial_azimuth_deg,
             soft_limits_deg=(0.0, 450.0 if range_450 else 360.0),
             hard_limits_deg=hard_limits_deg if hard_limits_deg is not None else (0.0, 450.0),
-            stall_short_deg=stall_short_deg,
-            clock=clock,
+            **options,
         )
         self.elevation_deg = 0.0
         self.speed_level = 4
@@ -751,30 +757,21 @@ class PTUSimulator(RotatorSimulator):
     delimiters = rb"[ \r\n]"
     ignored = b""
     version = "Pan-Tilt Controller v3.2.0 (mmsense simulator of a PTU-D46-17)"
+    default_slew_rate_deg_s = 50.0
+    default_soft_limits_deg = (-159.0, 159.0)
 
     _SET = re.compile(r"^(PP|PS)(-?\d+)$")
 
     def __init__(
         self,
         *,
-        slew_rate_deg_s: float = 50.0,
-        initial_azimuth_deg: float = 0.0,
         resolution_arcsec: float = 185.1428,
-        soft_limits_deg: tuple[float, float] = (-159.0, 159.0),
-        hard_limits_deg: tuple[float, float] | None = None,
-        stall_short_deg: float = 3.0,
         startup_s: float = 0.0,
         reset_duration_s: float = 0.0,
-        clock: Clock = WALL_CLOCK,
+        **options: Any,
     ):
-        super().__init__(
-            slew_rate_deg_s=slew_rate_deg_s,
-            initial_azimuth_deg=initial_azimuth_deg,
-            soft_limits_deg=soft_limits_deg,
-            hard_limits_deg=hard_limits_deg,
-            stall_short_deg=stall_short_deg,
-            clock=clock,
-        )
+        """``options``: those of :class:`RotatorSimulator`."""
+        super().__init__(**options)
         self.resolution_arcsec = _positive("resolution_arcsec", resolution_arcsec)
         self.startup_s = _nonnegative("startup_s", startup_s)
         self.reset_duration_s = _nonnegative("reset_duration_s", reset_duration_s)
@@ -897,25 +894,9 @@ class RotctldSimulator(RotatorSimulator):
     ignored = b"\r"
     info = "mmsense simulated rotator (Hamlib rotctld protocol)"
 
-    def __init__(
-        self,
-        *,
-        slew_rate_deg_s: float = 20.0,
-        initial_azimuth_deg: float = 0.0,
-        soft_limits_deg: tuple[float, float] = (-180.0, 450.0),
-        elevation_limits_deg: tuple[float, float] = (0.0, 90.0),
-        hard_limits_deg: tuple[float, float] | None = None,
-        stall_short_deg: float = 3.0,
-        clock: Clock = WALL_CLOCK,
-    ):
-        super().__init__(
-            slew_rate_deg_s=slew_rate_deg_s,
-            initial_azimuth_deg=initial_azimuth_deg,
-            soft_limits_deg=soft_limits_deg,
-            hard_limits_deg=hard_limits_deg,
-            stall_short_deg=stall_short_deg,
-            clock=clock,
-        )
+    def __init__(self, *, elevation_limits_deg: tuple[float, float] = (0.0, 90.0), **options: Any):
+        """``options``: those of :class:`RotatorSimulator`."""
+        super().__init__(**options)
         self.elevation_limits_deg = _limits_pair("elevation_limits_deg", elevation_limits_deg)
         self.elevation_deg = self.elevation_limits_deg[0]
 
