@@ -273,7 +273,40 @@ _HANG_UP = object()  # an output item that tells the link to cut the connection
 Feed = Callable[[bytes], Iterator[Any]]  # bytes in -> replies (bytes) or _HANG_UP out
 
 
-class _PtyLink:
+class _ServingLink:
+    """A link served by one daemon thread (``_run``), woken out of ``select`` by a pipe."""
+
+    port: str
+
+    def __init__(self, make_feed: Callable[[], Feed], kind: str):
+        self._make_feed = make_feed
+        self._wake_r, self._wake_w = os.pipe()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(
+            target=self._run, name=f"{kind}-sim {self.port}", daemon=True
+        )
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        """End the thread, then :meth:`_release` what the link holds."""
+        self._stop.set()
+        os.write(self._wake_w, b"x")
+        if self._thread.is_alive():
+            self._thread.join(timeout=5.0)
+        self._release()
+        for fd in (self._wake_r, self._wake_w):
+            os.close(fd)
+
+    def _run(self) -> None:
+        raise NotImplementedError
+
+    def _release(self) -> None:
+        raise NotImplementedError
+
+
+class _PtyLink(_ServingLink):
     """A pseudo-terminal: the simulator owns the master, the driver opens the slave.
 
     ``port`` is a stable name for the device, a symbolic link to the current slave (as udev's
@@ -285,14 +318,11 @@ class _PtyLink:
     """
 
     def __init__(self, make_feed: Callable[[], Feed]):
-        self._make_feed = make_feed
         self._dir = tempfile.mkdtemp(prefix="mmsense-rotator-")
         self.port = os.path.join(self._dir, "ttySIM")
         self._master = self._slave = -1
+        super().__init__(make_feed, "pty")
         self._plug_in()
-        self._wake_r, self._wake_w = os.pipe()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name=f"pty-sim {self.port}", daemon=True)
 
     def _plug_in(self) -> None:
         """A fresh pty behind ``port`` (atomically re-pointed), with a fresh framing session."""
@@ -304,17 +334,8 @@ class _PtyLink:
         os.symlink(self.tty, tmp)
         os.replace(tmp, self.port)
 
-    def start(self) -> None:
-        self._thread.start()
-
-    def stop(self) -> None:
-        self._stop.set()
-        os.write(self._wake_w, b"x")
-        if self._thread.is_alive():
-            self._thread.join(timeout=5.0)
+    def _release(self) -> None:
         self._hang_up()
-        for fd in (self._wake_r, self._wake_w):
-            os.close(fd)
         shutil.rmtree(self._dir, ignore_errors=True)
 
     @property
@@ -350,7 +371,7 @@ class _PtyLink:
                     pass
 
 
-class _TcpLink:
+class _TcpLink(_ServingLink):
     """A TCP server on 127.0.0.1 (an ephemeral port); each connection has its own framing."""
 
     def __init__(self, make_feed: Callable[[], Feed], host: str = "127.0.0.1", port: int = 0):
@@ -358,25 +379,13 @@ class _TcpLink:
         self._server.setblocking(False)
         self.address = self._server.getsockname()[:2]
         self.port = f"socket://{self.address[0]}:{self.address[1]}"
-        self._make_feed = make_feed
         self._conns: dict[socket.socket, Feed] = {}
-        self._wake_r, self._wake_w = os.pipe()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name=f"tcp-sim {self.port}", daemon=True)
+        super().__init__(make_feed, "tcp")
 
-    def start(self) -> None:
-        self._thread.start()
-
-    def stop(self) -> None:
-        self._stop.set()
-        os.write(self._wake_w, b"x")
-        if self._thread.is_alive():
-            self._thread.join(timeout=5.0)
+    def _release(self) -> None:
         for conn in list(self._conns):
             self._drop(conn)
         self._server.close()
-        for fd in (self._wake_r, self._wake_w):
-            os.close(fd)
 
     @property
     def connected(self) -> bool:
