@@ -318,3 +318,66 @@ class SimSessionBase:
 
     def _attribute_changed(self, name: str, old: Any, new: Any) -> None:
         """Hook run after a property write (default: nothing)."""
+
+
+class VstSession(SimSessionBase):
+    """An NI-RFSA or NI-RFSG session on a simulated VST: the real ``Session`` constructor
+    signature, the reservation of the device's ``_kind`` ("rfsa"/"rfsg") side, its identity
+    properties, the ``disconnect`` fault at every call, and ``close``.
+
+    Subclasses set up their state in :meth:`_init_state` (before the device is reserved and
+    the session frozen) and stop what runs in :meth:`_end` (at close).
+    """
+
+    _kind: ClassVar[str] = "?"
+
+    instrument_model = SimAttribute(str, "", read_only=True)
+    serial_number = SimAttribute(str, "", read_only=True)
+
+    def __init__(
+        self,
+        resource_name,
+        id_query=False,
+        reset_device=False,
+        options={},  # noqa: B006 -- the real nirfsa/nirfsg.Session signature, default included
+        *,
+        grpc_options=None,
+    ):
+        from sims.ni_sim.device import attached_vst
+
+        super().__init__(resource_name)
+        self._device = device = attached_vst(resource_name, self._errors_module.DriverError)
+        self._init_state()
+        device.attach(self._kind, self, self._driver_error)
+        self._values["instrument_model"] = device.model
+        self._values["serial_number"] = device.serial_number
+        self._freeze()
+
+    def _init_state(self) -> None:
+        """The subclass's own state (default: none)."""
+
+    def _end(self) -> None:
+        """Stop what the session runs, at close (default: nothing)."""
+
+    def _require_open(self) -> None:
+        super()._require_open()
+        if self._device.take_fault("disconnect"):
+            raise self._driver_error(
+                _errors.DEVICE_NOT_PRESENT,
+                "The specified device is not present or is not active in the system.",
+            )
+
+    def close(self):
+        if not self._open:
+            return
+        try:
+            self._end()
+        finally:
+            self._open = False
+            self._device.detach(self._kind, self)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc_value, traceback):
+        self.close()

@@ -37,7 +37,7 @@ from sims.ni_sim._session import (
     DEFAULT_TIMEOUT,
     Running,
     SimAttribute,
-    SimSessionBase,
+    VstSession,
     in_range,
     iq_rate_check,
     timeout_seconds,
@@ -46,7 +46,6 @@ from sims.ni_sim.device import (
     FREQUENCY_RANGE_HZ,
     MAX_IQ_RATE_HZ,
     REFERENCE_LEVEL_RANGE_DBM,
-    attached_vst,
 )
 
 __all__ = [
@@ -131,10 +130,11 @@ def _positive_count(session: Session, value: int) -> None:
 _Acquisition = Running  # nimi-python's name for what initiate() returns
 
 
-class Session(SimSessionBase):
+class Session(VstSession):
     """An NI-RFSA session on a simulated VST (see the module docstring)."""
 
     _errors_module = errors
+    _kind = "rfsa"
 
     acquisition_type = SimAttribute(AcquisitionType, AcquisitionType.IQ)
     iq_carrier_frequency = SimAttribute(float, 1e9, check=in_range(*FREQUENCY_RANGE_HZ, "Hz"))
@@ -149,20 +149,8 @@ class Session(SimSessionBase):
     digital_edge_start_trigger_edge = SimAttribute(
         StartTriggerDigitalEdgeEdge, StartTriggerDigitalEdgeEdge.RISING
     )
-    instrument_model = SimAttribute(str, "", read_only=True)
-    serial_number = SimAttribute(str, "", read_only=True)
 
-    def __init__(
-        self,
-        resource_name,
-        id_query=False,
-        reset_device=False,
-        options={},  # noqa: B006 -- the real nirfsa.Session signature, default included
-        *,
-        grpc_options=None,
-    ):
-        super().__init__(resource_name)
-        self._device = device = attached_vst(resource_name, errors.DriverError)
+    def _init_state(self) -> None:
         self._acquiring = False
         self._record: np.ndarray | None = None  # volts, computed at the first fetch
         self._armed_s = 0.0  # world time of initiate()
@@ -170,19 +158,11 @@ class Session(SimSessionBase):
         self._trigger_source = ""  # digital edge start trigger source ("" = no trigger)
         self._read_position = 0
         self._settings: dict[str, Any] = {}
-        device.attach("rfsa", self, self._driver_error)
-        self._values["instrument_model"] = device.model
-        self._values["serial_number"] = device.serial_number
-        self._freeze()
+
+    def _end(self) -> None:
+        self._acquiring = False
 
     # ------------------------------------------------------------------ plumbing
-    def _require_open(self) -> None:
-        super()._require_open()
-        if self._device.take_fault("disconnect"):
-            raise self._driver_error(
-                _errors.DEVICE_NOT_PRESENT,
-                "The specified device is not present or is not active in the system.",
-            )
 
     def _initiate(self) -> None:
         self._require_open()
@@ -363,16 +343,3 @@ class Session(SimSessionBase):
         self._values = {
             k: v for k, v in self._values.items() if k in ("instrument_model", "serial_number")
         }
-
-    def close(self):
-        if not self._open:
-            return
-        self._acquiring = False
-        self._open = False
-        self._device.detach("rfsa", self)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, exc_type, exc_value, traceback):
-        self.close()

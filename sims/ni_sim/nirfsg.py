@@ -36,13 +36,19 @@ from typing import Any, ClassVar
 import numpy as np
 
 from sims.ni_sim import _errors
-from sims.ni_sim._session import Running, SimAttribute, SimSessionBase, in_range, iq_rate_check
+from sims.ni_sim._session import (
+    Running,
+    SimAttribute,
+    SimSessionBase,
+    VstSession,
+    in_range,
+    iq_rate_check,
+)
 from sims.ni_sim.device import (
     FREQUENCY_RANGE_HZ,
     GENERATOR_POWER_RANGE_DBM,
     MAX_IQ_RATE_HZ,
     TxLoop,
-    attached_vst,
     dbm_to_sqrt_mw,
 )
 
@@ -168,8 +174,10 @@ class _SessionBase(SimSessionBase):
 _SessionBase._view_class = _SessionBase
 
 
-class Session(_SessionBase):
+class Session(VstSession, _SessionBase):
     """An NI-RFSG session on a simulated VST (see the module docstring)."""
+
+    _kind = "rfsg"
 
     generation_mode = SimAttribute(
         GenerationMode, GenerationMode.CW, check=_configuration_state_only
@@ -183,38 +191,19 @@ class Session(_SessionBase):
     output_enabled = SimAttribute(bool, True)  # the real default is True: RF on at initiate
     arb_waveform_repeat_count_is_finite = SimAttribute(bool, False, check=_configuration_state_only)
     arb_selected_waveform = SimAttribute(str, "", check=_configuration_state_only)
-    instrument_model = SimAttribute(str, "", read_only=True)
-    serial_number = SimAttribute(str, "", read_only=True)
 
-    def __init__(
-        self,
-        resource_name,
-        id_query=False,
-        reset_device=False,
-        options={},  # noqa: B006 -- the real nirfsg.Session signature, default included
-        *,
-        grpc_options=None,
-    ):
-        super().__init__(resource_name)
-        self._device = device = attached_vst(resource_name, errors.DriverError)
+    def _init_state(self) -> None:
         self._waveforms: dict[str, np.ndarray] = {}
         self._pending: set[str] = set()  # waveforms written with more_data_pending=True
         self._marker_locations: dict[tuple[str, int], tuple[float, ...]] = {}
         self._generating = False
         self._generation_t0_s = 0.0
-        device.attach("rfsg", self, self._driver_error)
-        self._values["instrument_model"] = device.model
-        self._values["serial_number"] = device.serial_number
-        self._freeze()
+
+    def _end(self) -> None:
+        if self._generating:  # closing a session stops its generation
+            self._stop()
 
     # ------------------------------------------------------------------ plumbing
-    def _require_open(self) -> None:
-        super()._require_open()
-        if self._device.take_fault("disconnect"):
-            raise self._driver_error(
-                _errors.DEVICE_NOT_PRESENT,
-                "The specified device is not present or is not active in the system.",
-            )
 
     def _attribute_changed(self, name: str, old: Any, new: Any) -> None:
         if self._generating and name in ("frequency", "power_level", "output_enabled"):
@@ -423,19 +412,3 @@ class Session(_SessionBase):
         self._waveforms.clear()
         self._pending.clear()
         self._marker_locations.clear()
-
-    def close(self):
-        if not self._open:
-            return
-        try:
-            if self._generating:  # closing a session stops its generation
-                self._stop()
-        finally:
-            self._open = False
-            self._device.detach("rfsg", self)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, exc_type, exc_value, traceback):
-        self.close()
