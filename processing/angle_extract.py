@@ -742,7 +742,35 @@ def angle_extract(
                 bs_orientation_deg=float(matrix.bs_orientation_deg[s.col]),
             )
         )
-    return out
+    return _one_per_resolution_cell(out, gains.cell_deg["bs"], gains.cell_deg["ue"])
+
+
+def _one_per_resolution_cell(
+    paths: list[ExtractedPath], cell_bs_deg: float, cell_ue_deg: float
+) -> list[ExtractedPath]:
+    """Paths in extraction order, without those within one dictionary cell of an earlier
+    (stronger) one in both AoD and AoA.
+
+    The codebooks resolve angles no finer than their dictionary cells (eq. (7)): two reports
+    that close in both angles are one path, e.g. the same path seen again through the
+    overlapping edge beams of a neighbouring orientation with a footprint the model leaves
+    over, or the skirt of a strong path fitted a few degrees off it. Reported twice, it would
+    reach the SLAM as two measurements of one feature and start a false VA beside the true
+    one (or beside the PA).
+    """
+    kept: list[ExtractedPath] = []
+    for p in paths:
+        if not any(
+            abs(_wrap_deg(p.aod_deg - q.aod_deg)) < cell_bs_deg
+            and abs(_wrap_deg(p.aoa_deg - q.aoa_deg)) < cell_ue_deg
+            for q in kept
+        ):
+            kept.append(p)
+    return kept
+
+
+def _wrap_deg(a: float) -> float:
+    return (a + 180.0) % 360.0 - 180.0
 
 
 def paths_to_rows(paths: Iterable[ExtractedPath], *, ue: str, step: int) -> list[dict[str, Any]]:

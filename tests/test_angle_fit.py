@@ -91,3 +91,14 @@ def test_a_path_behind_the_arrays_is_not_reported_at_its_mirror_image() -> None:
     # one orientation pair alone cannot tell front from back: the front is kept
     (front,) = angle_extract(noiseless_matrix([(100.0, 90.0, 1e-8)], pairs=[(0.0, 0.0)]))
     assert abs(_wrap(front.aod_deg - 100.0)) < 1.0
+
+
+def test_paths_within_one_dictionary_cell_are_reported_once() -> None:
+    # two equal paths 12 deg apart in both angles: closer than one cell of the codebook in
+    # both, so one report between them, not two (which the SLAM would take for two features)
+    found = angle_extract(noiseless_matrix([(40.0, 60.0, 1e-8), (52.0, 72.0, 1e-8)]))
+    near = [
+        p for p in found if abs(_wrap(p.aod_deg - 46.0)) < 18 and abs(_wrap(p.aoa_deg - 66.0)) < 18
+    ]
+    assert len(near) == 1
+    assert 40.0 <= near[0].aod_deg <= 52.0 and 60.0 <= near[0].aoa_deg <= 72.0
