@@ -480,11 +480,6 @@ _REGISTRY_LOCK = threading.Lock()
 def register_vst(
     resource: str,
     *,
-    world: Any,
-    tx_node: str,
-    rx_node: str,
-    tx_lo: LoSource | None = None,
-    rx_lo: LoSource | None = None,
     faults: Mapping[str, int] | None = None,
     replace: bool = False,
     **params: Any,
@@ -492,22 +487,15 @@ def register_vst(
     """Make ``nirfsa.Session(resource)`` / ``nirfsg.Session(resource)`` of the simulated
     packages open a VST wired into ``world``.
 
-    ``tx_lo`` / ``rx_lo`` return the (frequency_hz, rf_on) of the TX / RX mixer LOs (e.g.
-    :func:`sims.ni_sim.lo_from_mxg`); ``faults`` maps fault names to counts to inject at once;
-    ``params`` are the other :class:`SimulatedVst` keyword arguments (``tx_gain_db``,
-    ``rx_gain_db``, ``rf_band_hz``, ``rfsa_noise_figure_db``, ``adc_bits``, ...).
+    ``params`` are the :class:`SimulatedVst` keyword arguments: ``world``, ``tx_node`` and
+    ``rx_node`` (required), ``tx_lo`` / ``rx_lo`` returning the (frequency_hz, rf_on) of the
+    TX / RX mixer LOs (e.g. :func:`sims.ni_sim.lo_from_mxg`), ``tx_gain_db``, ``rx_gain_db``,
+    ``rf_band_hz``, ``rfsa_noise_figure_db``, ``adc_bits``, ...; ``faults`` maps fault names to
+    counts to inject at once.
     """
     if not isinstance(resource, str) or not resource:
         raise ValueError(f"resource must be a non-empty string, got {resource!r}")
-    vst = SimulatedVst(
-        resource,
-        world=world,
-        tx_node=tx_node,
-        rx_node=rx_node,
-        tx_lo=tx_lo,
-        rx_lo=rx_lo,
-        **params,
-    )
+    vst = SimulatedVst(resource, **params)
     for fault, count in (faults or {}).items():
         vst.inject(fault, count)
     with _REGISTRY_LOCK:
