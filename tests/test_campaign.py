@@ -25,7 +25,7 @@ from acquisition.run_dir import Manifest
 
 ROOT = Path(__file__).resolve().parents[1]
 # one definition, in builders.py (the conftest fixtures small_config, data_bytes); re-exported
-# for the modules that still import them from here (test_monitor, test_dask, test_smb100b)
+# for the module that still imports them from here (test_monostatic_pipeline)
 small_config = builders.corridor_config
 data_bytes = builders.capture_data_bytes
 

@@ -17,9 +17,8 @@ import signal
 import time
 from pathlib import Path
 
+import builders
 import pytest
-import test_bistatic_campaign
-import test_campaign
 import yaml
 from distributed import Client, LocalCluster
 
@@ -30,7 +29,7 @@ from processing.cluster import submit
 
 
 def _corridor(tmp: Path, name: str, locations: int) -> Path:
-    config = test_campaign.small_config(tmp, name=name)
+    config = builders.corridor_config(tmp, name=name)
     data = yaml.safe_load(config.read_text())
     data["plan"]["locations"]["count"] = locations
     data["processing"].update({"range_cells": 131, "angle_cells": 41})
@@ -64,7 +63,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, dict
     """name -> (run directory, its in-process outputs)."""
     tmp = tmp_path_factory.mktemp("dask")
     paths = {"a": _corridor(tmp, "a", 2), "b": _corridor(tmp, "b", 3)}
-    config = test_bistatic_campaign.small_config(tmp)
+    config = builders.hall_config(tmp)
     paths["hall"] = session.start(config, tmp / "hall-run", dry=True, live=False)[0].path
     out = {}
     for name, path in paths.items():

@@ -7,7 +7,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
-import socket
 import subprocess
 import sys
 import threading
@@ -18,8 +17,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import builders
 import pytest
-import test_campaign
 import yaml
 import zmq
 
@@ -40,7 +39,7 @@ def monitor_config(
 ) -> Path:
     """The runner tests' small corridor dry run cut to ``locations`` x ``directions`` captures
     (10 deg apart), a VISA timeout of the TX LO injected at capture 1, and coarser charts."""
-    path = test_campaign.small_config(tmp_path, faults=[FAULT], name=name)
+    path = builders.corridor_config(tmp_path, faults=[FAULT], name=name)
     data = yaml.safe_load(path.read_text())
     data["plan"]["locations"]["count"] = locations
     half = 5.0 * (directions - 1)
@@ -48,10 +47,6 @@ def monitor_config(
     data["processing"].update({"range_cells": 131, "angle_cells": 41})
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
-
-
-def data_bytes(run: Path) -> dict[str, bytes]:
-    return {p.stem: p.read_bytes() for p in sorted((run / "captures").glob("*.sigmf-data"))}
 
 
 # ----------------------------------------------------------------------------- runner events
@@ -178,7 +173,7 @@ def _stalled_clients(publisher: EventPublisher) -> Iterator[None]:
         ctx.term()
 
 
-def test_captures_are_byte_identical_with_and_without_a_monitor(tmp_path: Path) -> None:
+def test_captures_are_byte_identical_with_and_without_a_monitor(data_bytes, tmp_path: Path) -> None:
     config = monitor_config(tmp_path)
     plain, _ = session.start(config, tmp_path / "plain", dry=True, live=False)
 
@@ -255,18 +250,12 @@ def test_replay_of_a_finished_run(processed_run: Path) -> None:
 # ----------------------------------------------------------------------------- the page server
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @contextlib.contextmanager
 def _serve(run_path: Path, host: str, token: str | None) -> Iterator[int]:
     """The page over a replay of ``run_path`` on ``host``, in a thread; yields the port."""
     from aiohttp import web
 
-    port = _free_port()
+    port = builders.free_tcp_port()
     ready = threading.Event()
     loop = asyncio.new_event_loop()
     stop = asyncio.Event()
@@ -398,17 +387,18 @@ def test_monitor_command_refuses_a_public_bind_without_a_token(processed_run: Pa
 # ----------------------------------------------------------------------------- bistatic
 
 
-def test_bistatic_sweeps_stream_their_rsrp_matrix_and_los_angles(tmp_path: Path) -> None:
+def test_bistatic_sweeps_stream_their_rsrp_matrix_and_los_angles(
+    small_hall_config, tmp_path: Path
+) -> None:
     import math
 
     import numpy as np
-    from test_bistatic_campaign import small_config as bistatic_config
 
     from acquisition.lab import codebook_for
     from acquisition.monitor.server import floor_plan_png
     from acquisition.monitor.summaries import floor_plan_of, sweep_rsrp
 
-    config = bistatic_config(tmp_path)
+    config = small_hall_config(tmp_path)
     log = EventLog()
     with EventPublisher() as publisher:
         run, _ = session.start(

@@ -13,8 +13,8 @@ from __future__ import annotations
 import json
 import math
 
+import builders
 import pytest
-import test_campaign
 import yaml
 
 from acquisition import session
@@ -150,7 +150,7 @@ def test_the_hislip_path_reaches_the_simulator(sim):
 
 def test_the_registry_opens_the_smb100b_and_its_simulator():
     assert drivers_of_kind("signal_generator") == ["keysight_mxg", "rs_smb100b"]
-    cfg = load_config(test_campaign.ROOT / "configs" / "corridor_dry_run.yaml").instruments.lo_tx
+    cfg = load_config(builders.ROOT / "configs" / "corridor_dry_run.yaml").instruments.lo_tx
     cfg = cfg.model_copy(update={"driver": "rs_smb100b"})
     assert driver("rs_smb100b", "signal_generator").load_simulator() is for_config
     sim = for_config(cfg)
@@ -162,8 +162,8 @@ def test_the_registry_opens_the_smb100b_and_its_simulator():
             assert sim.state.user_max_dbm == cfg.max_power_dbm
 
 
-def test_a_monostatic_dry_run_on_smb100b_los(tmp_path):
-    path = test_campaign.small_config(tmp_path, name="smb")
+def test_a_monostatic_dry_run_on_smb100b_los(small_config, tmp_path):
+    path = small_config(tmp_path, name="smb")
     data = yaml.safe_load(path.read_text())
     for role in ("lo_tx", "lo_rx"):
         data["instruments"][role]["driver"] = "rs_smb100b"
