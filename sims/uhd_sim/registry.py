@@ -9,11 +9,9 @@ then finds it exactly as UHD finds a radio on the network, and the driver code i
 from __future__ import annotations
 
 import threading
-from collections.abc import Mapping
 from typing import Any
 
-from sims.uhd_sim.device import GpioPinMap, SimulatedUsrpDevice, describe, matches
-from sims.world import World
+from sims.uhd_sim.device import SimulatedUsrpDevice, describe, matches
 
 __all__ = ["clear_registry", "find_device", "register_device", "registered_devices"]
 
@@ -21,24 +19,16 @@ _devices: list[SimulatedUsrpDevice] = []
 _lock = threading.Lock()
 
 
-def register_device(
-    args_or_serial: str,
-    *,
-    world: World,
-    node: str,
-    rf_offset_hz: float = 25.2e9,
-    pin_map: GpioPinMap | Any = None,
-    faults: Mapping[str, int] | None = None,
-    **hardware: Any,
-) -> SimulatedUsrpDevice:
+def register_device(args_or_serial: str, **device: Any) -> SimulatedUsrpDevice:
     """Put a simulated USRP on world node ``node``, reachable as ``MultiUSRP(args)``.
 
     ``args_or_serial`` is device args (``"addr=192.168.40.2"``; every pair must appear in the
-    args the driver opens) or a bare serial/name. ``rf_offset_hz`` is the mmWave LO module's
-    shift (RF = IF + offset), ``pin_map`` wires the node's phased array to GPIO bank FP0 (a
-    :class:`GpioPinMap` or the campaign config's pin map),
-    ``faults`` pre-arms faults (``{"overflow": 1}``). Further keyword arguments are the
-    hardware parameters of :class:`SimulatedUsrpDevice` (gain model, master clock, ...).
+    args the driver opens) or a bare serial/name. ``device`` are the keyword arguments of
+    :class:`SimulatedUsrpDevice`: ``world`` and ``node`` (required), ``rf_offset_hz`` the
+    mmWave LO module's shift (RF = IF + offset), ``pin_map`` wiring the node's phased array to
+    GPIO bank FP0 (a :class:`GpioPinMap` or the campaign config's pin map), ``faults``
+    pre-arming faults (``{"overflow": 1}``), and the hardware parameters (gain model, master
+    clock, ...); the serial is the bare name, if that is what was given.
     Registering the same key again replaces the earlier device.
     """
     if not isinstance(args_or_serial, str) or not args_or_serial.strip():
@@ -46,20 +36,11 @@ def register_device(
             f"device args or serial must be a non-empty string, got {args_or_serial!r}"
         )
     key = args_or_serial.strip()
-    device = SimulatedUsrpDevice(
-        key,
-        world=world,
-        node=node,
-        rf_offset_hz=rf_offset_hz,
-        pin_map=pin_map,
-        faults=faults,
-        serial=None if "=" in key else key,
-        **hardware,
-    )
+    usrp = SimulatedUsrpDevice(key, serial=None if "=" in key else key, **device)
     with _lock:
         _devices[:] = [d for d in _devices if d.key != key]
-        _devices.append(device)
-    return device
+        _devices.append(usrp)
+    return usrp
 
 
 def find_device(args: str) -> SimulatedUsrpDevice:

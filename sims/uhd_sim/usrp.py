@@ -91,8 +91,8 @@ def _samples_view(np_array: object, dtype: np.dtype, *, writable: bool) -> np.nd
     return np_array
 
 
-class RXStreamer:
-    """Receive streamer (``uhd::rx_streamer``): stream commands in, samples and metadata out."""
+class _Streamer:
+    """What the receive and transmit streamers share: a checked one-channel stream."""
 
     def __init__(self, device: SimulatedUsrpDevice, args: StreamArgs, /):
         self._dev = device
@@ -103,6 +103,10 @@ class RXStreamer:
 
     def get_max_num_samps(self) -> int:
         return self._dev.samples_per_packet
+
+
+class RXStreamer(_Streamer):
+    """Receive streamer (``uhd::rx_streamer``): stream commands in, samples and metadata out."""
 
     def issue_stream_cmd(self, arg0: StreamCMD, /) -> None:
         if not isinstance(arg0, StreamCMD):
@@ -117,18 +121,8 @@ class RXStreamer:
         return self._dev.recv(buffer, metadata, float(timeout))
 
 
-class TXStreamer:
+class TXStreamer(_Streamer):
     """Transmit streamer (``uhd::tx_streamer``): samples and burst metadata in, events out."""
-
-    def __init__(self, device: SimulatedUsrpDevice, args: StreamArgs, /):
-        self._dev = device
-        self._dtype = _check_stream_args(args)
-
-    def get_num_channels(self) -> int:
-        return 1
-
-    def get_max_num_samps(self) -> int:
-        return self._dev.samples_per_packet
 
     def send(self, np_array: object, metadata: TXMetadata, timeout: float = 0.1) -> int:
         """Queue the samples of ``np_array`` for transmission; returns how many were taken."""
@@ -187,6 +181,38 @@ def _channel_reader(field: str, returns: type) -> Callable[..., Any]:
 
     read.__annotations__["return"] = returns.__name__
     return read
+
+
+def _tuner(field: str) -> Callable[..., TuneResult]:
+    """``set_rx_freq`` / ``set_tx_freq``: tune one IF of the simulated device to a request."""
+
+    def set_freq(self: MultiUSRP, tune_request: TuneRequest, chan: int = 0) -> TuneResult:
+        self._chan(chan)
+        value, result = self._tune(tune_request)
+        setattr(self._dev, field, value)
+        return result
+
+    return set_freq
+
+
+def _gain_setter(field: str) -> Callable[..., None]:
+    """``set_rx_gain`` / ``set_tx_gain``: one gain of the simulated device, clipped to range."""
+
+    def set_gain(self: MultiUSRP, gain: float, chan: int = 0) -> None:
+        self._chan(chan)
+        setattr(self._dev, field, self._dev.clip_gain(gain))
+
+    return set_gain
+
+
+def _rate_setter(field: str) -> Callable[..., None]:
+    """``set_rx_rate`` / ``set_tx_rate``: one sample rate, coerced to what the clock divides."""
+
+    def set_rate(self: MultiUSRP, rate: float, chan: int = ALL_CHANS) -> None:
+        self._chan(chan, allow_all=True)
+        setattr(self._dev, field, self._dev.coerce_rate(rate))
+
+    return set_rate
 
 
 class MultiUSRP:
@@ -334,50 +360,30 @@ class MultiUSRP:
             result.target_dsp_freq = result.actual_dsp_freq = lo - clipped
         return clipped, result
 
-    def set_rx_freq(self, tune_request: TuneRequest, chan: int = 0) -> TuneResult:
-        self._chan(chan)
-        self._dev.rx_if_hz, result = self._tune(tune_request)
-        return result
-
+    set_rx_freq = _tuner("rx_if_hz")
     get_rx_freq = _channel_reader("rx_if_hz", float)
     get_rx_freq_range = _channel_reader("if_range_hz", MetaRange)
 
-    def set_tx_freq(self, tune_request: TuneRequest, chan: int = 0) -> TuneResult:
-        self._chan(chan)
-        self._dev.tx_if_hz, result = self._tune(tune_request)
-        return result
-
+    set_tx_freq = _tuner("tx_if_hz")
     get_tx_freq = _channel_reader("tx_if_hz", float)
     get_tx_freq_range = _channel_reader("if_range_hz", MetaRange)
 
     # ------------------------------------------------------------------ gain
 
-    def set_rx_gain(self, gain: float, chan: int = 0) -> None:
-        self._chan(chan)
-        self._dev.rx_gain_db = self._dev.clip_gain(gain)
-
+    set_rx_gain = _gain_setter("rx_gain_db")
     get_rx_gain = _channel_reader("rx_gain_db", float)
     get_rx_gain_range = _channel_reader("gain_range_db", MetaRange)
 
-    def set_tx_gain(self, gain: float, chan: int = 0) -> None:
-        self._chan(chan)
-        self._dev.tx_gain_db = self._dev.clip_gain(gain)
-
+    set_tx_gain = _gain_setter("tx_gain_db")
     get_tx_gain = _channel_reader("tx_gain_db", float)
     get_tx_gain_range = _channel_reader("gain_range_db", MetaRange)
 
     # ------------------------------------------------------------------ rates, antennas
 
-    def set_rx_rate(self, rate: float, chan: int = ALL_CHANS) -> None:
-        self._chan(chan, allow_all=True)
-        self._dev.rx_rate_hz = self._dev.coerce_rate(rate)
-
+    set_rx_rate = _rate_setter("rx_rate_hz")
     get_rx_rate = _channel_reader("rx_rate_hz", float)
 
-    def set_tx_rate(self, rate: float, chan: int = ALL_CHANS) -> None:
-        self._chan(chan, allow_all=True)
-        self._dev.tx_rate_hz = self._dev.coerce_rate(rate)
-
+    set_tx_rate = _rate_setter("tx_rate_hz")
     get_tx_rate = _channel_reader("tx_rate_hz", float)
 
     def set_rx_antenna(self, ant: str, chan: int = 0) -> None:
