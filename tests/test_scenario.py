@@ -121,21 +121,19 @@ def test_defaults_apply_per_name_and_file_entries_override() -> None:
     assert sc.material_of(0).reflection_amplitude == pytest.approx(10 ** (-4.0 / 20))
 
 
-def test_unknown_key_names_its_path(tmp_path: Path) -> None:
-    msg = _config_error(
-        tmp_path,
+# each bad file, and what its error must name: the key path, the bad value, what is known
+BAD_FILES = [
+    (
+        "unknown key",
         """\
         name: t
         walls:
           - {a: [0, 0], b: [1, 0], material: drywall, colour: red}
         """,
-    )
-    assert "walls[0].colour" in msg and "unknown key" in msg
-
-
-def test_wrong_type_names_its_path_and_value(tmp_path: Path) -> None:
-    msg = _config_error(
-        tmp_path,
+        ["walls[0].colour", "unknown key"],
+    ),
+    (
+        "wrong type",
         f"""\
         name: t
         walls:
@@ -144,68 +142,49 @@ def test_wrong_type_names_its_path_and_value(tmp_path: Path) -> None:
         scatterers:
           - {{name: s, position: [1, 1], rcs_dbsm: loud}}
         """,
-    )
-    assert "walls[1].b" in msg and "'one'" in msg
-    assert "scatterers[0].rcs_dbsm" in msg and "'loud'" in msg
-
-
-def test_unknown_material_names_its_path(tmp_path: Path) -> None:
-    msg = _config_error(
-        tmp_path,
+        ["walls[1].b", "'one'", "scatterers[0].rcs_dbsm", "'loud'"],
+    ),
+    (
+        "unknown material",
         f"""\
         name: t
         walls:
           - {GOOD_WALL}
           - {{a: [0, 0], b: [0, 3], material: cheese}}
         """,
-    )
-    assert "walls[1].material" in msg and "'cheese'" in msg
-    assert "drywall" in msg  # lists what is known
-
-
-def test_zero_length_wall_names_its_path(tmp_path: Path) -> None:
-    msg = _config_error(
-        tmp_path,
+        ["walls[1].material", "'cheese'", "drywall"],  # drywall: it lists what is known
+    ),
+    (
+        "zero-length wall",
         """\
         name: t
         walls:
           - {a: [2.0, 3.0], b: [2.0, 3.0], material: metal}
         """,
-    )
-    assert "walls[0]" in msg and "zero length" in msg
-
-
-def test_out_of_range_material_and_units_are_errors(tmp_path: Path) -> None:
-    msg = _config_error(
-        tmp_path,
+        ["walls[0]", "zero length"],
+    ),
+    (
+        "out-of-range material and units",
         """\
         name: t
         units: ft
         materials:
           tin: {reflection_loss_db: -1.0, scattering: 1.5}
         """,
-    )
-    assert "units" in msg
-    assert "materials.tin.reflection_loss_db" in msg
-    assert "materials.tin.scattering" in msg
-
-
-def test_duplicate_scatterer_names_are_errors(tmp_path: Path) -> None:
-    msg = _config_error(
-        tmp_path,
+        ["units", "materials.tin.reflection_loss_db", "materials.tin.scattering"],
+    ),
+    (
+        "duplicate scatterer names",
         """\
         name: t
         scatterers:
           - {name: pillar, position: [1, 1], rcs_dbsm: 0}
           - {name: pillar, position: [2, 1], rcs_dbsm: 0}
         """,
-    )
-    assert "scatterers[1].name" in msg
-
-
-def test_every_problem_is_listed_at_once(tmp_path: Path) -> None:
-    msg = _config_error(
-        tmp_path,
+        ["scatterers[1].name"],
+    ),
+    (
+        "every problem at once",
         """\
         name: t
         walls:
@@ -213,7 +192,15 @@ def test_every_problem_is_listed_at_once(tmp_path: Path) -> None:
           - {a: [0, 0], b: [0, 0], material: metal}
           - {a: [0, 0], b: [1, x], material: metal}
         """,
-    )
-    assert "3 problem(s)" in msg
-    for where in ("walls[0].material", "walls[1]", "walls[2].b"):
-        assert where in msg
+        ["3 problem(s)", "walls[0].material", "walls[1]", "walls[2].b"],
+    ),
+]
+
+
+@pytest.mark.parametrize(("what", "text", "named"), BAD_FILES, ids=[b[0] for b in BAD_FILES])
+def test_a_bad_file_is_an_error_naming_its_paths(
+    tmp_path: Path, what: str, text: str, named: list[str]
+) -> None:
+    msg = _config_error(tmp_path, text)
+    for part in named:
+        assert part in msg, (what, part)
