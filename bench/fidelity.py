@@ -47,10 +47,11 @@ produced, and the counts of true and estimated features.
 Time. Each scene reports its wall and CPU seconds, the suite its total (CPU seconds do not
 depend on what else the machine runs). Measured on 2 cores shared with other jobs (load
 15-25): a monostatic scene (6 locations x 36 directions) costs about 25-30 CPU s to process
-and some more to simulate, 5-10 min of wall time at that load; a bistatic scene (8-14 points x
-4 orientation pairs) 15-45 CPU s, 2-8 min. The dry runs also wait for simulated rotators
-(time-compressed 20x), so ``--jobs`` above the core count gains while they run. Keep the dry
-runs (the default) and re-process: that skips the simulation.
+and some more to simulate, 5-10 min of wall time at that load; a bistatic scene (8-19 points x
+9 orientation pairs) 60-135 CPU s on the raytrace backend, 9-30 min at load ~20. The dry
+runs also wait for simulated rotators (time-compressed 20x), so ``--jobs`` above the core
+count gains while they run. Keep the dry runs (the default) and re-process: that skips the
+simulation.
 
 Developing the processing: run the suite once, then after each change re-run the same command
 (it re-processes the kept dry runs with the processing section of the shipped configs and the
