@@ -27,6 +27,7 @@ import datetime
 import enum
 import inspect
 import types
+from collections.abc import Iterator
 from typing import Any
 
 import pytest
@@ -185,7 +186,8 @@ def _real_rfsg_base() -> Any:
 
 
 @pytest.fixture
-def sim_rfsg():
+def sim_vst() -> Iterator[str]:
+    """A simulated VST between two nodes of a free-space world; yields its resource name."""
     from acquisition.scenario import Scenario
     from sims import ni_sim
     from sims.world import World
@@ -193,12 +195,17 @@ def sim_rfsg():
     world = World(Scenario(name="free"), carrier_hz=28e9)
     world.add_node("tx", (0.0, 0.0), 0.0)
     world.add_node("rx", (1.0, 0.0), 180.0)
-    ni_sim.register_vst("ContractRFSG", world=world, tx_node="tx", rx_node="rx")
+    ni_sim.register_vst("ContractVST", world=world, tx_node="tx", rx_node="rx")
     try:
-        with sim_nirfsg.Session("ContractRFSG") as session:
-            yield session
+        yield "ContractVST"
     finally:
-        ni_sim.unregister_vst("ContractRFSG")
+        ni_sim.unregister_vst("ContractVST")
+
+
+@pytest.fixture
+def sim_rfsg(sim_vst: str) -> Iterator[Any]:
+    with sim_nirfsg.Session(sim_vst) as session:
+        yield session
 
 
 def test_repeated_capabilities_build_the_real_channel_strings(sim_rfsg: Any) -> None:
@@ -290,22 +297,11 @@ def test_the_checker_catches_wrong_names_types_and_signatures() -> None:
     assert len(problems.splitlines()) == 7
 
 
-def test_the_sessions_reject_unknown_attributes_like_the_real_ones() -> None:
+def test_the_sessions_reject_unknown_attributes_like_the_real_ones(sim_vst: str) -> None:
     # the real sessions are frozen after construction; so are the simulated ones
     assert "__setattr__" in vars(nirfsa.session._SessionBase)
-    from acquisition.scenario import Scenario
-    from sims import ni_sim
-    from sims.world import World
-
-    world = World(Scenario(name="free"), carrier_hz=28e9)
-    world.add_node("tx", (0.0, 0.0), 0.0)
-    world.add_node("rx", (1.0, 0.0), 180.0)
-    ni_sim.register_vst("ContractVST", world=world, tx_node="tx", rx_node="rx")
-    try:
-        with sim_nirfsa.Session("ContractVST") as session:
-            with pytest.raises(AttributeError, match="refernce_level"):
-                session.refernce_level = -10.0
-            with pytest.raises(TypeError, match="must be AcquisitionType not int"):
-                session.acquisition_type = 100
-    finally:
-        ni_sim.unregister_vst("ContractVST")
+    with sim_nirfsa.Session(sim_vst) as session:
+        with pytest.raises(AttributeError, match="refernce_level"):
+            session.refernce_level = -10.0
+        with pytest.raises(TypeError, match="must be AcquisitionType not int"):
+            session.acquisition_type = 100
