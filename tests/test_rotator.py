@@ -202,11 +202,17 @@ def test_cable_wrap_turns_back_when_the_range_is_one_turn(rig, driver):
     assert abs(sim.azimuth_deg - 10.0) <= 0.5
 
 
-@pytest.mark.parametrize("driver", DRIVERS)
-def test_stop_halts_a_move_midway(rig, driver):
+def _midway_to_90(rig, driver, after_s: float) -> tuple[RotatorSimulator, Rotator]:
+    """A rig whose rotator has been turning towards 90 deg at 50 deg/s for ``after_s``."""
     sim, rot = rig(driver, slew_rate_deg_s=50.0)
     rot.move_to(90.0, wait=False)
-    time.sleep(0.2)
+    time.sleep(after_s)
+    return sim, rot
+
+
+@pytest.mark.parametrize("driver", DRIVERS)
+def test_stop_halts_a_move_midway(rig, driver):
+    sim, rot = _midway_to_90(rig, driver, 0.2)
     rot.stop()
     here = sim.azimuth_deg
     time.sleep(0.15)
@@ -217,9 +223,7 @@ def test_stop_halts_a_move_midway(rig, driver):
 
 @pytest.mark.parametrize("driver", DRIVERS)
 def test_close_stops_motion(rig, driver):
-    sim, rot = rig(driver, slew_rate_deg_s=50.0)
-    rot.move_to(90.0, wait=False)
-    time.sleep(0.05)
+    sim, rot = _midway_to_90(rig, driver, 0.05)
     rot.close()
     assert rot.closed
     assert not sim.rotor.moving
