@@ -144,7 +144,8 @@ class ScpiSignalGenerator(TextInstrument):
     MODEL: ClassVar[Pattern[str]] = re.compile(r"^$")  # the *IDN? model field it accepts
     MODEL_EXAMPLE: ClassVar[str] = "?"  # a model name, for the error message
     RF_STATE: ClassVar[str] = "OUTP:STAT"
-    SETTLING_COMMANDS: ClassVar[tuple[str, ...]] = ()  # settings followed by *OPC?
+    # settings followed by *OPC?: a CW frequency change, after which the synthesiser settles
+    SETTLING_COMMANDS: ClassVar[tuple[str, ...]] = ("SOUR:FREQ:CW ",)
     LIMIT_QUERY: ClassVar[str] = "?"  # the query that reads the user power limit back
     FREQUENCY_OPTIONS: ClassVar[Mapping[str, float]] = {}  # *OPT? code -> CW ceiling (Hz)
     MIN_FREQUENCY_HZ: ClassVar[float] = 0.0

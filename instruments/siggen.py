@@ -130,8 +130,6 @@ class KeysightMXG(ScpiSignalGenerator):
     FAMILY: ClassVar[str] = "Keysight MXG/EXG signal generator"
     MODEL = re.compile(r"^N51[78][123][AB]$")  # MXG N518xA/B and EXG N517xA/B share commands
     MODEL_EXAMPLE: ClassVar[str] = "N5183B"
-    RF_STATE: ClassVar[str] = "OUTP:STAT"
-    SETTLING_COMMANDS: ClassVar[tuple[str, ...]] = ("SOUR:FREQ:CW ",)
     LIMIT_QUERY: ClassVar[str] = "SOUR:POW:USER:MAX?"
     FREQUENCY_OPTIONS = FREQUENCY_OPTION_CEILING_HZ
     MIN_FREQUENCY_HZ = N5183B_MIN_FREQUENCY_HZ

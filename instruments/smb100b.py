@@ -82,8 +82,6 @@ class RohdeSchwarzSMB100B(ScpiSignalGenerator):
     FAMILY: ClassVar[str] = "Rohde & Schwarz SMB100B signal generator"
     MODEL = re.compile(r"^SMB100B$")
     MODEL_EXAMPLE: ClassVar[str] = "SMB100B"
-    RF_STATE: ClassVar[str] = "OUTP:STAT"
-    SETTLING_COMMANDS: ClassVar[tuple[str, ...]] = ("SOUR:FREQ:CW ",)
     LIMIT_QUERY: ClassVar[str] = "SOUR:POW:LIM:AMPL?"
     FREQUENCY_OPTIONS = FREQUENCY_OPTION_CEILING_HZ
     MIN_FREQUENCY_HZ = SMB100B_MIN_FREQUENCY_HZ
