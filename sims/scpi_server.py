@@ -158,6 +158,19 @@ class _LoopbackServer:
     def _serve(self, conn: socket.socket) -> None:
         raise NotImplementedError
 
+    def _answer(self, text: str) -> bytes | None:
+        """What one received message sends back: the reply's bytes (a text reply ends in LF),
+        ``b""`` for no reply, None when the instrument hangs up."""
+        text = text.strip()
+        if not text:
+            return b""
+        reply = self.instrument.handle(text)
+        if reply.disconnect:
+            return None
+        if reply.raw is not None:
+            return reply.raw
+        return b"" if reply.text is None else reply.text.encode("ascii") + b"\n"
+
     def _recv_some(self, conn: socket.socket) -> bytes | None:
         """Next bytes from ``conn``; None on EOF or stop."""
         while not self._stop.is_set():
@@ -217,16 +230,11 @@ class ScpiServer(_LoopbackServer):
             while b"\n" in buffer:
                 line, _, rest = bytes(buffer).partition(b"\n")
                 buffer = bytearray(rest)
-                text = line.decode("ascii", errors="replace").strip()
-                if not text:
-                    continue
-                reply = self.instrument.handle(text)
-                if reply.disconnect:
+                out = self._answer(line.decode("ascii", errors="replace"))
+                if out is None:
                     return
-                if reply.raw is not None:
-                    conn.sendall(reply.raw)
-                elif reply.text is not None:
-                    conn.sendall(reply.text.encode("ascii") + b"\n")
+                if out:
+                    conn.sendall(out)
 
 
 # --------------------------------------------------------------------------- HiSLIP
@@ -350,17 +358,12 @@ class HislipServer(_LoopbackServer):
                 pending += payload
             elif msg_type == _HS["DataEnd"]:
                 pending += payload
-                text = bytes(pending).decode("ascii", errors="replace").strip()
+                out = self._answer(bytes(pending).decode("ascii", errors="replace"))
                 pending.clear()
-                if not text:
-                    continue
-                reply = self.instrument.handle(text)
-                if reply.disconnect:
+                if out is None:
                     return
-                if reply.raw is not None:
-                    self._send(conn, "DataEnd", 0, parameter, reply.raw)
-                elif reply.text is not None:
-                    self._send(conn, "DataEnd", 0, parameter, reply.text.encode("ascii") + b"\n")
+                if out:
+                    self._send(conn, "DataEnd", 0, parameter, out)
             elif msg_type == _HS["DeviceClearComplete"]:
                 pending.clear()
                 self._send(conn, "DeviceClearAcknowledge", control, 0)
