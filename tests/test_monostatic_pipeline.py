@@ -29,10 +29,10 @@ def test_each_stage_runs_alone_and_gives_what_the_pipeline_wrote(tmp_path: Path)
     """The runner tests' small corridor (2 locations x 3 directions, coarse charts): the
     plan's per-location jobs run alone by process_location give detections.csv's rows, and the
     tracking stage over them the pipeline's track counts."""
-    import test_campaign
+    import builders
     import yaml
 
-    config = test_campaign.small_config(tmp_path)
+    config = builders.corridor_config(tmp_path)
     data = yaml.safe_load(config.read_text())
     data["processing"].update({"range_cells": 131, "angle_cells": 41})
     config.write_text(yaml.safe_dump(data, sort_keys=False))
