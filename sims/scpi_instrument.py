@@ -196,6 +196,25 @@ class _Command:
     getter: Handler | None
 
 
+def state_query(field: str, render: Callable[[Any], str]) -> Handler:
+    """A query handler that takes no parameters and answers one state field, rendered."""
+
+    def query(self: Any, params: list[str]) -> str:
+        self._none(params)
+        return render(getattr(self._state, field))
+
+    return query
+
+
+def boolean_setting(field: str) -> Handler:
+    """A setting handler that takes one boolean (``ON``/``OFF``/``1``/``0``) into a state field."""
+
+    def setting(self: Any, params: list[str]) -> None:
+        self._set(**{field: parse_boolean(self._one(params))})
+
+    return setting
+
+
 def command(pattern: str, setter: Handler | None, getter: Handler | None) -> _Command:
     """One entry of a command tree: SCPI notation (``[:SOURce]:FREQuency[:CW]``) and the
     handlers of its setting and its query (None: not accepted)."""
@@ -487,24 +506,12 @@ class SimulatedSignalSource(SimulatedScpiInstrument):
         )
         self._set(frequency_hz=value)
 
-    def _get_frequency(self, params: list[str]) -> str:
-        self._none(params)
-        return nr3(self._state.frequency_hz)
+    _get_frequency = state_query("frequency_hz", nr3)
 
     def _set_power(self, params: list[str]) -> None:
         raise NotImplementedError
 
-    def _get_power(self, params: list[str]) -> str:
-        self._none(params)
-        return nr3(self._state.power_dbm)
-
-    def _get_user_max(self, params: list[str]) -> str:
-        self._none(params)
-        return nr3(self._state.user_max_dbm)
-
-    def _set_output(self, params: list[str]) -> None:
-        self._set(rf_on=parse_boolean(self._one(params)))
-
-    def _get_output(self, params: list[str]) -> str:
-        self._none(params)
-        return bool_reply(self._state.rf_on)
+    _get_power = state_query("power_dbm", nr3)
+    _get_user_max = state_query("user_max_dbm", nr3)
+    _set_output = boolean_setting("rf_on")
+    _get_output = state_query("rf_on", bool_reply)

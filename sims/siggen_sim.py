@@ -51,8 +51,10 @@ from sims.scpi_instrument import (
     SimReply,
     SimulatedSignalSource,
     bool_reply,
+    boolean_setting,
     command,
     parse_boolean,
+    state_query,
 )
 
 __all__ = [
@@ -192,27 +194,12 @@ class SimulatedMXG(SimulatedSignalSource):
         power = min(s.power_dbm, s.user_max_dbm) if enabled else s.power_dbm
         self._set(user_max_enabled=enabled, power_dbm=power)
 
-    def _get_user_enable(self, params: list[str]) -> str:
-        self._none(params)
-        return bool_reply(self._state.user_max_enabled)
-
-    def _set_modulation(self, params: list[str]) -> None:
-        self._set(mod_on=parse_boolean(self._one(params)))
-
-    def _get_modulation(self, params: list[str]) -> str:
-        self._none(params)
-        return bool_reply(self._state.mod_on)
-
-    def _get_ref_source(self, params: list[str]) -> str:
-        self._none(params)
-        return self._state.ref_source
-
-    def _set_ref_auto(self, params: list[str]) -> None:
-        self._set(ref_auto=parse_boolean(self._one(params)))
-
-    def _get_ref_auto(self, params: list[str]) -> str:
-        self._none(params)
-        return bool_reply(self._state.ref_auto)
+    _get_user_enable = state_query("user_max_enabled", bool_reply)
+    _set_modulation = boolean_setting("mod_on")
+    _get_modulation = state_query("mod_on", bool_reply)
+    _get_ref_source = state_query("ref_source", str)
+    _set_ref_auto = boolean_setting("ref_auto")
+    _get_ref_auto = state_query("ref_auto", bool_reply)
 
     def _get_ques_freq_condition(self, params: list[str]) -> str:
         self._none(params)

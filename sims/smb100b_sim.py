@@ -33,6 +33,7 @@ from sims.scpi_instrument import (
     ScpiError,
     SimulatedSignalSource,
     command,
+    state_query,
 )
 
 RST_FREQUENCY_HZ = 1e9
@@ -134,9 +135,7 @@ class SimulatedSMB100B(SimulatedSignalSource):
         else:
             raise ScpiError(-224)
 
-    def _get_ref_source(self, params: list[str]) -> str:
-        self._none(params)
-        return self._state.ref_source
+    _get_ref_source = state_query("ref_source", str)
 
 
 S = SimulatedSMB100B
