@@ -25,6 +25,7 @@ import select
 import socket
 import struct
 import threading
+from collections.abc import Iterator
 from typing import Any, Self
 
 from sims.scpi_instrument import SimulatedScpiInstrument
@@ -302,6 +303,11 @@ class HislipServer(_LoopbackServer):
             return None
         return msg_type, control, parameter, payload
 
+    def _messages(self, conn: socket.socket) -> Iterator[tuple[int, int, int, bytes]]:
+        """Every message received on ``conn`` until it closes or sends a malformed one."""
+        while (message := self._read_message(conn)) is not None:
+            yield message
+
     @staticmethod
     def _send(
         conn: socket.socket, kind: str, control: int, parameter: int, payload: bytes = b""
@@ -349,11 +355,7 @@ class HislipServer(_LoopbackServer):
 
     def _serve_sync(self, conn: socket.socket, session: int) -> None:
         pending = bytearray()
-        while True:
-            message = self._read_message(conn)
-            if message is None:
-                return
-            msg_type, control, parameter, payload = message
+        for msg_type, control, parameter, payload in self._messages(conn):
             if msg_type == _HS["Data"]:
                 pending += payload
             elif msg_type == _HS["DataEnd"]:
@@ -373,11 +375,7 @@ class HislipServer(_LoopbackServer):
                 self._send(conn, "Error", _ERROR_UNRECOGNISED_TYPE, 0, b"Unrecognized Message Type")
 
     def _serve_async(self, conn: socket.socket) -> None:
-        while True:
-            message = self._read_message(conn)
-            if message is None:
-                return
-            msg_type, _, _, _ = message
+        for msg_type, _, _, _ in self._messages(conn):
             if msg_type == _HS["AsyncMaxMsgSize"]:
                 payload = struct.pack("!Q", _HISLIP_MAX_MESSAGE)
                 self._send(conn, "AsyncMaxMsgSizeResponse", 0, 0, payload)
