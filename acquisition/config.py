@@ -223,7 +223,28 @@ def _check_below(power_dbm: float, max_power_dbm: float | None) -> float:
 # ----------------------------------------------------------------------------- instruments
 
 
-class SignalGeneratorConfig(StrictModel):
+class _RfSourceConfig(StrictModel):
+    """The checks every RF source's section shares, on its fields as the section names them: the
+    tuned frequency (``frequency_hz`` or ``if_hz``) and the power ceiling within the driver's
+    hardware limits, and the set power (``power_dbm`` or ``tx_power_dbm``) below that ceiling."""
+
+    @field_validator("frequency_hz", "if_hz", check_fields=False)
+    @classmethod
+    def _frequency_in_range(cls, v: float, info: ValidationInfo) -> float:
+        return _check_frequency_range(info.data.get("driver", ""), v)
+
+    @field_validator("max_power_dbm", check_fields=False)
+    @classmethod
+    def _ceiling(cls, v: float, info: ValidationInfo) -> float:
+        return _check_power_ceiling(info.data.get("driver"), v)
+
+    @field_validator("power_dbm", "tx_power_dbm", check_fields=False)
+    @classmethod
+    def _below_ceiling(cls, v: float, info: ValidationInfo) -> float:
+        return _check_below(v, info.data.get("max_power_dbm"))
+
+
+class SignalGeneratorConfig(_RfSourceConfig):
     """A Keysight MXG used as LO. ``max_power_dbm`` becomes the instrument's user power limit."""
 
     driver: str = "keysight_mxg"
@@ -241,21 +262,6 @@ class SignalGeneratorConfig(StrictModel):
     @classmethod
     def _driver(cls, v: str) -> str:
         return _check_driver(v, "signal_generator")
-
-    @field_validator("frequency_hz")
-    @classmethod
-    def _frequency(cls, v: float, info: ValidationInfo) -> float:
-        return _check_frequency_range(info.data.get("driver", ""), v)
-
-    @field_validator("max_power_dbm")
-    @classmethod
-    def _ceiling(cls, v: float, info: ValidationInfo) -> float:
-        return _check_power_ceiling(info.data.get("driver"), v)
-
-    @field_validator("power_dbm")
-    @classmethod
-    def _power(cls, v: float, info: ValidationInfo) -> float:
-        return _check_below(v, info.data.get("max_power_dbm"))
 
 
 # Azimuth ranges the rotator protocols can express (GS-232B: "Maaa" takes 0..450 only).
@@ -331,7 +337,7 @@ class RotatorConfig(StrictModel):
         return direction_deg + self.mount_offset_deg
 
 
-class VstConfig(StrictModel):
+class VstConfig(_RfSourceConfig):
     """The NI PXIe-5840 VST: RFSG transmits the waveform at the IF, RFSA captures it."""
 
     driver: Literal["ni_vst"] = "ni_vst"
@@ -342,23 +348,8 @@ class VstConfig(StrictModel):
     rx_reference_level_dbm: Dbm = -10.0
     timeout_s: Timeout = 10.0
 
-    @field_validator("if_hz")
-    @classmethod
-    def _if_range(cls, v: float, info: ValidationInfo) -> float:
-        return _check_frequency_range(info.data.get("driver", ""), v)
 
-    @field_validator("max_power_dbm")
-    @classmethod
-    def _ceiling(cls, v: float, info: ValidationInfo) -> float:
-        return _check_power_ceiling(info.data.get("driver"), v)
-
-    @field_validator("tx_power_dbm")
-    @classmethod
-    def _power(cls, v: float, info: ValidationInfo) -> float:
-        return _check_below(v, info.data.get("max_power_dbm"))
-
-
-class UsrpConfig(StrictModel):
+class UsrpConfig(_RfSourceConfig):
     """One USRP (X310 / USRP-RIO 2974 class)."""
 
     driver: Literal["usrp"] = "usrp"
@@ -384,16 +375,6 @@ class UsrpConfig(StrictModel):
         if not all(re.fullmatch(r"[A-Za-z0-9_]+=[^,=\s]+", kv) for kv in v.split(",")):
             raise ValueError("expected UHD device args 'key=value,key=value' (uhd_find_devices)")
         return v
-
-    @field_validator("if_hz")
-    @classmethod
-    def _if_range(cls, v: float, info: ValidationInfo) -> float:
-        return _check_frequency_range(info.data.get("driver", ""), v)
-
-    @field_validator("max_power_dbm")
-    @classmethod
-    def _ceiling(cls, v: float, info: ValidationInfo) -> float:
-        return _check_power_ceiling(info.data.get("driver"), v)
 
     @field_validator("tx_gain_db")
     @classmethod
