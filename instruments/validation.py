@@ -36,7 +36,7 @@ import typing
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, Literal, TypeVar, Union
+from typing import Annotated, Any, Literal, NoReturn, TypeVar, Union
 
 import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
@@ -381,22 +381,18 @@ class _ConfigLoader(_Loader):
         self._nodes += 1  # an alias counts once here; document_problems expands them
         try:
             if self._nodes > MAX_NODES:
-                raise yaml.composer.ComposerError(
-                    None,
-                    None,
-                    f"the document holds more than {MAX_NODES} values; expected a smaller one",
-                    self.peek_event().start_mark,
+                self._refuse(
+                    f"the document holds more than {MAX_NODES} values; expected a smaller one"
                 )
             if self._depth > MAX_DEPTH:
-                raise yaml.composer.ComposerError(
-                    None,
-                    None,
-                    f"nested deeper than {MAX_DEPTH} levels; expected a flatter document",
-                    self.peek_event().start_mark,
-                )
+                self._refuse(f"nested deeper than {MAX_DEPTH} levels; expected a flatter document")
             return super().compose_node(parent, index)
         finally:
             self._depth -= 1
+
+    def _refuse(self, problem: str) -> NoReturn:
+        """Stop composing: a YAML error at the present event, saying what is too large."""
+        raise yaml.composer.ComposerError(None, None, problem, self.peek_event().start_mark)
 
     def construct_mapping(self, node: Any, deep: bool = False) -> Any:
         if isinstance(node, yaml.MappingNode):
