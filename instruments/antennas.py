@@ -58,7 +58,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike
 
-from instruments.checks import finite
+from instruments.checks import finite, finite_array
 
 __all__ = [
     "Antenna",
@@ -99,16 +99,9 @@ class AntennaPatternError(ValueError):
 
 
 def as_angles_deg(theta_deg: ArrayLike, name: str = "theta_deg") -> np.ndarray:
-    """Return ``theta_deg`` as a float array, rejecting non-real and non-finite values."""
-    arr = np.asarray(theta_deg)
-    if arr.dtype == np.bool_ or not (
-        np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)
-    ):
-        raise TypeError(f"{name} must be real numbers in degrees, got dtype {arr.dtype}")
-    arr = arr.astype(float)
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite angles in degrees, got {arr[~np.isfinite(arr)]}")
-    return arr
+    """Return ``theta_deg`` as a float array, rejecting non-real and non-finite values
+    (:class:`instruments.checks.InvalidArgument`, both a ``TypeError`` and a ``ValueError``)."""
+    return finite_array(name, theta_deg, "deg")
 
 
 def wrap_angle_deg(theta_deg: ArrayLike) -> np.ndarray:

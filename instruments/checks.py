@@ -46,3 +46,16 @@ def nonnegative(name: str, value: Any, unit: str | None = None) -> float:
     if v < 0:
         raise InvalidArgument(f"{name} must be zero or positive{_in(unit)}, got {value!r}")
     return v
+
+
+def finite_array(name: str, value: Any, unit: str | None = None) -> np.ndarray:
+    """An array of finite real numbers (integers or floats, never bools), as floats."""
+    arr = np.asarray(value)
+    if arr.dtype == np.bool_ or not (
+        np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)
+    ):
+        raise InvalidArgument(f"{name} must be real numbers{_in(unit)}, got dtype {arr.dtype}")
+    arr = arr.astype(float)
+    if not np.all(np.isfinite(arr)):
+        raise InvalidArgument(f"{name} must be finite{_in(unit)}, got {arr[~np.isfinite(arr)]}")
+    return arr
