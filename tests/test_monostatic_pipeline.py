@@ -87,13 +87,12 @@ def test_tracking_and_smoothing_improve_on_the_ista_detections_over_the_suite(
     suite_runs,
 ) -> None:
     """Over the scenes, the smoothed map scores better than the ISTA detections at the median
-    and holds fewer false points in total (what confirmation, deletion and the reliability
-    test remove); every scene's tracker confirmed some tracks and left tentative ones out."""
+    (measured 0.85: ratios 0.85, 0.99, 0.79 on these three scenes) and holds fewer false points
+    than the ISTA map in every scene (what confirmation, deletion and the reliability test
+    remove); every scene's tracker confirmed some tracks and left tentative ones out."""
     ratios = [m["gospa_smoothed_over_ista"] for _, m in suite_runs]
-    assert float(np.median(ratios)) < 1.0
-    false_ista = sum(m["gospa_ista"]["false"] for _, m in suite_runs)
-    false_smooth = sum(m["gospa_imm_smoothed"]["false"] for _, m in suite_runs)
-    assert false_smooth < false_ista
+    assert float(np.median(ratios)) < 0.9
     for _, m in suite_runs:
+        assert m["gospa_imm_smoothed"]["false"] < m["gospa_ista"]["false"]
         assert 0 < m["confirmed_tracks"] < m["tracks"]
         assert m["smoothed_points"] > 0
