@@ -60,6 +60,7 @@ from instruments.checks import finite as _finite
 from instruments.checks import nonnegative as _nonnegative
 from instruments.checks import positive as _positive
 from instruments.clock import WALL_CLOCK, Clock
+from sims.faults import check_fault
 
 log = logging.getLogger("mmsense.sims.rotator")
 
@@ -239,10 +240,7 @@ class _FaultQueue:
         self._stalls = 0
 
     def inject(self, fault: str, count: int = 1) -> None:
-        if fault not in FAULTS:
-            raise ValueError(f"unknown fault {fault!r}; expected one of {', '.join(FAULTS)}")
-        if isinstance(count, bool) or not isinstance(count, int) or count < 1:
-            raise ValueError(f"count must be a positive integer, got {count!r}")
+        check_fault(fault, count, FAULTS)
         with self._lock:
             if fault == "stall":
                 self._stalls += count

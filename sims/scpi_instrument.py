@@ -33,6 +33,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any, ClassVar
 
+from sims.faults import check_fault
+
 # --------------------------------------------------------------------------- SCPI errors
 
 #: Standard SCPI error codes and texts (SCPI-1999 Vol. 2, chapter 21) used by the simulator.
@@ -281,10 +283,7 @@ class SimulatedScpiInstrument:
           ``(-200, "Execution error")``) is pushed into the error queue;
         * ``disconnect``: the next line received is not executed and the connection is dropped.
         """
-        if fault not in FAULTS:
-            raise ValueError(f"unknown fault {fault!r}; expected one of {list(FAULTS)}")
-        if not isinstance(count, int) or isinstance(count, bool) or count < 1:
-            raise ValueError(f"count must be a positive int, got {count!r}")
+        check_fault(fault, count, FAULTS)
         with self._lock:
             self._faults[fault] = self._faults.get(fault, 0) + count
             if fault == "scpi_error" and error is not None:

@@ -69,6 +69,7 @@ from typing import Any
 
 import numpy as np
 
+from sims.faults import check_fault
 from sims.ni_sim import _errors
 
 LoSource = Callable[[], tuple[float, bool]]
@@ -223,10 +224,7 @@ class SimulatedVst:
     # ------------------------------------------------------------------ faults
     def inject(self, fault: str, count: int = 1) -> None:
         """Make the next ``count`` eligible calls fail with ``fault`` (see module docstring)."""
-        if fault not in FAULTS:
-            raise ValueError(f"unknown fault {fault!r}; expected one of {', '.join(FAULTS)}")
-        if not isinstance(count, int) or isinstance(count, bool) or count < 1:
-            raise ValueError(f"count must be a positive integer, got {count!r}")
+        check_fault(fault, count, FAULTS)
         with self._lock:
             self._faults[fault] = self._faults.get(fault, 0) + count
 

@@ -83,6 +83,7 @@ from typing import Any
 
 import numpy as np
 
+from sims.faults import check_fault
 from sims.uhd_sim.types import (
     RXMetadata,
     RXMetadataErrorCode,
@@ -304,10 +305,7 @@ class SimulatedUsrpDevice:
 
     def inject(self, fault: str, count: int = 1) -> None:
         """Arm ``fault`` (one of :data:`FAULTS`) for its next ``count`` occasions."""
-        if fault not in FAULTS:
-            raise ValueError(f"unknown USRP fault {fault!r}; expected one of {list(FAULTS)}")
-        if isinstance(count, bool) or not isinstance(count, int) or count < 1:
-            raise ValueError(f"fault count must be a positive int, got {count!r}")
+        check_fault(fault, count, FAULTS, "USRP")
         with self._lock:
             self._faults[fault] = self._faults.get(fault, 0) + count
 
