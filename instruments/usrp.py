@@ -263,6 +263,15 @@ def _uint32(value: Any, what: str) -> int:
 # --------------------------------------------------------------------------- the driver
 
 
+def _channel_reading(getter: str, doc: str) -> property:
+    """A read-only float property: what ``getter(channel)`` of the radio answers now."""
+
+    def read(self: Usrp) -> float:
+        return float(self._call(getter, self.channel))
+
+    return property(read, doc=doc)
+
+
 class Usrp(Instrument):
     """One USRP (single channel) through UHD's ``multi_usrp`` API.
 
@@ -472,13 +481,8 @@ class Usrp(Instrument):
             )
         return actual
 
-    @property
-    def rx_freq_hz(self) -> float:
-        return float(self._call("get_rx_freq", self.channel))
-
-    @property
-    def tx_freq_hz(self) -> float:
-        return float(self._call("get_tx_freq", self.channel))
+    rx_freq_hz = _channel_reading("get_rx_freq", "The RX IF frequency the radio reports (Hz).")
+    tx_freq_hz = _channel_reading("get_tx_freq", "The TX IF frequency the radio reports (Hz).")
 
     def set_rx_gain(self, gain_db: float) -> float:
         """Set the RX gain; returns the gain read back."""
@@ -514,13 +518,8 @@ class Usrp(Instrument):
             )
         return actual
 
-    @property
-    def rx_gain_db(self) -> float:
-        return float(self._call("get_rx_gain", self.channel))
-
-    @property
-    def tx_gain_db(self) -> float:
-        return float(self._call("get_tx_gain", self.channel))
+    rx_gain_db = _channel_reading("get_rx_gain", "The RX gain the radio reports (dB).")
+    tx_gain_db = _channel_reading("get_tx_gain", "The TX gain the radio reports (dB).")
 
     def set_rx_rate(self, rate_hz: float) -> float:
         """Set the RX sample rate; returns it read back (a coerced rate raises)."""
@@ -545,13 +544,8 @@ class Usrp(Instrument):
             )
         return actual
 
-    @property
-    def rx_rate_hz(self) -> float:
-        return float(self._call("get_rx_rate", self.channel))
-
-    @property
-    def tx_rate_hz(self) -> float:
-        return float(self._call("get_tx_rate", self.channel))
+    rx_rate_hz = _channel_reading("get_rx_rate", "The RX sample rate the radio reports (S/s).")
+    tx_rate_hz = _channel_reading("get_tx_rate", "The TX sample rate the radio reports (S/s).")
 
     # ------------------------------------------------------------------ streamers
 
