@@ -155,21 +155,26 @@ def test_a_point_is_a_stage_that_runs_alone(small_run) -> None:
     ]
 
 
-#: Suite scenes of the slow test (sims.scene_suite seeds), 8-13 track points each, none of
-#: them the hall the pipeline was first built on.
-SLOW_SCENE_SEEDS = (101, 105, 107)
+#: Suite scenes of the slow test (sims.scene_suite seeds): the two shortest single-UE tracks
+#: (8 and 9 points, nine orientation pairs each), none of them the hall the pipeline was built on.
+SLOW_SCENE_SEEDS = (101, 102)
 
 
 @pytest.mark.slow
 def test_suite_scenes_slam_figures(tmp_path: Path) -> None:
     """Dry runs of a few suite scenes (image backend), processed with the configs' defaults
-    (sub-beam angles, 1e5 particles): suite-level figures, median over the scenes."""
+    (sub-beam angles, 1e5 particles): suite-level figures, median over the scenes. The
+    rotators slew at 60 deg/s: time on the radio, not on the mount (as ``small_run``)."""
     from sims.scene_suite import scene
 
     errors, ospas, pa_kept = [], [], []
     for seed in SLOW_SCENE_SEEDS:
         sc = scene("bistatic", seed)
         cfg = sc.write(tmp_path / sc.name)
+        data = yaml.safe_load(cfg.read_text())
+        data["instruments"]["bs_rotator"]["slew_deg_s"] = 60.0
+        data["instruments"]["ue_rotator"]["slew_deg_s"] = 60.0
+        cfg.write_text(yaml.safe_dump(data, sort_keys=False))
         run, outcome = session.start(cfg, tmp_path / f"run-{seed}", dry=True, live=False)
         # every capture measured; a fault the runner retried (a simulated rotator starved of CPU
         # on a loaded machine) is the runner's business, tested elsewhere, not this figure's
@@ -188,9 +193,10 @@ def test_suite_scenes_slam_figures(tmp_path: Path) -> None:
     assert np.median(ospas) < SLOW_MEDIAN_OSPA_M
 
 
-#: Bounds of the slow test: these scenes gave median 0.38 m (2.26, 0.38, 0.09) and OSPA
-#: 3.54 m (3.29, 3.54, 3.54), bounded here with margin for floating-point differences between
-#: machines (particle resampling). Not the paper's 0.5 m / 0.6 m for the map: most suite VAs
-#: are seen only through side and back lobes of the configs' four orientation pairs.
-SLOW_MEDIAN_UE_ERROR_M = 0.8
-SLOW_MEDIAN_OSPA_M = 4.0
+#: Bounds of the slow test: these scenes gave mean UE errors 0.36 and 0.37 m (median 0.37) and
+#: map OSPA 2.89 and 1.31 m (median 2.10; 226 s on 2 loaded cores), bounded here with margin
+#: for floating-point differences between machines (particle resampling). Not yet the paper's
+#: 0.5 m / 0.6 m for the map: room-101's far, weak walls start VAs whose range along the ray
+#: the angles hardly observe.
+SLOW_MEDIAN_UE_ERROR_M = 0.6
+SLOW_MEDIAN_OSPA_M = 2.6
