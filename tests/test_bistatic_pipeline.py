@@ -196,7 +196,6 @@ def test_suite_scenes_slam_figures(tmp_path: Path) -> None:
 #: Bounds of the slow test: these scenes gave mean UE errors 0.36 and 0.37 m (median 0.37) and
 #: map OSPA 2.89 and 1.31 m (median 2.10; 226 s on 2 loaded cores), bounded here with margin
 #: for floating-point differences between machines (particle resampling). Not yet the paper's
-#: 0.5 m / 0.6 m for the map: room-101's far, weak walls start VAs whose range along the ray
-#: the angles hardly observe.
+#: 0.6 m for the map (issue 12 is open).
 SLOW_MEDIAN_UE_ERROR_M = 0.6
 SLOW_MEDIAN_OSPA_M = 2.6
