@@ -461,6 +461,11 @@ class Usrp(Instrument):
         """Tune the TX chain (the IF) to ``freq_hz``; returns the frequency read back."""
         return self._tune("tx", freq_hz, lo_offset_hz)
 
+    def _apply(self, direction: str, quantity: str, value: Any) -> float:
+        """``set_<direction>_<quantity>(value, channel)``, then what the radio reports it took."""
+        self._call(f"set_{direction}_{quantity}", value, self.channel)
+        return float(self._call(f"get_{direction}_{quantity}", self.channel))
+
     def _tune(self, direction: str, freq_hz: float, lo_offset_hz: float | None) -> float:
         f = positive(f"{direction.upper()} frequency", freq_hz, "Hz")
         types = self._uhd.types
@@ -468,8 +473,7 @@ class Usrp(Instrument):
             request = types.TuneRequest(f)
         else:
             request = types.TuneRequest(f, finite("lo_offset_hz", lo_offset_hz))
-        self._call(f"set_{direction}_freq", request, self.channel)
-        actual = float(self._call(f"get_{direction}_freq", self.channel))
+        actual = self._apply(direction, "freq", request)
         if abs(actual - f) > self.tune_tolerance_hz:
             rng = self._call(f"get_{direction}_freq_range", self.channel)
             raise CommandRejected(
@@ -507,8 +511,7 @@ class Usrp(Instrument):
             raise ValueError(
                 f"{self.name}: {direction.upper()} gain {g:g} dB outside {lo:g}..{hi:g} dB"
             )
-        self._call(f"set_{direction}_gain", g, self.channel)
-        actual = float(self._call(f"get_{direction}_gain", self.channel))
+        actual = self._apply(direction, "gain", g)
         if abs(actual - g) > step / 2 + 1e-9:
             raise CommandRejected(
                 f"{direction.upper()} gain reads back {actual:g} dB, asked {g:g} dB",
@@ -531,8 +534,7 @@ class Usrp(Instrument):
 
     def _set_rate(self, direction: str, rate_hz: float) -> float:
         r = positive(f"{direction.upper()} sample rate", rate_hz, "Hz")
-        self._call(f"set_{direction}_rate", r, self.channel)
-        actual = float(self._call(f"get_{direction}_rate", self.channel))
+        actual = self._apply(direction, "rate", r)
         if abs(actual - r) > self.rate_rel_tolerance * r:
             mcr = self._call("get_master_clock_rate", 0)
             raise CommandRejected(
