@@ -107,7 +107,7 @@ from numpy.typing import ArrayLike
 
 from acquisition.fft_length import fast_fft_length
 from instruments.antennas import Antenna, HornAntenna, combined_pattern, wrap_angle_deg
-from instruments.checks import finite
+from instruments.checks import finite, finite_array
 
 __all__ = [
     "CART_BASELINE_DEG",
@@ -153,18 +153,6 @@ _UNIFORM_RTOL = 1e-9
 # ---------------------------------------------------------------------------------------
 # input checks
 # ---------------------------------------------------------------------------------------
-
-
-def _real_array(value: ArrayLike, name: str, unit: str) -> np.ndarray:
-    arr = np.asarray(value)
-    if arr.dtype == np.bool_ or not (
-        np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)
-    ):
-        raise TypeError(f"{name} must be real numbers in {unit}, got dtype {arr.dtype}")
-    arr = arr.astype(float)
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite (in {unit})")
-    return arr
 
 
 def _positive_int(value: object, name: str, minimum: int = 1) -> int:
@@ -235,8 +223,8 @@ def range_from_delay(
     d_ant = 0 it is rho = c tau / 2. Delays shorter than the direct TX-RX path (L < d_ant)
     have no range and give NaN. Broadcasts ``tau_s`` against ``angle_deg``.
     """
-    tau = _real_array(tau_s, "tau_s", "seconds")
-    phi = _real_array(angle_deg, "angle_deg", "degrees")
+    tau = finite_array("tau_s", tau_s, "seconds")
+    phi = finite_array("angle_deg", angle_deg, "degrees")
     d = _check_d_ant(d_ant_m)
     baseline = finite("baseline_deg", baseline_deg, "degrees")
     path_m = SPEED_OF_LIGHT_M_S * tau
@@ -262,10 +250,10 @@ def delay_from_range(
     in the cart frame (heading along +x), the TX horn at +d_ant/2 and the RX horn at -d_ant/2
     along ``baseline_deg``; the delay is the sum of the two leg lengths over c.
     """
-    rho = _real_array(range_m, "range_m", "metres")
+    rho = finite_array("range_m", range_m, "metres")
     if np.any(rho < 0.0):
         raise ValueError(f"range_m must be >= 0 m, got minimum {rho.min()}")
-    phi = np.deg2rad(_real_array(angle_deg, "angle_deg", "degrees"))
+    phi = np.deg2rad(finite_array("angle_deg", angle_deg, "degrees"))
     d = _check_d_ant(d_ant_m)
     beta = math.radians(finite("baseline_deg", baseline_deg, "degrees"))
     tx = 0.5 * d * np.array([math.cos(beta), math.sin(beta)])
@@ -287,9 +275,9 @@ def cells_to_xy(
     from the cart centre (eq. (4), :func:`range_from_delay`), phi~ the angle relative to the
     heading and phi_OR = ``ue_heading_deg`` the cart orientation. Broadcasts.
     """
-    rho = _real_array(ranges_m, "ranges_m", "metres")
-    phi = _real_array(angles_deg, "angles_deg", "degrees")
-    ue = _real_array(ue_xy_m, "ue_xy_m", "metres")
+    rho = finite_array("ranges_m", ranges_m, "metres")
+    phi = finite_array("angles_deg", angles_deg, "degrees")
+    ue = finite_array("ue_xy_m", ue_xy_m, "metres")
     if ue.shape != (2,):
         raise ValueError(f"ue_xy_m must be one (x, y) point in metres, got shape {ue.shape}")
     heading = finite("ue_heading_deg", ue_heading_deg, "degrees")
@@ -324,7 +312,7 @@ class RangeAngleGrid:
             raise ValueError(f"max_range_m must be > 0 m, got {r}")
         _positive_int(self.n_range, "n_range", 2)
         _positive_int(self.n_angle, "n_angle", 2)
-        sector = _real_array(self.sector_deg, "sector_deg", "degrees")
+        sector = finite_array("sector_deg", self.sector_deg, "degrees")
         if sector.shape != (2,) or not sector[0] < sector[1]:
             raise ValueError(
                 f"sector_deg must be (low, high) degrees with low < high, got {self.sector_deg}"
@@ -369,12 +357,12 @@ class RangeAngleGrid:
 
     def delay_index(self, tau_s: ArrayLike) -> np.ndarray:
         """Nearest row of a delay (clipped to the grid)."""
-        tau = _real_array(tau_s, "tau_s", "seconds")
+        tau = finite_array("tau_s", tau_s, "seconds")
         return np.clip(np.rint(tau / self.delay_step_s), 0, self.n_range - 1).astype(int)
 
     def angle_index(self, angle_deg: ArrayLike) -> np.ndarray:
         """Nearest column of an angle relative to the heading (clipped to the sector)."""
-        phi = _real_array(angle_deg, "angle_deg", "degrees")
+        phi = finite_array("angle_deg", angle_deg, "degrees")
         q = np.rint((phi - self.sector_deg[0]) / self.angle_step_deg)
         return np.clip(q, 0, self.n_angle - 1).astype(int)
 
@@ -406,8 +394,8 @@ class RangeAngleGrid:
 
 def range_steering_matrix(delays_s: ArrayLike, subcarrier_offsets_hz: ArrayLike) -> np.ndarray:
     """C, shape (N, C_R): C[n, p] = exp(-j 2 pi f_n tau_p), eq. (9) with f_n the offsets."""
-    tau = _real_array(delays_s, "delays_s", "seconds")
-    f = _real_array(subcarrier_offsets_hz, "subcarrier_offsets_hz", "Hz")
+    tau = finite_array("delays_s", delays_s, "seconds")
+    f = finite_array("subcarrier_offsets_hz", subcarrier_offsets_hz, "Hz")
     if tau.ndim != 1 or f.ndim != 1 or tau.size == 0 or f.size == 0:
         raise ValueError("delays_s and subcarrier_offsets_hz must be non-empty 1-D arrays")
     return np.exp(-2j * np.pi * f[:, None] * tau[None, :])
@@ -425,8 +413,8 @@ def pattern_matrix(
     and :func:`instruments.antennas.combined_pattern`); the default antennas are the paper's
     20 dBi / 17 deg horns (``HornAntenna(20, 17)``).
     """
-    phi = _real_array(angles_deg, "angles_deg", "degrees")
-    scan = _real_array(scan_deg, "scan_deg", "degrees")
+    phi = finite_array("angles_deg", angles_deg, "degrees")
+    scan = finite_array("scan_deg", scan_deg, "degrees")
     if phi.ndim != 1 or scan.ndim != 1 or phi.size == 0 or scan.size == 0:
         raise ValueError("angles_deg and scan_deg must be non-empty 1-D arrays of degrees")
     tx = HornAntenna(20.0, 17.0) if tx_antenna is None else tx_antenna
@@ -512,8 +500,8 @@ class RangeAngleModel:
             raise TypeError(f"grid must be a RangeAngleGrid, got {type(self.grid).__name__}")
         c = _complex_array(self.steering, "steering", (2,))
         g = _complex_array(self.pattern, "pattern", (2,))
-        offsets = _real_array(self.subcarrier_offsets_hz, "subcarrier_offsets_hz", "Hz")
-        scan = _real_array(self.scan_deg, "scan_deg", "degrees")
+        offsets = finite_array("subcarrier_offsets_hz", self.subcarrier_offsets_hz, "Hz")
+        scan = finite_array("scan_deg", self.scan_deg, "degrees")
         for name, value in (
             ("steering", c),
             ("pattern", g),
@@ -554,8 +542,8 @@ class RangeAngleModel:
         """C from the grid delays and the subcarrier offsets, G from the horns and the scan."""
         if not isinstance(grid, RangeAngleGrid):
             raise TypeError(f"grid must be a RangeAngleGrid, got {type(grid).__name__}")
-        f = _real_array(subcarrier_offsets_hz, "subcarrier_offsets_hz", "Hz")
-        scan = _real_array(scan_deg, "scan_deg", "degrees")
+        f = finite_array("subcarrier_offsets_hz", subcarrier_offsets_hz, "Hz")
+        scan = finite_array("scan_deg", scan_deg, "degrees")
         tx = HornAntenna(20.0, 17.0) if tx_antenna is None else tx_antenna
         rx = HornAntenna(20.0, 17.0) if rx_antenna is None else rx_antenna
         return cls(
@@ -738,7 +726,7 @@ def range_window(window: Window, n: int) -> np.ndarray:
         raise ValueError(
             f"window must be 'hamming', 'rectangular', None or an array, got {window!r}"
         )
-    w = _real_array(window, "window", "(dimensionless weights)")
+    w = finite_array("window", window, "(dimensionless weights)")
     if w.shape != (n,) or np.any(w <= 0.0):
         raise ValueError(
             f"window must be {n} positive weights, one per subcarrier, got shape {w.shape}"
