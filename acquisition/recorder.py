@@ -1302,18 +1302,24 @@ def verify_capture(directory: str | os.PathLike[str], capture_id: str) -> Captur
 
 
 def read_capture(
-    directory: str | os.PathLike[str], capture_id: str, *, check_hash: bool = False
+    directory: str | os.PathLike[str],
+    capture_id: str,
+    *,
+    check_hash: bool = False,
+    validate: bool = True,
 ) -> tuple[np.ndarray, dict[str, Any]]:
     """Load a complete recording: (samples as complex64 in full-scale units, metadata dict).
 
     ci16 samples are divided by ``mmsense:full_scale``; the metadata dict has ``global``,
     ``captures`` and ``annotations`` as in the file. ``check_hash`` also recomputes
-    ``core:sha512`` (raises :class:`CaptureCorruptError` on mismatch).
+    ``core:sha512`` (raises :class:`CaptureCorruptError` on mismatch). ``validate`` False
+    skips the SigMF schema check (about 10 ms a file), as :func:`read_metadata` does, only
+    for captures already verified (``acquisition.integrity``).
     """
     data_path, meta_path, _ = _paths(directory, capture_id)
     if not meta_path.is_file():
         raise FileNotFoundError(f"{meta_path} missing: capture {capture_id!r} is incomplete")
-    meta = _load_metadata(meta_path, autoscale=False)
+    meta = _load_metadata(meta_path, autoscale=False, validate=validate)
     g = meta.get_global_info()
     if check_hash and g.get(sigmf.SHA512_KEY) != _sha512_file(data_path):
         raise CaptureCorruptError(f"sha512 of {data_path} does not match {meta_path.name}")

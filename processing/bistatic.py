@@ -49,24 +49,22 @@ import numpy as np
 from matplotlib.figure import Figure
 from scipy.optimize import linear_sum_assignment
 
-from acquisition.config import BistaticCampaign, parse_config
+from acquisition.config import BistaticCampaign
 from acquisition.integrity import damaged_captures
-from acquisition.recorder import read_capture
 from acquisition.run_dir import RunDirectory
 from acquisition.schedule import SsbSweep, sweep_from_config
 from instruments.codebook import DftCodebook, codebook_for
-from instruments.validation import read_yaml
 from processing.angle_extract import (
     ANGLES_CSV_COLUMNS,
     ExtractedPath,
     angle_extract,
     paths_to_rows,
 )
-from processing.captures import intact_captures
+from processing.captures import intact_captures, read_samples
 from processing.floorplan import FloorPlan, load_floor_plan
 from processing.metrics import ospa, position_errors_m
 from processing.outputs import StageClock, write_csv
-from processing.pipeline import Pipeline, process
+from processing.pipeline import Pipeline, load_run, process
 from processing.plan_figure import draw_floor_plan
 from processing.rsrp import (
     SSB_CORRUPTED,
@@ -170,7 +168,7 @@ def process_capture(job: CaptureJob) -> CaptureResult:
     where it never was. The 64 values become the orientation-compensated matrix of eq. (8).
     """
     started = time.perf_counter()
-    samples, _ = read_capture(job.captures_dir, job.capture_id)
+    samples, _ = read_samples(job.captures_dir, job.capture_id)
     spf = job.sweep.numerology.samples_per_frame
     n_frames = max(1, min(job.frames, samples.size // spf))
     power_sum = np.zeros((job.sweep.n_bs_beams, job.sweep.n_ue_beams))
@@ -404,16 +402,7 @@ def point_jobs(
 
 def load_bistatic(run_path: str | Path) -> tuple[RunDirectory, BistaticCampaign]:
     """The run directory and its resolved config; a non-bistatic run is an error."""
-    try:
-        run_dir = RunDirectory.open(Path(run_path).resolve())  # workers may have another cwd
-    except (OSError, ValueError) as exc:
-        raise BistaticProcessingError(f"{run_path}: not a run directory ({exc})") from exc
-    campaign = parse_config(read_yaml(run_dir.config_path), str(run_dir.config_path))
-    if not isinstance(campaign, BistaticCampaign):
-        raise BistaticProcessingError(
-            f"{run_dir.path} is a {campaign.kind} run; expected a bistatic_ssb run"
-        )
-    return run_dir, campaign
+    return load_run(run_path, BistaticCampaign, "bistatic_ssb", BistaticProcessingError)
 
 
 @dataclass(frozen=True)

@@ -3,20 +3,24 @@
 One reader for both pipelines. :func:`acquisition.integrity.intact_meta_paths` says which
 captures are intact (metadata valid, size, sha512); their metadata is then read by the
 ``sigmf`` package (:func:`acquisition.recorder.read_metadata`, not validated a second time)
-and the samples by :func:`acquisition.recorder.read_capture`. Where a capture was taken
+and the samples by :func:`read_samples` (:func:`acquisition.recorder.read_capture`, again not
+validated: the plan's integrity check did it once). Where a capture was taken
 (location, direction, track, point, orientation pair) is in its first capture segment's
 ``mmsense:`` fields (ARCHITECTURE.md, "Run directory").
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from acquisition.integrity import META_EXT, intact_meta_paths
-from acquisition.recorder import read_metadata
+from acquisition.recorder import read_capture, read_metadata
 from acquisition.run_dir import RunDirectory
 
 
@@ -38,3 +42,12 @@ def intact_captures(run_dir: RunDirectory) -> list[CaptureMeta]:
         meta = read_metadata(meta_path.parent, cid, validate=False)  # verified just now
         out.append(CaptureMeta(cid, meta_path, meta["global"], meta["captures"][0]))
     return out
+
+
+def read_samples(
+    directory: str | os.PathLike[str], capture_id: str
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """(samples, metadata) of a capture that :func:`intact_captures` listed: its metadata was
+    validated against the SigMF schema there, so it is read without a second validation (the
+    schema check is about 10 ms a file, more than half of a location's CPU at paper size)."""
+    return read_capture(directory, capture_id, validate=False)

@@ -26,6 +26,7 @@ outputs                :func:`write_tables`, :func:`write_figures`     in ``fini
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import math
@@ -38,14 +39,13 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from acquisition.config import MonostaticCampaign, parse_config
+from acquisition.config import MonostaticCampaign
 from acquisition.integrity import damaged_captures
 from acquisition.nr import Numerology, ofdm_demodulate
-from acquisition.recorder import read_capture, read_reference
+from acquisition.recorder import read_reference
 from acquisition.run_dir import RunDirectory
 from instruments.antennas import HornAntenna, cart_antenna_positions
-from instruments.validation import read_yaml
-from processing.captures import intact_captures
+from processing.captures import intact_captures, read_samples
 from processing.detection import (
     LocationScan,
     detect_targets,
@@ -60,7 +60,7 @@ from processing.imm import ImmParams, ImmTracker, TrackEstimate
 from processing.imm_smoother import SmoothedEstimate, scatterer_rows, smooth_tracks
 from processing.metrics import gospa
 from processing.outputs import StageClock, write_csv
-from processing.pipeline import Pipeline, process
+from processing.pipeline import Pipeline, load_run, process
 from processing.range_angle import (
     RangeAngleGrid,
     RangeAngleModel,
@@ -146,7 +146,7 @@ def read_location(job: LocationJob) -> tuple[np.ndarray, np.ndarray]:
     numerology = Numerology(w.scs_khz, w.fft_size)
     y = np.empty((len(job.capture_ids), w.n_symbols, w.n_active), dtype=complex)
     for d, cid in enumerate(job.capture_ids):
-        samples, meta = read_capture(run / "captures", cid)
+        samples, meta = read_samples(run / "captures", cid)
         full_scale_v = float(meta["captures"][0].get("mmsense:full_scale_v", 1.0))
         x = _volts_to_sqrt_mw(samples.astype(complex) * full_scale_v)
         y[d] = ofdm_demodulate(x, numerology, w.n_symbols, w.n_active)
@@ -154,12 +154,39 @@ def read_location(job: LocationJob) -> tuple[np.ndarray, np.ndarray]:
 
 
 def location_model(job: LocationJob) -> RangeAngleModel:
-    """The range-angle model of the location's scan (eq. 11) on the configured grid."""
+    """The range-angle model of the location's scan (eq. 11) on the configured grid.
+
+    Every location of a run scans the same directions on the same grid, so the model (about
+    0.4 s of CPU at the paper's size) is built once per process for the same inputs and
+    shared, read-only, by the locations that process runs."""
     c, p, w = job.campaign, job.campaign.processing, job.campaign.waveform
-    offsets = (np.arange(w.n_active) - w.n_active // 2) * w.scs_khz * 1e3
-    grid = RangeAngleGrid(p.max_range_m, p.range_cells, p.angle_cells, _sector(job))
-    horn = HornAntenna(c.horn_gain_dbi, c.horn_beamwidth_deg)
-    return RangeAngleModel.build(grid, offsets, np.asarray(job.directions_deg), horn, horn)
+    return _range_angle_model(
+        (p.max_range_m, p.range_cells, p.angle_cells, _sector(job)),
+        (w.n_active, w.scs_khz),
+        tuple(float(d) for d in job.directions_deg),
+        (c.horn_gain_dbi, c.horn_beamwidth_deg),
+    )
+
+
+@functools.lru_cache(maxsize=2)  # a run has one scan; two leave room for a second run
+def _range_angle_model(
+    grid: tuple[float, int, int, tuple[float, float]],
+    subcarriers: tuple[int, float],
+    directions_deg: tuple[float, ...],
+    horn: tuple[float, float],
+) -> RangeAngleModel:
+    """:func:`location_model` of hashable inputs: (max range m, range cells, angle cells,
+    sector deg), (active subcarriers, spacing kHz), scan directions, (horn gain dBi,
+    beamwidth deg)."""
+    n_active, scs_khz = subcarriers
+    offsets_hz = (np.arange(n_active) - n_active // 2) * scs_khz * 1e3
+    antenna = HornAntenna(*horn)
+    model = RangeAngleModel.build(
+        RangeAngleGrid(*grid), offsets_hz, np.asarray(directions_deg), antenna, antenna
+    )
+    for array in (model.subcarrier_offsets_hz, model.scan_deg, model.steering, model.pattern):
+        array.flags.writeable = False  # shared between locations: nobody may change it
+    return model
 
 
 class Charts(NamedTuple):
@@ -275,11 +302,8 @@ def location_jobs(run_dir: RunDirectory, campaign: MonostaticCampaign) -> list[L
 
 
 def load_monostatic(run_path: str | Path) -> tuple[RunDirectory, MonostaticCampaign]:
-    run_dir = RunDirectory.open(Path(run_path).resolve())  # workers may have another cwd
-    campaign = parse_config(read_yaml(run_dir.config_path), str(run_dir.config_path))
-    if not isinstance(campaign, MonostaticCampaign):
-        raise ProcessingError(f"{run_dir.path} is a {campaign.kind} run, not monostatic")
-    return run_dir, campaign
+    """The run directory and its resolved config; a non-monostatic run is an error."""
+    return load_run(run_path, MonostaticCampaign, "monostatic", ProcessingError)
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,14 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from pathlib import Path
+from typing import Any, Protocol, TypeVar
+
+from acquisition.config import parse_config
+from acquisition.run_dir import RunDirectory
+from instruments.validation import read_yaml
+
+C = TypeVar("C")
 
 
 class RunPlan(Protocol):
@@ -52,6 +59,22 @@ PIPELINES: dict[str, str] = {
     "bistatic_ssb": "processing.bistatic:PIPELINE",
 }
 """Campaign kind -> ``module:attribute`` of its pipeline (imported on first use)."""
+
+
+def load_run(
+    run_path: str | Path, campaign_type: type[C], kind: str, error: type[Exception]
+) -> tuple[RunDirectory, C]:
+    """The run directory (``RunDirectory``) and its resolved config, which must be a
+    ``campaign_type`` (campaign ``kind``); an unreadable run or another kind of run is an
+    ``error`` naming it."""
+    try:
+        run_dir = RunDirectory.open(Path(run_path).resolve())  # workers may have another cwd
+    except (OSError, ValueError) as exc:
+        raise error(f"{run_path}: not a run directory ({exc})") from exc
+    campaign = parse_config(read_yaml(run_dir.config_path), str(run_dir.config_path))
+    if not isinstance(campaign, campaign_type):
+        raise error(f"{run_dir.path} is a {campaign.kind} run; expected a {kind} run")
+    return run_dir, campaign
 
 
 def pipeline_for(kind: str) -> Pipeline:
