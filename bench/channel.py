@@ -29,6 +29,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from acquisition.scenario import load_scenario
+from bench.timing import best_of
 from instruments.antennas import HornAntenna
 from sims.channel import frequency_response, trace_paths, wrap_deg
 
@@ -44,15 +45,6 @@ def gaussian_horn(theta_deg: np.ndarray) -> np.ndarray:
     """Field of a Gaussian beam: power G exp(−4 ln2 (θ/θ3dB)²)."""
     amp = np.sqrt(10.0 ** (GAIN_DBI / 10.0))
     return amp * np.exp(-2.0 * np.log(2.0) * (np.asarray(theta_deg) / BEAMWIDTH_DEG) ** 2)
-
-
-def best_of(fn, repeats: int = 3) -> float:
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def naive_response(paths, freqs_hz, headings_deg) -> np.ndarray:

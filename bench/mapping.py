@@ -36,8 +36,6 @@ Times are wall clock on whatever else runs on the machine: read the ratios to th
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import os
 import resource
 import shutil
@@ -53,6 +51,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
+from bench.timing import best_of  # noqa: E402 (after the sys.path lines above)
 
 #: (locations, directions) of the processing scale: from the dry-run config to the paper's.
 SCALE_SIZES = ((11, 21), (21, 51), (41, 101), (61, 101))
@@ -69,15 +68,6 @@ def usage() -> tuple[float, float, int]:
     )
 
 
-def best_of(fn, repeats: int = 3) -> float:
-    best = math.inf
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
-
-
 def line(name: str, seconds: float, floor: float | None = None, floor_name: str = "") -> str:
     text = f"  {name:<44} {seconds:9.1f} s"
     if floor:
@@ -90,11 +80,15 @@ def load_average() -> str:
 
 
 def capture_files(run: Path) -> list[tuple[Path, dict]]:
-    out = []
-    for meta_path in sorted((run / "captures").glob("*.sigmf-meta")):
-        meta = json.loads(meta_path.read_text())
-        out.append((meta_path.with_suffix(".sigmf-data"), meta["global"]))
-    return out
+    """(data file, global metadata) of each intact capture, read by the pipelines' reader."""
+    from acquisition.integrity import DATA_EXT
+    from acquisition.run_dir import RunDirectory
+    from processing.captures import intact_captures
+
+    return [
+        (c.meta_path.parent / (c.capture_id + DATA_EXT), dict(c.global_fields))
+        for c in intact_captures(RunDirectory(run))
+    ]
 
 
 def dry_run_floors(run: Path) -> tuple[float, float, int, int]:
