@@ -1,4 +1,5 @@
-"""Builders the test modules share: small dry-run configs, a run's capture bytes, a free port.
+"""Builders the test modules share: small dry-run configs, a run's capture bytes, a free port,
+a dry run with injected faults.
 
 ``conftest.py`` offers each as a fixture; helpers that are not tests import them from here
 (test modules never import each other).
@@ -8,6 +9,7 @@ from __future__ import annotations
 
 import socket
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -64,3 +66,20 @@ def free_tcp_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def faulted_dry_run(config: Path, run_path: Path, n_captures: int) -> list[dict[str, Any]]:
+    """The fault records of a dry run of ``config`` (with injected faults), after checking that
+    every fault was retried and the run finished all ``n_captures`` captures, none skipped,
+    each verified (size and sha512)."""
+    from acquisition import session
+    from acquisition.recorder import verify_capture
+
+    run, outcome = session.start(config, run_path, dry=True, live=False)
+    assert outcome.interrupted is None and not outcome.skipped
+    reading = run.manifest.read()
+    assert len(reading.completed_captures()) == n_captures
+    assert all(verify_capture(run.captures, cid) for cid in reading.completed_captures())
+    faults = reading.faults()
+    assert all(f["action"] == "retry" for f in faults)
+    return faults

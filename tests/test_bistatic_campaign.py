@@ -199,17 +199,10 @@ def test_injected_faults_are_recovered_and_recorded(tmp_path: Path) -> None:
         {"instrument": "bs_rotator", "fault": "stall", "at_capture": 0},  # next move stops short
         {"instrument": "ue_usrp", "fault": "overflow", "at_capture": 1},
     ]
-    run, outcome = session.start(
-        small_config(tmp_path, faults=faults), tmp_path / "run", dry=True, live=False
-    )
-    assert outcome.interrupted is None and not outcome.skipped
-    reading = run.manifest.read()
-    assert len(reading.completed_captures()) == 4
-    assert all(verify_capture(run.captures, cid) for cid in reading.completed_captures())
-    seen = {(f["error"]["instrument"], f["error"]["type"], f["step"]) for f in reading.faults()}
+    recorded = builders.faulted_dry_run(small_config(tmp_path, faults=faults), tmp_path / "run", 4)
+    seen = {(f["error"]["instrument"], f["error"]["type"], f["step"]) for f in recorded}
     assert ("bs_rotator", "MoveTimeout", "orient") in seen, seen
     assert ("ue_usrp", "CaptureError", "sweep_capture") in seen, seen
-    assert all(f["action"] == "retry" for f in reading.faults())
 
 
 def test_unknown_fault_target_is_a_clear_error(tmp_path: Path) -> None:

@@ -79,14 +79,8 @@ def test_every_injected_fault_is_recovered_and_recorded(small_config, tmp_path: 
         {"instrument": "vst", "fault": "overflow", "at_capture": 4},
         {"instrument": "lo_rx", "fault": "disconnect", "at_capture": 5},
     ]
-    run, outcome = session.start(
-        small_config(tmp_path, faults=faults), tmp_path / "run", dry=True, live=False
-    )
-    assert outcome.interrupted is None and not outcome.skipped
-    reading = run.manifest.read()
-    assert len(reading.completed_captures()) == 6
-    assert all(verify_capture(run.captures, cid) for cid in reading.completed_captures())
-    seen = {(f["error"]["instrument"], f["error"]["type"]) for f in reading.faults()}
+    recorded = builders.faulted_dry_run(small_config(tmp_path, faults=faults), tmp_path / "run", 6)
+    seen = {(f["error"]["instrument"], f["error"]["type"]) for f in recorded}
     for expected in [
         ("lo_tx", "InstrumentTimeout"),
         ("lo_rx", "CommandRejected"),
@@ -96,7 +90,6 @@ def test_every_injected_fault_is_recovered_and_recorded(small_config, tmp_path: 
         ("lo_rx", "InstrumentDisconnected"),
     ]:
         assert expected in seen, (expected, seen)
-    assert all(f["action"] == "retry" for f in reading.faults())
 
 
 def test_unknown_fault_target_is_a_clear_error(small_config, tmp_path: Path) -> None:
