@@ -1313,8 +1313,8 @@ def read_capture(
     ci16 samples are divided by ``mmsense:full_scale``; the metadata dict has ``global``,
     ``captures`` and ``annotations`` as in the file. ``check_hash`` also recomputes
     ``core:sha512`` (raises :class:`CaptureCorruptError` on mismatch). ``validate`` False
-    skips the SigMF schema check (about 10 ms a file), as :func:`read_metadata` does, only
-    for captures already verified (``acquisition.integrity``).
+    skips the SigMF schema check, as :func:`read_metadata` does, only for captures already
+    verified (``acquisition.integrity``).
     """
     data_path, meta_path, _ = _paths(directory, capture_id)
     if not meta_path.is_file():

@@ -48,6 +48,6 @@ def read_samples(
     directory: str | os.PathLike[str], capture_id: str
 ) -> tuple[np.ndarray, dict[str, Any]]:
     """(samples, metadata) of a capture that :func:`intact_captures` listed: its metadata was
-    validated against the SigMF schema there, so it is read without a second validation (the
-    schema check is about 10 ms a file, more than half of a location's CPU at paper size)."""
+    validated against the SigMF schema there, so it is read without a second validation
+    (0.25 of 2.25 ms a capture on the corridor dry run's files)."""
     return read_capture(directory, capture_id, validate=False)
