@@ -41,7 +41,7 @@ import math
 import time
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -61,10 +61,9 @@ from processing.angle_extract import (
     paths_to_rows,
 )
 from processing.captures import intact_captures, read_samples
-from processing.floorplan import FloorPlan, load_floor_plan
 from processing.metrics import ospa, position_errors_m
 from processing.outputs import StageClock, write_csv
-from processing.pipeline import Pipeline, load_run, process
+from processing.pipeline import Pipeline, PlannedRun, load_run, process, run_floor_plan
 from processing.plan_figure import draw_floor_plan
 from processing.rsrp import (
     SSB_CORRUPTED,
@@ -406,16 +405,10 @@ def load_bistatic(run_path: str | Path) -> tuple[RunDirectory, BistaticCampaign]
 
 
 @dataclass(frozen=True)
-class BistaticPlan:
+class BistaticPlan(PlannedRun[BistaticCampaign, PointJob]):
     """A bistatic run's processing, planned (:mod:`processing.pipeline`'s ``RunPlan``)."""
 
-    run_path: str
-    campaign: BistaticCampaign = field(repr=False)
-    parts: tuple[PointJob, ...] = field(repr=False)
-    damaged: tuple[dict[str, Any], ...]  # captures left out, for metrics.json
-    figures: bool
     n_particles: int | None  # overrides the config's processing.n_particles
-    planned_unix_s: float  # the parts' wall time is measured from here to the finish
 
 
 def plan_run(
@@ -446,7 +439,7 @@ def plan_run(
     )
     damaged = tuple(damaged_captures(run_dir))
     return BistaticPlan(
-        str(run_dir.path), campaign, tuple(jobs), damaged, figures, n_particles, time.time()
+        str(run_dir.path), campaign, tuple(jobs), damaged, figures, time.time(), n_particles
     )
 
 
@@ -455,13 +448,6 @@ def _truth_features(run_dir: RunDirectory) -> list[dict[str, Any]] | None:
     if not path.is_file():
         return None
     return list(json.loads(path.read_text())["features"])
-
-
-def _floor_plan(run_dir: RunDirectory, campaign: BistaticCampaign) -> FloorPlan | None:
-    for candidate in (run_dir.truth / "scenario.yaml", Path(campaign.scenario)):
-        if candidate.is_file():
-            return load_floor_plan(candidate)
-    return None
 
 
 def _feature_scores(
@@ -781,7 +767,7 @@ def _figures(
     # the estimated tracks and map over the floor plan (Figs. 10, 11, 13)
     fig = Figure(figsize=(9, 7))
     ax = fig.add_subplot()
-    plan = _floor_plan(run_dir, campaign)
+    plan = run_floor_plan(run_dir, campaign.scenario)
     if plan is not None:
         draw_floor_plan(ax, plan)
     if truth:

@@ -55,12 +55,12 @@ from processing.detection import (
     noise_lambda,
 )
 from processing.figures import chart_figure, gospa_figure, maps_figure
-from processing.floorplan import FloorPlan, load_floor_plan
+from processing.floorplan import FloorPlan
 from processing.imm import ImmParams, ImmTracker, TrackEstimate
 from processing.imm_smoother import SmoothedEstimate, scatterer_rows, smooth_tracks
 from processing.metrics import gospa
 from processing.outputs import StageClock, write_csv
-from processing.pipeline import Pipeline, load_run, process
+from processing.pipeline import Pipeline, PlannedRun, load_run, process, run_floor_plan
 from processing.range_angle import (
     RangeAngleGrid,
     RangeAngleModel,
@@ -307,15 +307,8 @@ def load_monostatic(run_path: str | Path) -> tuple[RunDirectory, MonostaticCampa
 
 
 @dataclass(frozen=True)
-class MonostaticPlan:
+class MonostaticPlan(PlannedRun[MonostaticCampaign, LocationJob]):
     """A monostatic run's processing, planned (:mod:`processing.pipeline`'s ``RunPlan``)."""
-
-    run_path: str
-    campaign: MonostaticCampaign = field(repr=False)
-    parts: tuple[LocationJob, ...] = field(repr=False)
-    damaged: tuple[dict[str, Any], ...]  # captures left out, for metrics.json
-    figures: bool
-    planned_unix_s: float  # the parts' wall time is measured from here to the finish
 
 
 def plan_run(run_path: str | Path, *, figures: bool = True) -> MonostaticPlan:
@@ -347,13 +340,6 @@ def _truth_targets(run_dir: RunDirectory) -> dict[int, np.ndarray] | None:
             pts = [(t["x"], t["y"]) for t in rec["targets"]]
             out[int(rec["location"])] = np.array(pts, dtype=float).reshape(-1, 2)
     return out
-
-
-def _floor_plan(run_dir: RunDirectory, campaign: MonostaticCampaign) -> FloorPlan | None:
-    for candidate in (run_dir.truth / "scenario.yaml", Path(campaign.scenario)):
-        if candidate.is_file():
-            return load_floor_plan(candidate)
-    return None
 
 
 class StaticMaps(NamedTuple):
@@ -603,7 +589,7 @@ def finish_run(
     if truth is not None:
         scores, per_location = gospa_scores(truth, scans, method_points(scans, maps, tracking), p)
         metrics.update(scores)
-    floor_plan = _floor_plan(run_dir, campaign)
+    floor_plan = run_floor_plan(run_dir, campaign.scenario)
     metrics.update(wall_distance(floor_plan, tracking.smoothed))
     metrics["damaged_captures"] = list(plan.damaged)  # left out: not intact
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))

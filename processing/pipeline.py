@@ -21,15 +21,17 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol, TypeVar
+from typing import Any, Generic, Protocol, TypeVar
 
 from acquisition.config import parse_config
 from acquisition.run_dir import RunDirectory
 from instruments.validation import read_yaml
+from processing.floorplan import FloorPlan, load_floor_plan
 
 C = TypeVar("C")
+J = TypeVar("J")
 
 
 class RunPlan(Protocol):
@@ -40,6 +42,19 @@ class RunPlan(Protocol):
 
     @property
     def parts(self) -> Sequence[Any]: ...
+
+
+@dataclass(frozen=True)
+class PlannedRun(Generic[C, J]):
+    """What the pipelines' ``plan`` makes (a :class:`RunPlan`): the run, its config, its
+    independent parts (jobs ``J``) and what the finish needs beside them."""
+
+    run_path: str
+    campaign: C = field(repr=False)
+    parts: tuple[J, ...] = field(repr=False)
+    damaged: tuple[dict[str, Any], ...]  # captures left out, for metrics.json
+    figures: bool
+    planned_unix_s: float  # the parts' wall time is measured from here to the finish
 
 
 @dataclass(frozen=True)
@@ -75,6 +90,15 @@ def load_run(
     if not isinstance(campaign, campaign_type):
         raise error(f"{run_dir.path} is a {campaign.kind} run; expected a {kind} run")
     return run_dir, campaign
+
+
+def run_floor_plan(run_dir: RunDirectory, scenario: str) -> FloorPlan | None:
+    """The floor plan of a run: the scenario its dry run recorded (``truth/scenario.yaml``),
+    else the config's ``scenario`` file; None when neither is there (lab runs without one)."""
+    for candidate in (run_dir.truth / "scenario.yaml", Path(scenario)):
+        if candidate.is_file():
+            return load_floor_plan(candidate)
+    return None
 
 
 def pipeline_for(kind: str) -> Pipeline:
