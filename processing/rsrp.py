@@ -466,23 +466,15 @@ def measure_sweep_rsrp(
         if clip_amplitude is None
         else _check_real("clip_amplitude", clip_amplitude, positive=True)
     )
-    numerology = sweep.numerology
     timing = estimate_frame_timing(
         x,
-        numerology,
+        sweep.numerology,
         sweep.pattern,
         n_id_cell,
         subcarrier_offset=subcarrier_offset,
         max_offset_samples=max_offset_samples,
         pss_threshold=pss_threshold,
     )
-    n = sweep.n_ssb
-    status = np.full(n, SSB_MISSING, dtype="<U9")
-    reason = ["no PSS above the detection threshold"] * n
-    rsrp_dbm = np.full(n, np.nan)
-    noise_dbm = np.full(n, np.nan)
-    snr_db = np.full(n, np.nan)
-
     result = dict(
         frame_start_sample=timing.frame_start_sample,
         cfo_hz=timing.cfo_hz,
@@ -494,15 +486,55 @@ def measure_sweep_rsrp(
         pss_metric=timing.pss_metric,
     )
     if timing.frame_start_sample is None:
-        return SweepRsrp(
-            **result,
-            status=status,
-            reason=tuple(reason),
-            rsrp_dbm=rsrp_dbm,
-            noise_dbm_per_re=noise_dbm,
-            snr_db=snr_db,
+        return SweepRsrp(**result, **_SsbVerdicts(sweep.n_ssb).fields())
+    blocks = _ssb_blocks(x, sweep, timing, clip, subcarrier_offset)
+    verdicts = _judge_ssbs(blocks, timing, n_id_cell, dbm_fs, pss_threshold, step_db, clip)
+    return SweepRsrp(**result, **verdicts.fields())
+
+
+class _SsbVerdicts:
+    """Per-SSB status, reason, RSRP, noise and SNR, filled in by ``_judge_ssbs``."""
+
+    def __init__(self, n: int) -> None:
+        self.status = np.full(n, SSB_MISSING, dtype="<U9")
+        self.reason = ["no PSS above the detection threshold"] * n
+        self.rsrp_dbm = np.full(n, np.nan)
+        self.noise_dbm = np.full(n, np.nan)
+        self.snr_db = np.full(n, np.nan)
+
+    def fields(self) -> dict[str, object]:
+        """The ``SweepRsrp`` fields these verdicts fill."""
+        return dict(
+            status=self.status,
+            reason=tuple(self.reason),
+            rsrp_dbm=self.rsrp_dbm,
+            noise_dbm_per_re=self.noise_dbm,
+            snr_db=self.snr_db,
         )
 
+
+@dataclass(frozen=True)
+class _SsbBlocks:
+    """The SSBs of one frame, cut out of the capture, CFO-removed and demodulated."""
+
+    first: np.ndarray  # first sample of each SSB in the capture
+    last: np.ndarray  # one past its last sample
+    inside: np.ndarray  # all its samples are inside the capture
+    finite: np.ndarray  # none of its samples is NaN or infinite
+    clipped: np.ndarray  # some |I| or |Q| reaches the clip level
+    grids: np.ndarray  # (n_ssb, 4, 240) resource grids
+
+
+def _ssb_blocks(
+    x: np.ndarray,
+    sweep: SsbSweep,
+    timing: FrameTiming,
+    clip: float | None,
+    subcarrier_offset: int,
+) -> _SsbBlocks:
+    """Cut each SSB of the frame found at ``timing`` out of ``x``, remove the CFO, demodulate."""
+    numerology = sweep.numerology
+    n = sweep.n_ssb
     f = timing.frame_start_sample
     first = f + sweep.start_sample
     last = f + sweep.end_sample  # one past
@@ -529,6 +561,21 @@ def measure_sweep_rsrp(
             first_symbol=int(symbols[k]),
             subcarrier_offset=subcarrier_offset,
         )
+    return _SsbBlocks(first, last, inside, finite, clipped, grids)
+
+
+def _judge_ssbs(
+    blocks: _SsbBlocks,
+    timing: FrameTiming,
+    n_id_cell: int,
+    dbm_fs: float,
+    pss_threshold: float,
+    step_db: float,
+    clip: float | None,
+) -> _SsbVerdicts:
+    """RSRP, noise and SNR of each SSB, with the detection and corruption tests of the docstring."""
+    grids = blocks.grids
+    n = grids.shape[0]
     # power of one RE = |Y|^2 / 240 (module docstring, "Units"), in mW after the calibration
     to_mw_per_re = 10.0 ** (dbm_fs / 10.0) / SSB_N_SUBCARRIERS
     rsrp_mw = _ssb_rsrp_re(grids, n_id_cell) * to_mw_per_re
@@ -539,40 +586,36 @@ def measure_sweep_rsrp(
     with np.errstate(divide="ignore"):
         all_rsrp_dbm = 10.0 * np.log10(rsrp_mw)
         all_noise_dbm = 10.0 * np.log10(noise_mw)
+    out = _SsbVerdicts(n)
     for k in range(n):
-        if not inside[k]:
-            reason[k] = f"SSB samples {first[k]}..{last[k] - 1} not all inside the capture"
+        if not blocks.inside[k]:
+            out.reason[k] = (
+                f"SSB samples {blocks.first[k]}..{blocks.last[k] - 1} not all inside the capture"
+            )
             continue
         if not timing.detected[k]:
-            reason[k] = (
+            out.reason[k] = (
                 f"no PSS above the detection threshold (rho = {timing.pss_metric[k]:.4f} <= "
                 f"{pss_threshold})"
             )
             continue
-        status[k] = SSB_CORRUPTED
-        if not finite[k]:
-            reason[k] = "non-finite samples in the SSB"
-        elif clipped[k]:
-            reason[k] = f"samples reach the clip level {clip} (ADC saturated)"
+        out.status[k] = SSB_CORRUPTED
+        if not blocks.finite[k]:
+            out.reason[k] = "non-finite samples in the SSB"
+        elif blocks.clipped[k]:
+            out.reason[k] = f"samples reach the clip level {clip} (ADC saturated)"
         elif step[k] > step_db:
-            reason[k] = (
+            out.reason[k] = (
                 f"power changes by {step[k]:.1f} dB on the same subcarriers inside the SSB "
                 f"(more than {step_db} dB): the channel or beam changed mid-block"
             )
         else:
-            status[k] = SSB_OK
-            reason[k] = ""
-            rsrp_dbm[k] = all_rsrp_dbm[k]
-        noise_dbm[k] = all_noise_dbm[k]
-        snr_db[k] = all_rsrp_dbm[k] - all_noise_dbm[k]
-    return SweepRsrp(
-        **result,
-        status=status,
-        reason=tuple(reason),
-        rsrp_dbm=rsrp_dbm,
-        noise_dbm_per_re=noise_dbm,
-        snr_db=snr_db,
-    )
+            out.status[k] = SSB_OK
+            out.reason[k] = ""
+            out.rsrp_dbm[k] = all_rsrp_dbm[k]
+        out.noise_dbm[k] = all_noise_dbm[k]
+        out.snr_db[k] = all_rsrp_dbm[k] - all_noise_dbm[k]
+    return out
 
 
 def _power_steps_db(grids: np.ndarray, n_id_cell: int) -> np.ndarray:
