@@ -672,24 +672,9 @@ def angle_extract(
         if not isinstance(cb, DftCodebook):
             raise TypeError(f"{name} must be an instruments.codebook.DftCodebook, got {cb!r}")
     power = matrix.power_mw
-    if epsilon_re_mw is None:
-        fraction = _check_positive("epsilon_re_fraction", epsilon_re_fraction)
-        if fraction >= 1.0:
-            raise ValueError(f"epsilon_re_fraction must be in (0, 1), got {epsilon_re_fraction}")
-        threshold = fraction * float(power.sum())
-    else:
-        threshold = _check_positive("epsilon_re_mw", epsilon_re_mw, allow_zero=True)
-    floor = None
-    if min_peak_rsrp_dbm is not None:
-        if isinstance(min_peak_rsrp_dbm, bool) or not isinstance(
-            min_peak_rsrp_dbm, int | float | np.integer | np.floating
-        ):
-            raise TypeError(f"min_peak_rsrp_dbm must be a number in dBm, got {min_peak_rsrp_dbm!r}")
-        if not math.isfinite(float(min_peak_rsrp_dbm)):
-            raise ValueError(f"min_peak_rsrp_dbm must be finite, got {min_peak_rsrp_dbm!r}")
-        floor = 10.0 ** (float(min_peak_rsrp_dbm) / 10.0)
+    threshold = _remaining_energy_mw(power, epsilon_re_mw, epsilon_re_fraction)
+    floor = _peak_floor_mw(min_peak_rsrp_dbm)
     gains = _BeamGains(matrix, ue_cb, bs_cb)
-    fits: list[PathFit] = []
     if angle_method == "fit":
         eps_se = _check_positive("epsilon_se", epsilon_se)
         n_max = _check_count("max_paths", max_paths)
@@ -711,38 +696,66 @@ def angle_extract(
             row_block=matrix.ue_orientation_deg,
             col_block=matrix.bs_orientation_deg,
         )
-    out = []
-    for k, s in enumerate(supports):
-        if angle_method == "fit":
-            fit = fits[k]
-        else:
-            cell_bs, cell_ue = gains.cell_deg["bs"], gains.cell_deg["ue"]
-            fit = PathFit(
-                float(matrix.aod_deg[s.col]),
-                float(matrix.aoa_deg[s.row]),
-                cell_bs / math.sqrt(12.0),
-                cell_ue / math.sqrt(12.0),
-                s.peak_mw,
-                False,
-            )
-        out.append(
-            ExtractedPath(
-                aod_deg=fit.aod_deg,
-                aoa_deg=fit.aoa_deg,
-                rsrp_dbm=_to_dbm(s.peak_mw),
-                support_rsrp_dbm=_to_dbm(s.energy_mw),
-                aod_std_deg=fit.aod_std_deg,
-                aoa_std_deg=fit.aoa_std_deg,
-                row=s.row,
-                col=s.col,
-                half_size=s.half_size,
-                ue_beam=int(matrix.ue_beam[s.row]),
-                bs_beam=int(matrix.bs_beam[s.col]),
-                ue_orientation_deg=float(matrix.ue_orientation_deg[s.row]),
-                bs_orientation_deg=float(matrix.bs_orientation_deg[s.col]),
-            )
-        )
+        fits = [_dictionary_fit(matrix, gains, s) for s in supports]
+    out = [_extracted_path(matrix, s, fits[k]) for k, s in enumerate(supports)]
     return _one_per_resolution_cell(out, gains.cell_deg["bs"], gains.cell_deg["ue"])
+
+
+def _remaining_energy_mw(
+    power: np.ndarray, epsilon_re_mw: float | None, epsilon_re_fraction: float
+) -> float:
+    """The remaining-energy threshold: ``epsilon_re_mw``, or that fraction of the total energy."""
+    if epsilon_re_mw is None:
+        fraction = _check_positive("epsilon_re_fraction", epsilon_re_fraction)
+        if fraction >= 1.0:
+            raise ValueError(f"epsilon_re_fraction must be in (0, 1), got {epsilon_re_fraction}")
+        return fraction * float(power.sum())
+    return _check_positive("epsilon_re_mw", epsilon_re_mw, allow_zero=True)
+
+
+def _peak_floor_mw(min_peak_rsrp_dbm: float | None) -> float | None:
+    """``min_peak_rsrp_dbm`` in mW (None: no floor), checked to be a finite number."""
+    if min_peak_rsrp_dbm is None:
+        return None
+    if isinstance(min_peak_rsrp_dbm, bool) or not isinstance(
+        min_peak_rsrp_dbm, int | float | np.integer | np.floating
+    ):
+        raise TypeError(f"min_peak_rsrp_dbm must be a number in dBm, got {min_peak_rsrp_dbm!r}")
+    if not math.isfinite(float(min_peak_rsrp_dbm)):
+        raise ValueError(f"min_peak_rsrp_dbm must be finite, got {min_peak_rsrp_dbm!r}")
+    return 10.0 ** (float(min_peak_rsrp_dbm) / 10.0)
+
+
+def _dictionary_fit(matrix: RsrpMatrix, gains: _BeamGains, s: SupportBox) -> PathFit:
+    """The dictionary angles of a support's strongest cell, with a uniform error over one cell."""
+    cell_bs, cell_ue = gains.cell_deg["bs"], gains.cell_deg["ue"]
+    return PathFit(
+        float(matrix.aod_deg[s.col]),
+        float(matrix.aoa_deg[s.row]),
+        cell_bs / math.sqrt(12.0),
+        cell_ue / math.sqrt(12.0),
+        s.peak_mw,
+        False,
+    )
+
+
+def _extracted_path(matrix: RsrpMatrix, s: SupportBox, fit: PathFit) -> ExtractedPath:
+    """The reported path of support ``s`` with angles ``fit``, its beams and orientations."""
+    return ExtractedPath(
+        aod_deg=fit.aod_deg,
+        aoa_deg=fit.aoa_deg,
+        rsrp_dbm=_to_dbm(s.peak_mw),
+        support_rsrp_dbm=_to_dbm(s.energy_mw),
+        aod_std_deg=fit.aod_std_deg,
+        aoa_std_deg=fit.aoa_std_deg,
+        row=s.row,
+        col=s.col,
+        half_size=s.half_size,
+        ue_beam=int(matrix.ue_beam[s.row]),
+        bs_beam=int(matrix.bs_beam[s.col]),
+        ue_orientation_deg=float(matrix.ue_orientation_deg[s.row]),
+        bs_orientation_deg=float(matrix.bs_orientation_deg[s.col]),
+    )
 
 
 def _one_per_resolution_cell(
