@@ -258,19 +258,14 @@ def detect_targets(
 
     magnitude = np.abs(values)
     cell_range = grid.cell_ranges_m(d_ant_m, baseline_deg=baseline_deg)
-    with np.errstate(invalid="ignore"):
-        valid = np.isfinite(cell_range) & (cell_range >= floor_m) & (magnitude > 0.0)
-    if not valid.any() or max_targets == 0:
+    if max_targets == 0:
         return []
-    strongest = float(magnitude[valid].max())
-    valid &= magnitude >= strongest * 10.0 ** (dr_db / 20.0)
-    snr_db = _snr_db(reference, noise_std, grid.shape)
-    if noise_std is not None:
-        valid &= snr_db >= snr_floor_db
-
-    cand = _local_maxima(magnitude, valid, _grid_is_circular(grid))
-    if cand.size == 0:
+    found = _candidate_cells(
+        magnitude, cell_range, reference, noise_std, grid, floor_m, dr_db, snr_floor_db
+    )
+    if found is None:
         return []
+    cand, snr_db = found
     p_all, q_all = np.unravel_index(cand, grid.shape)
     cand_range = cell_range[p_all, q_all]
     cand_angle = grid.angles_deg[q_all]
@@ -292,6 +287,36 @@ def detect_targets(
         )
         for k in accepted
     ]
+
+
+def _candidate_cells(
+    magnitude: np.ndarray,
+    cell_range: np.ndarray,
+    reference: np.ndarray,
+    noise_std: ArrayLike | None,
+    grid: RangeAngleGrid,
+    floor_m: float,
+    dr_db: float,
+    snr_floor_db: float,
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Flat indices of the candidate cells and the SNR chart, or None if there is none.
+
+    Candidates: beyond the blind zone ``floor_m``, within ``dr_db`` of the strongest such
+    cell, above the SNR floor (with a noise level) and local maxima of the grid.
+    """
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(cell_range) & (cell_range >= floor_m) & (magnitude > 0.0)
+    if not valid.any():
+        return None
+    strongest = float(magnitude[valid].max())
+    valid &= magnitude >= strongest * 10.0 ** (dr_db / 20.0)
+    snr_db = _snr_db(reference, noise_std, grid.shape)
+    if noise_std is not None:
+        valid &= snr_db >= snr_floor_db
+    cand = _local_maxima(magnitude, valid, _grid_is_circular(grid))
+    if cand.size == 0:
+        return None
+    return cand, snr_db
 
 
 def _separations(min_separation_m: float, min_separation_deg: float) -> tuple[float, float]:
