@@ -184,8 +184,9 @@ def _range_angle_model(
     model = RangeAngleModel.build(
         RangeAngleGrid(*grid), offsets_hz, np.asarray(directions_deg), antenna, antenna
     )
-    for array in (model.subcarrier_offsets_hz, model.scan_deg, model.steering, model.pattern):
-        array.flags.writeable = False  # shared between locations: nobody may change it
+    arrays = ("subcarrier_offsets_hz", "scan_deg", "steering", "pattern")
+    for name in (*arrays, "gram_range", "gram_pattern"):
+        getattr(model, name).flags.writeable = False  # shared between locations: read-only
     return model
 
 
