@@ -290,25 +290,7 @@ def bistatic_features(
     ``truth/features.json``.
     """
     pa = np.asarray(pa_xy_m, float).reshape(2)
-    found: dict[tuple[str, ...], dict[str, Any]] = {}
-    for ue_xy, paths in observations:
-        ue = np.asarray(ue_xy, float).reshape(2)
-        snr = paths.power_db + link.gains_dbi + link.link_db
-        for p in range(len(paths)):
-            kind = str(paths.kind[p])
-            if kind not in ("los", "reflection"):
-                continue
-            seq = tuple(
-                s for s in paths.surfaces[p] if _surface_kind(str(s))[0] in ("wall", "object")
-            )
-            length_h = float(paths.length_m[p]) * math.cos(math.radians(float(paths.zoa_deg[p])))
-            aoa = math.radians(float(paths.aoa_deg[p]))
-            image = ue + length_h * np.array([math.cos(aoa), math.sin(aoa)])
-            f = found.setdefault(seq, {"xy": [], "snr_db": -math.inf, "surfaces": set()})
-            f["xy"].append(image)
-            f["snr_db"] = max(f["snr_db"], float(snr[p]))
-            f["surfaces"].add(tuple(str(s) for s in paths.surfaces[p]))
-
+    found = _specular_images(observations, link)
     features = [{"id": "pa", "kind": "pa", "order": 0, "x": float(pa[0]), "y": float(pa[1])}]
     if () in found:
         features[0]["snr_db"] = round(found[()]["snr_db"], 2)
@@ -360,6 +342,35 @@ def bistatic_features(
         "definition": "PA and the VAs of the specular paths the channel produced between the BS "
         "and the UE positions, above the noise (sims.truth); features: PA + first order",
     }
+
+
+def _specular_images(
+    observations: Sequence[tuple[Sequence[float], Paths]], link: BistaticLink
+) -> dict[tuple[str, ...], dict[str, Any]]:
+    """The LoS and specular paths grouped by the walls/objects they bounce on, in order.
+
+    Each group holds the image points (the UE position moved back along the AoA by the
+    path's horizontal length), the best SNR and the surface sequences seen.
+    """
+    found: dict[tuple[str, ...], dict[str, Any]] = {}
+    for ue_xy, paths in observations:
+        ue = np.asarray(ue_xy, float).reshape(2)
+        snr = paths.power_db + link.gains_dbi + link.link_db
+        for p in range(len(paths)):
+            kind = str(paths.kind[p])
+            if kind not in ("los", "reflection"):
+                continue
+            seq = tuple(
+                s for s in paths.surfaces[p] if _surface_kind(str(s))[0] in ("wall", "object")
+            )
+            length_h = float(paths.length_m[p]) * math.cos(math.radians(float(paths.zoa_deg[p])))
+            aoa = math.radians(float(paths.aoa_deg[p]))
+            image = ue + length_h * np.array([math.cos(aoa), math.sin(aoa)])
+            f = found.setdefault(seq, {"xy": [], "snr_db": -math.inf, "surfaces": set()})
+            f["xy"].append(image)
+            f["snr_db"] = max(f["snr_db"], float(snr[p]))
+            f["surfaces"].add(tuple(str(s) for s in paths.surfaces[p]))
+    return found
 
 
 def _surface_name(scenario: Scenario, surface: str) -> str:
