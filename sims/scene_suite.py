@@ -499,34 +499,8 @@ def bistatic_scene(seed: int) -> Scene:
     h = _u(rng, 5.0, 14.0, 0.2)
     material = "concrete" if rng.random() < 0.6 else "drywall"
     enclosure = ("closed", "three walls", "two walls")[int(rng.integers(0, 3))]
-    lines = [
-        _Line("wall-south", (0.0, 0.0), (w, 0.0), material),
-        _Line("wall-east", (w, 0.0), (w, h), material),
-        _Line("wall-north", (w, h), (0.0, h), material),
-        _Line("wall-west", (0.0, h), (0.0, 0.0), material),
-    ]
-    n_keep = {"closed": 4, "three walls": 3, "two walls": 2}[enclosure]
-    start = int(rng.integers(0, 4))
-    lines = [lines[(start + i) % 4] for i in range(n_keep)]
-    for line in lines:
-        if rng.random() < 0.3:
-            g = _u(rng, 1.5, min(5.0, line.length_m - 2.0), 0.5)
-            t0 = _u(rng, 1.0, max(1.0, line.length_m - g - 1.0))
-            if line.free(t0, t0 + g, 0.5):
-                line.glass.append((t0, t0 + g))
-        if enclosure == "closed" and rng.random() < 0.3:
-            t0 = _u(rng, 1.0, max(1.0, line.length_m - 2.0))
-            if line.free(t0, t0 + 1.0, 0.5):
-                line.gaps.append((t0, t0 + 1.0))  # a door
-
-    # the BS (the PA): near a wall, near a corner, or inside the room
-    where = ("wall", "corner", "inside")[int(rng.integers(0, 3))]
-    if where == "wall":
-        bs = (_u(rng, 0.3 * w, 0.7 * w), h - _u(rng, 1.0, 1.8))
-    elif where == "corner":
-        bs = (_u(rng, 1.0, 2.0), _u(rng, 1.0, 2.0))
-    else:
-        bs = (_u(rng, 0.3 * w, 0.7 * w), _u(rng, 0.3 * h, 0.7 * h))
+    lines = _room_walls(rng, w, h, material, enclosure)
+    where, bs = _room_bs(rng, w, h)
     # randomise which side is which by mirroring the whole scene
     flip_x, flip_y = bool(rng.random() < 0.5), bool(rng.random() < 0.5)
 
@@ -541,31 +515,7 @@ def bistatic_scene(seed: int) -> Scene:
         )
         tracks.append({"name": "ab"[t], "points_m": [[_r(x), _r(y)] for x, y in track]})
 
-    # furniture away from the BS and the tracks
-    objects: list[_Object] = []
-    track_pts = np.array([p for tr in tracks for p in tr["points_m"]], float)
-    for k in range(int(rng.integers(0, 6))):
-        what = ("table", "cabinet", "pillar")[int(rng.integers(0, 3))]
-        if what == "table":
-            size, height, mat = (_u(rng, 1.2, 2.0), _u(rng, 0.6, 1.0)), 0.75, "wood"
-        elif what == "cabinet":
-            size, height, mat = (_u(rng, 0.8, 1.6), 0.5), _u(rng, 1.2, 2.0), "metal"
-        else:
-            r = _u(rng, 0.2, 0.35, 0.05)
-            size, height, mat = (2 * r, 2 * r), 3.0, "concrete"
-        c = (_u(rng, 1.0, w - 1.0), _u(rng, 1.0, h - 1.0))
-        half = 0.5 * math.hypot(*size)
-        if np.min(np.hypot(*(track_pts - c).T)) < half + 0.8:
-            continue
-        if math.hypot(c[0] - bs[0], c[1] - bs[1]) < half + 0.8:
-            continue
-        if any(math.hypot(c[0] - o.center[0], c[1] - o.center[1]) < half + 1.0 for o in objects):
-            continue
-        name = f"{what}-{k}"
-        if what == "pillar":
-            objects.append(_Object(name, "cylinder", c, height, mat, radius_m=size[0] / 2))
-        else:
-            objects.append(_Object(name, "box", c, height, mat, size_m=size))
+    objects = _room_furniture(rng, w, h, bs, tracks)
 
     walls = []
     for line in lines:
@@ -598,22 +548,102 @@ def bistatic_scene(seed: int) -> Scene:
         "walls": walls,
         "anchors": [{"name": "PA", "position": [_r(bs[0]), _r(bs[1])]}],
     }
+    plan = {
+        "bs_position_m": [_r(bs[0]), _r(bs[1])],
+        "ue_tracks": tracks,
+        "orientations": _room_orientations(bs, tracks),
+    }
+    return Scene("bistatic", seed, name, description, base, tuple(objects), plan)
+
+
+def _room_walls(
+    rng: np.random.Generator, w: float, h: float, material: str, enclosure: str
+) -> list[_Line]:
+    """The room's walls kept by ``enclosure``, some with a glass section or (closed) a door."""
+    lines = [
+        _Line("wall-south", (0.0, 0.0), (w, 0.0), material),
+        _Line("wall-east", (w, 0.0), (w, h), material),
+        _Line("wall-north", (w, h), (0.0, h), material),
+        _Line("wall-west", (0.0, h), (0.0, 0.0), material),
+    ]
+    n_keep = {"closed": 4, "three walls": 3, "two walls": 2}[enclosure]
+    start = int(rng.integers(0, 4))
+    lines = [lines[(start + i) % 4] for i in range(n_keep)]
+    for line in lines:
+        if rng.random() < 0.3:
+            g = _u(rng, 1.5, min(5.0, line.length_m - 2.0), 0.5)
+            t0 = _u(rng, 1.0, max(1.0, line.length_m - g - 1.0))
+            if line.free(t0, t0 + g, 0.5):
+                line.glass.append((t0, t0 + g))
+        if enclosure == "closed" and rng.random() < 0.3:
+            t0 = _u(rng, 1.0, max(1.0, line.length_m - 2.0))
+            if line.free(t0, t0 + 1.0, 0.5):
+                line.gaps.append((t0, t0 + 1.0))  # a door
+    return lines
+
+
+def _room_bs(rng: np.random.Generator, w: float, h: float) -> tuple[str, tuple[float, float]]:
+    """The BS (the PA): near a wall, near a corner, or inside the room; (where, position)."""
+    where = ("wall", "corner", "inside")[int(rng.integers(0, 3))]
+    if where == "wall":
+        bs = (_u(rng, 0.3 * w, 0.7 * w), h - _u(rng, 1.0, 1.8))
+    elif where == "corner":
+        bs = (_u(rng, 1.0, 2.0), _u(rng, 1.0, 2.0))
+    else:
+        bs = (_u(rng, 0.3 * w, 0.7 * w), _u(rng, 0.3 * h, 0.7 * h))
+    return where, bs
+
+
+def _room_furniture(
+    rng: np.random.Generator,
+    w: float,
+    h: float,
+    bs: tuple[float, float],
+    tracks: list[dict[str, Any]],
+) -> list[_Object]:
+    """Tables, cabinets and pillars away from the BS, the UE tracks and each other."""
+    objects: list[_Object] = []
+    track_pts = np.array([p for tr in tracks for p in tr["points_m"]], float)
+    for k in range(int(rng.integers(0, 6))):
+        what = ("table", "cabinet", "pillar")[int(rng.integers(0, 3))]
+        if what == "table":
+            size, height, mat = (_u(rng, 1.2, 2.0), _u(rng, 0.6, 1.0)), 0.75, "wood"
+        elif what == "cabinet":
+            size, height, mat = (_u(rng, 0.8, 1.6), 0.5), _u(rng, 1.2, 2.0), "metal"
+        else:
+            r = _u(rng, 0.2, 0.35, 0.05)
+            size, height, mat = (2 * r, 2 * r), 3.0, "concrete"
+        c = (_u(rng, 1.0, w - 1.0), _u(rng, 1.0, h - 1.0))
+        half = 0.5 * math.hypot(*size)
+        if np.min(np.hypot(*(track_pts - c).T)) < half + 0.8:
+            continue
+        if math.hypot(c[0] - bs[0], c[1] - bs[1]) < half + 0.8:
+            continue
+        if any(math.hypot(c[0] - o.center[0], c[1] - o.center[1]) < half + 1.0 for o in objects):
+            continue
+        name = f"{what}-{k}"
+        if what == "pillar":
+            objects.append(_Object(name, "cylinder", c, height, mat, radius_m=size[0] / 2))
+        else:
+            objects.append(_Object(name, "box", c, height, mat, size_m=size))
+    return objects
+
+
+def _room_orientations(
+    bs: tuple[float, float], tracks: list[dict[str, Any]]
+) -> list[dict[str, float]]:
+    """The ARRAY_ORIENTATIONS^2 orientation pairs: the first has the arrays facing each other
+    along the line from the tracks' centre to the BS, the others step by 120 deg."""
     centre = np.mean(np.array([p for tr in tracks for p in tr["points_m"]], float), axis=0)
     phi = math.degrees(math.atan2(bs[1] - centre[1], bs[0] - centre[0]))
     pairs = [
         (phi + 120.0 * p, phi + 180.0 + 120.0 * q)
         for p, q in itertools.product(range(ARRAY_ORIENTATIONS), repeat=2)
     ]
-    orientations = [
+    return [
         {"ue_deg": _alpha(ue_broadside), "bs_deg": _alpha(bs_broadside)}
         for ue_broadside, bs_broadside in pairs
     ]
-    plan = {
-        "bs_position_m": [_r(bs[0]), _r(bs[1])],
-        "ue_tracks": tracks,
-        "orientations": orientations,
-    }
-    return Scene("bistatic", seed, name, description, base, tuple(objects), plan)
 
 
 def _alpha(broadside_deg: float) -> float:
