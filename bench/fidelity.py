@@ -521,7 +521,7 @@ def write_summary(
     return stats
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -542,32 +542,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--json", type=Path, help="summary file (default RUNS/fidelity-KIND-CHANNEL.json)"
     )
-    args = parser.parse_args(argv)
+    return parser
 
-    # everything the workers run is imported here, before they fork, so that every scene of a
-    # suite runs the same code even while the tree is being edited
-    import acquisition.session  # noqa: F401
-    import processing.bistatic
-    import processing.monostatic  # noqa: F401
-    from sims.scene_suite import BISTATIC_SEEDS, MONOSTATIC_SEEDS
 
-    n = len(MONOSTATIC_SEEDS if args.kind == "monostatic" else BISTATIC_SEEDS)
-    try:
-        scenes = parse_scenes(args.scenes, n)
-    except ValueError as exc:
-        print(exc, file=sys.stderr)
-        return 2
-    if args.jobs < 1:
-        print(f"--jobs must be >= 1, got {args.jobs}", file=sys.stderr)
-        return 2
-    path = args.json or args.runs / f"fidelity-{args.kind}-{args.channel}.json"
-    t0 = time.perf_counter()
+def _run_scenes(
+    args: argparse.Namespace, scenes: list[int], path: Path, t0: float
+) -> list[dict[str, Any]]:
+    """Run ``scenes`` in ``args.jobs`` processes, printing each and rewriting the summary."""
     results: list[dict[str, Any]] = []
-    print(
-        f"{args.kind} suite, {len(scenes)} scene(s), channel {args.channel}, {args.jobs} job(s), "
-        f"runs in {args.runs}",
-        flush=True,
-    )
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         futures = [
             pool.submit(
@@ -593,6 +575,36 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
             # written after every scene, so an interrupted suite keeps what it measured
             write_summary(path, args, results, time.perf_counter() - t0)
+    return results
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+
+    # everything the workers run is imported here, before they fork, so that every scene of a
+    # suite runs the same code even while the tree is being edited
+    import acquisition.session  # noqa: F401
+    import processing.bistatic
+    import processing.monostatic  # noqa: F401
+    from sims.scene_suite import BISTATIC_SEEDS, MONOSTATIC_SEEDS
+
+    n = len(MONOSTATIC_SEEDS if args.kind == "monostatic" else BISTATIC_SEEDS)
+    try:
+        scenes = parse_scenes(args.scenes, n)
+    except ValueError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    if args.jobs < 1:
+        print(f"--jobs must be >= 1, got {args.jobs}", file=sys.stderr)
+        return 2
+    path = args.json or args.runs / f"fidelity-{args.kind}-{args.channel}.json"
+    t0 = time.perf_counter()
+    print(
+        f"{args.kind} suite, {len(scenes)} scene(s), channel {args.channel}, {args.jobs} job(s), "
+        f"runs in {args.runs}",
+        flush=True,
+    )
+    results = _run_scenes(args, scenes, path, t0)
     elapsed = time.perf_counter() - t0
     stats = write_summary(path, args, results, elapsed)
     print()
