@@ -245,12 +245,7 @@ def detect_targets(
     )
     sep_m, sep_deg = _separations(min_separation_m, min_separation_deg)
     _check_max_targets(max_targets)
-    dr_db = finite("dynamic_range_db", dynamic_range_db, "dB")
-    if dr_db > 0.0:
-        raise ValueError(
-            f"dynamic_range_db is relative to the strongest cell and must be <= 0 dB "
-            f"(e.g. -60), got {dr_db}"
-        )
+    dr_db = _dynamic_range_db(dynamic_range_db)
     floor_m = finite("min_range_m", min_range_m, "metres")
     offset_db = finite("rss_offset_db", rss_offset_db, "dB")
     snr_floor_db = finite("min_snr_db", min_snr_db, "dB")
@@ -317,6 +312,16 @@ def _candidate_cells(
     if cand.size == 0:
         return None
     return cand, snr_db
+
+
+def _dynamic_range_db(dynamic_range_db: float) -> float:
+    dr_db = finite("dynamic_range_db", dynamic_range_db, "dB")
+    if dr_db > 0.0:
+        raise ValueError(
+            f"dynamic_range_db is relative to the strongest cell and must be <= 0 dB "
+            f"(e.g. -60), got {dr_db}"
+        )
+    return dr_db
 
 
 def _separations(min_separation_m: float, min_separation_deg: float) -> tuple[float, float]:
