@@ -350,20 +350,28 @@ class _BeamGains:
     def rows(self, rows: np.ndarray, phi_deg: np.ndarray) -> np.ndarray:
         """A_i(φ) for the rows ``rows`` at global AoAs ``phi_deg``: (len(rows), len(phi))."""
         m = self.matrix
-        out = np.empty((rows.size, phi_deg.size))
-        for k, i in enumerate(rows):
-            theta = phi_deg - m.ue_orientation_deg[i]
-            out[k] = np.abs(self.ue_cb.pattern(int(m.ue_beam[i]), theta)) ** 2
-        return out
+        return _beam_gains(self.ue_cb, m.ue_beam, m.ue_orientation_deg, rows, phi_deg)
 
     def cols(self, cols: np.ndarray, theta_deg: np.ndarray) -> np.ndarray:
         """B_j(θ) for the columns ``cols`` at global AoDs ``theta_deg``: (len(cols), len(θ))."""
         m = self.matrix
-        out = np.empty((cols.size, theta_deg.size))
-        for k, j in enumerate(cols):
-            theta = theta_deg - m.bs_orientation_deg[j]
-            out[k] = np.abs(self.bs_cb.pattern(int(m.bs_beam[j]), theta)) ** 2
-        return out
+        return _beam_gains(self.bs_cb, m.bs_beam, m.bs_orientation_deg, cols, theta_deg)
+
+
+def _beam_gains(
+    codebook: DftCodebook,
+    beam: np.ndarray,
+    orientation_deg: np.ndarray,
+    index: np.ndarray,
+    global_deg: np.ndarray,
+) -> np.ndarray:
+    """|pattern|^2 of the beams ``beam[index]``, each turned by its ``orientation_deg``, at the
+    global angles ``global_deg``: (len(index), len(global_deg))."""
+    out = np.empty((index.size, global_deg.size))
+    for k, i in enumerate(index):
+        local = global_deg - orientation_deg[i]
+        out[k] = np.abs(codebook.pattern(int(beam[i]), local)) ** 2
+    return out
 
 
 def _lobe_centres_deg(codebook: DftCodebook) -> list[np.ndarray]:

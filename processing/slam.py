@@ -147,6 +147,13 @@ _VALID_ANGLE_DENSITY_PER_RAD2 = 1.0 / math.pi**2
 # ----------------------------------------------------------------------------- parameters
 
 
+def _check_number(name: str, v: object, unit: str, *, zero_ok: bool) -> None:
+    """A finite real ``v`` > 0 (>= 0 with ``zero_ok``), or a ValueError naming ``name``."""
+    if not (isinstance(v, int | float) and math.isfinite(v) and (v >= 0 if zero_ok else v > 0)):
+        what = "non-negative" if zero_ok else "positive"
+        raise ValueError(f"{name} must be a {what} number of {unit}, got {v!r}")
+
+
 @dataclass(frozen=True)
 class SlamParams:
     """BP-SLAM parameters; defaults are scenario 1 of the paper (sec. V-A1, PARAMETERS.md).
@@ -203,10 +210,6 @@ class SlamParams:
             ("roi_radius_m", "metres"),
             ("bp_tolerance", "(messages)"),
         )
-        for name, unit in positive:
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a positive number of {unit}, got {v!r}")
         non_negative = (
             ("step_m", "metres"),
             ("initial_speed_std_mps", "m/s"),
@@ -215,10 +218,10 @@ class SlamParams:
             ("feature_jitter_std_m", "metres"),
             ("angle_std_floor_deg", "degrees"),
         )
+        for name, unit in positive:
+            _check_number(name, getattr(self, name), unit, zero_ok=False)
         for name, unit in non_negative:
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be a non-negative number of {unit}, got {v!r}")
+            _check_number(name, getattr(self, name), unit, zero_ok=True)
         v = self.imu_driving_noise_var_m2s4
         if v is not None and not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
             raise ValueError(f"imu_driving_noise_var_m2s4 must be None or positive, got {v!r}")
