@@ -83,3 +83,34 @@ def faulted_dry_run(config: Path, run_path: Path, n_captures: int) -> list[dict[
     faults = reading.faults()
     assert all(f["action"] == "retry" for f in faults)
     return faults
+
+
+def detection_at(
+    ue_xy: tuple[float, float],
+    heading_deg: float,
+    range_m: float,
+    global_deg: float,
+    *,
+    rss_db: float = -60.0,
+    amplitude: complex = 1.0,
+) -> Any:
+    """A processing.detection.Detection at ``range_m`` and global angle ``global_deg`` seen
+    from a cart at ``ue_xy`` heading ``heading_deg`` (x, y by eq. (4)); no chart cell."""
+    import math
+
+    from processing.detection import Detection
+    from processing.range_angle import cells_to_xy
+
+    x, y = cells_to_xy(range_m, global_deg - heading_deg, ue_xy, heading_deg)
+    return Detection(
+        range_m=float(range_m),
+        angle_deg=float(global_deg - heading_deg),
+        global_angle_deg=float(global_deg),
+        x=float(x),
+        y=float(y),
+        rss_db=float(rss_db),
+        snr_db=math.nan,
+        range_index=0,
+        angle_index=0,
+        amplitude=complex(amplitude),
+    )

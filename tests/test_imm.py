@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 import pytest
+from builders import detection_at
 from scipy.linalg import expm
 from scipy.stats import chi2
 
@@ -50,7 +51,7 @@ from processing.imm_smoother import (
     smooth_tracks,
     switch_transition,
 )
-from processing.range_angle import SPEED_OF_LIGHT_M_S, cells_to_xy, range_from_delay
+from processing.range_angle import SPEED_OF_LIGHT_M_S, range_from_delay
 from sims.channel import trace_paths
 from sims.world import cart_antenna_positions
 
@@ -69,19 +70,7 @@ def _spd(rng: np.random.Generator, n: int, scale: float) -> np.ndarray:
 
 
 def _detection(ue_xy, heading_deg, rho_m, global_angle_deg) -> Detection:
-    x, y = cells_to_xy(rho_m, global_angle_deg - heading_deg, ue_xy, heading_deg)
-    return Detection(
-        range_m=float(rho_m),
-        angle_deg=float(global_angle_deg - heading_deg),
-        global_angle_deg=float(global_angle_deg),
-        x=float(x),
-        y=float(y),
-        rss_db=0.0,
-        snr_db=math.nan,
-        range_index=0,
-        angle_index=0,
-        amplitude=0j,
-    )
+    return detection_at(ue_xy, heading_deg, rho_m, global_angle_deg, rss_db=0.0, amplitude=0j)
 
 
 def _scan(location, time_s, ue_xy, detections, heading_deg=0.0) -> LocationScan:

@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 import pytest
+from builders import detection_at
 
 from acquisition.scenario import load_scenario
 from instruments.antennas import cart_antenna_positions
@@ -49,28 +50,7 @@ ANGLE_STD_DEG = 10.0
 D_ANT_M = 0.6
 
 
-def _detection(
-    ue_xy: tuple[float, float],
-    heading_deg: float,
-    range_m: float,
-    global_deg: float,
-    *,
-    rss_db: float = -60.0,
-    amplitude: complex = 1.0,
-) -> Detection:
-    x, y = cells_to_xy(range_m, global_deg - heading_deg, ue_xy, heading_deg)
-    return Detection(
-        range_m=float(range_m),
-        angle_deg=float(global_deg - heading_deg),
-        global_angle_deg=float(global_deg),
-        x=float(x),
-        y=float(y),
-        rss_db=float(rss_db),
-        snr_db=math.nan,
-        range_index=0,
-        angle_index=0,
-        amplitude=complex(amplitude),
-    )
+_detection = detection_at
 
 
 def _scan(location: int, ue_xy: tuple[float, float], dets: list[Detection]) -> LocationScan:
