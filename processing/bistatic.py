@@ -62,7 +62,7 @@ from processing.angle_extract import (
 )
 from processing.captures import intact_captures, read_samples
 from processing.metrics import ospa, position_errors_m
-from processing.outputs import StageClock, write_csv
+from processing.outputs import write_csv
 from processing.pipeline import Pipeline, PlannedRun, load_run, process, run_floor_plan
 from processing.plan_figure import draw_floor_plan
 from processing.rsrp import (
@@ -559,10 +559,8 @@ def finish_run(
     plan: BistaticPlan, point_results: Sequence[PointResult], workers: int
 ) -> dict[str, Any]:
     """SLAM, scores and ``processed/`` over the run's points; returns the metrics (stage 3)."""
-    clock = StageClock({"rsrp_and_angles_s": time.time() - plan.planned_unix_s})
-    run_dir, campaign, p = RunDirectory(plan.run_path), plan.campaign, plan.campaign.processing
-    out = run_dir.processed
-    out.mkdir(exist_ok=True)
+    clock, run_dir = plan.open_finish("rsrp_and_angles_s")
+    campaign, p, out = plan.campaign, plan.campaign.processing, run_dir.processed
     results = [c for pr in point_results for c in pr.captures]
     points = {(pr.paths.track, pr.paths.step): pr.paths for pr in point_results}
     write_csv(
@@ -606,8 +604,7 @@ def finish_run(
         _figures(out / "figures", run_dir, campaign, results, points, slam, truth)
         _figures_errors(out / "figures", errors_of, slam.steps_of)
         metrics["seconds"]["figures_s"] = time.perf_counter() - t
-    metrics["damaged_captures"] = list(plan.damaged)  # left out: not intact
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    plan.write_metrics(metrics)
     return metrics
 
 

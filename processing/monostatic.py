@@ -59,7 +59,7 @@ from processing.floorplan import FloorPlan
 from processing.imm import ImmParams, ImmTracker, TrackEstimate
 from processing.imm_smoother import SmoothedEstimate, scatterer_rows, smooth_tracks
 from processing.metrics import gospa
-from processing.outputs import StageClock, write_csv
+from processing.outputs import write_csv
 from processing.pipeline import Pipeline, PlannedRun, load_run, process, run_floor_plan
 from processing.range_angle import (
     RangeAngleGrid,
@@ -564,10 +564,8 @@ def finish_run(
     plan: MonostaticPlan, results: Sequence[LocationResult], workers: int
 ) -> dict[str, Any]:
     """The sequential stages over the trajectory; writes ``processed/``, returns the metrics."""
-    clock = StageClock({"charts_and_detections_s": time.time() - plan.planned_unix_s})
-    run_dir, campaign, p = RunDirectory(plan.run_path), plan.campaign, plan.campaign.processing
-    out = run_dir.processed
-    out.mkdir(exist_ok=True)
+    clock, run_dir = plan.open_finish("charts_and_detections_s")
+    campaign, p, out = plan.campaign, plan.campaign.processing, run_dir.processed
     scans = [r.scan for r in results]
     maps = clock.run("static_maps_s", static_maps, results, campaign)
     tracking = clock.run("tracking_s", map_by_tracking, scans, p)
@@ -592,8 +590,7 @@ def finish_run(
         metrics.update(scores)
     floor_plan = run_floor_plan(run_dir, campaign.scenario)
     metrics.update(wall_distance(floor_plan, tracking.smoothed))
-    metrics["damaged_captures"] = list(plan.damaged)  # left out: not intact
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    plan.write_metrics(metrics)
     if plan.figures:
         write_figures(
             out / "figures", campaign, results, maps, tracking, floor_plan, truth, per_location

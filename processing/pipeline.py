@@ -20,6 +20,8 @@ Adding a kind of run: a module with its plan/part/finish/summary and one entry i
 from __future__ import annotations
 
 import importlib
+import json
+import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +31,7 @@ from acquisition.config import parse_config
 from acquisition.run_dir import RunDirectory
 from instruments.validation import read_yaml
 from processing.floorplan import FloorPlan, load_floor_plan
+from processing.outputs import StageClock
 
 C = TypeVar("C")
 J = TypeVar("J")
@@ -55,6 +58,21 @@ class PlannedRun(Generic[C, J]):
     damaged: tuple[dict[str, Any], ...]  # captures left out, for metrics.json
     figures: bool
     planned_unix_s: float  # the parts' wall time is measured from here to the finish
+
+    def open_finish(self, parts_stage: str) -> tuple[StageClock, RunDirectory]:
+        """The finish's first step: a clock holding the parts' wall time (plan to now) as
+        stage ``parts_stage``, and the run directory, its ``processed/`` made."""
+        clock = StageClock({parts_stage: time.time() - self.planned_unix_s})
+        run_dir = RunDirectory(self.run_path)
+        run_dir.processed.mkdir(exist_ok=True)
+        return clock, run_dir
+
+    def write_metrics(self, metrics: dict[str, Any]) -> None:
+        """The finish's last step: ``processed/metrics.json``, the damaged captures (left out:
+        not intact) added."""
+        metrics["damaged_captures"] = list(self.damaged)
+        out = RunDirectory(self.run_path).processed / "metrics.json"
+        out.write_text(json.dumps(metrics, indent=2))
 
 
 @dataclass(frozen=True)
