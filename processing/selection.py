@@ -254,6 +254,26 @@ def _posterior(
     return expit(diff), float(np.sum(np.logaddexp(a0, a1)))
 
 
+def _mixture_inputs(
+    name: str,
+    params: object,
+    range_m: ArrayLike,
+    rss_db: ArrayLike,
+    p_prior: float | ArrayLike,
+    sigma_h0_db: float,
+    sigma_h1_db: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
+    """The checked inputs of the eq. (18) mixture: ranges, RSS, priors, sigma_H0, sigma_H1."""
+    if not isinstance(params, PathLossParameters):
+        raise TypeError(f"{name} must be PathLossParameters, got {type(params).__name__}")
+    d = _ranges(range_m)
+    rss = _rss(rss_db, d.size)
+    prior = _prior(p_prior, d.size)
+    s0 = _positive(sigma_h0_db, "sigma_h0_db", "dB")
+    s1 = _positive(sigma_h1_db, "sigma_h1_db", "dB")
+    return d, rss, prior, s0, s1
+
+
 def h0_posterior(
     range_m: ArrayLike,
     rss_db: ArrayLike,
@@ -270,13 +290,9 @@ def h0_posterior(
     beta' - 10 alpha' log10 d, s1^2)]. NaN where the RSS is not finite. ``p_prior`` is a
     scalar in (0, 1) or one prior per measurement in [0, 1].
     """
-    if not isinstance(params, PathLossParameters):
-        raise TypeError(f"params must be PathLossParameters, got {type(params).__name__}")
-    d = _ranges(range_m)
-    rss = _rss(rss_db, d.size)
-    prior = _prior(p_prior, d.size)
-    s0 = _positive(sigma_h0_db, "sigma_h0_db", "dB")
-    s1 = _positive(sigma_h1_db, "sigma_h1_db", "dB")
+    d, rss, prior, s0, s1 = _mixture_inputs(
+        "params", params, range_m, rss_db, p_prior, sigma_h0_db, sigma_h1_db
+    )
     out = np.full(d.size, np.nan)
     ok = np.isfinite(rss)
     if ok.any():
@@ -400,13 +416,9 @@ def em_path_loss(
     non-finite RSS are ignored (posterior NaN). The returned posteriors are those of the
     final parameters.
     """
-    if not isinstance(init, PathLossParameters):
-        raise TypeError(f"init must be PathLossParameters, got {type(init).__name__}")
-    d = _ranges(range_m)
-    rss_all = _rss(rss_db, d.size)
-    prior_all = _prior(p_prior, d.size)
-    s0 = _positive(sigma_h0_db, "sigma_h0_db", "dB")
-    s1 = _positive(sigma_h1_db, "sigma_h1_db", "dB")
+    d, rss_all, prior_all, s0, s1 = _mixture_inputs(
+        "init", init, range_m, rss_db, p_prior, sigma_h0_db, sigma_h1_db
+    )
     if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer) or max_iter < 0:
         raise ValueError(f"max_iter must be an int >= 0, got {max_iter!r}")
     tol = _real(tol_db, "tol_db", "dB")
