@@ -114,28 +114,35 @@ def summarize(campaign: Campaign, plan: Plan | None = None) -> PlanSummary:
     return _summarize_bistatic(campaign, plan, first)
 
 
-def _summarize_monostatic(c: MonostaticCampaign, plan: Plan, first: Capture) -> PlanSummary:
-    w, inst = c.waveform, c.instruments
-    instruments = [
-        InstrumentUse("vst", inst.vst.driver, inst.vst.resource),
-        InstrumentUse("lo_tx", inst.lo_tx.driver, inst.lo_tx.resource),
-        InstrumentUse("lo_rx", inst.lo_rx.driver, inst.lo_rx.resource),
-        InstrumentUse("rotator_tx", inst.rotator_tx.driver, inst.rotator_tx.port),
-        InstrumentUse("rotator_rx", inst.rotator_rx.driver, inst.rotator_rx.port),
-    ]
-    scan = c.plan.scan
-    notes = [
-        f"waveform: {w.n_active} subcarriers x {w.n_symbols} symbols, FFT {w.fft_size}, "
-        f"{first.sample_rate_hz / 1e6:g} MS/s, range cell c/2B = "
-        f"{SPEED_OF_LIGHT_M_S / (2 * w.n_active * w.scs_khz * 1e3):.3f} m",
-        f"scan {scan.start_deg:g}..{scan.stop_deg:g} deg step {scan.step_deg:g}",
-        f"cart moves between locations need a person (~{c.plan.relocation_s:g} s each)",
-    ]
+def _instrument_uses(
+    instruments: object, roles: tuple[tuple[str, str], ...]
+) -> list[InstrumentUse]:
+    """The instruments a campaign opens: each ``(role, address field)`` whose config is set."""
+    uses = []
+    for role, address_field in roles:
+        cfg = getattr(instruments, role)
+        if cfg is not None:
+            uses.append(InstrumentUse(role, cfg.driver, getattr(cfg, address_field)))
+    return uses
+
+
+def _summary(
+    c: Campaign,
+    plan: Plan,
+    first: Capture | SweepCapture,
+    *,
+    locations: int,
+    orientations: int,
+    directions_per_location: int,
+    instruments: list[InstrumentUse],
+    notes: list[str],
+) -> PlanSummary:
+    """The summary's counts that follow from the plan alike for both kinds."""
     return PlanSummary(
         kind=c.kind,
-        locations=plan.count(MoveCart),
-        orientations=len(set(c.plan.location_headings())),
-        directions_per_location=len(scan.directions_deg()),
+        locations=locations,
+        orientations=orientations,
+        directions_per_location=directions_per_location,
         captures=len(plan.captures()),
         samples_per_capture=first.n_samples,
         sample_rate_hz=first.sample_rate_hz,
@@ -145,18 +152,51 @@ def _summarize_monostatic(c: MonostaticCampaign, plan: Plan, first: Capture) -> 
     )
 
 
+def _summarize_monostatic(c: MonostaticCampaign, plan: Plan, first: Capture) -> PlanSummary:
+    w = c.waveform
+    instruments = _instrument_uses(
+        c.instruments,
+        (
+            ("vst", "resource"),
+            ("lo_tx", "resource"),
+            ("lo_rx", "resource"),
+            ("rotator_tx", "port"),
+            ("rotator_rx", "port"),
+        ),
+    )
+    scan = c.plan.scan
+    notes = [
+        f"waveform: {w.n_active} subcarriers x {w.n_symbols} symbols, FFT {w.fft_size}, "
+        f"{first.sample_rate_hz / 1e6:g} MS/s, range cell c/2B = "
+        f"{SPEED_OF_LIGHT_M_S / (2 * w.n_active * w.scs_khz * 1e3):.3f} m",
+        f"scan {scan.start_deg:g}..{scan.stop_deg:g} deg step {scan.step_deg:g}",
+        f"cart moves between locations need a person (~{c.plan.relocation_s:g} s each)",
+    ]
+    return _summary(
+        c,
+        plan,
+        first,
+        locations=plan.count(MoveCart),
+        orientations=len(set(c.plan.location_headings())),
+        directions_per_location=len(scan.directions_deg()),
+        instruments=instruments,
+        notes=notes,
+    )
+
+
 def _summarize_bistatic(c: BistaticCampaign, plan: Plan, first: SweepCapture) -> PlanSummary:
     w, inst = c.waveform, c.instruments
-    instruments = [
-        InstrumentUse("bs_usrp", inst.bs_usrp.driver, inst.bs_usrp.args),
-        InstrumentUse("ue_usrp", inst.ue_usrp.driver, inst.ue_usrp.args),
-        InstrumentUse("bs_array", inst.bs_array.driver, inst.bs_array.bridge),
-        InstrumentUse("ue_array", inst.ue_array.driver, inst.ue_array.bridge),
-    ]
-    for role in ("bs_rotator", "ue_rotator"):
-        rot = getattr(inst, role)
-        if rot is not None:
-            instruments.append(InstrumentUse(role, rot.driver, rot.port))
+    instruments = _instrument_uses(
+        inst,
+        (
+            ("bs_usrp", "args"),
+            ("ue_usrp", "args"),
+            ("bs_array", "bridge"),
+            ("ue_array", "bridge"),
+            ("bs_rotator", "port"),
+            ("ue_rotator", "port"),
+        ),
+    )
     notes = [
         f"SSB sweep: 64 SSBs ({w.burst_pattern} pattern) = {inst.bs_array.n_beams} BS x "
         f"{inst.ue_array.n_beams} UE beams per frame, {first.sample_rate_hz / 1e6:g} MS/s, "
@@ -165,15 +205,13 @@ def _summarize_bistatic(c: BistaticCampaign, plan: Plan, first: SweepCapture) ->
     ]
     if inst.bs_agent:
         notes.append(f"BS half runs on the node agent at {inst.bs_agent}")
-    return PlanSummary(
-        kind=c.kind,
+    return _summary(
+        c,
+        plan,
+        first,
         locations=plan.count(MoveUe),
         orientations=len(c.plan.orientations),
         directions_per_location=inst.bs_array.n_beams * inst.ue_array.n_beams,
-        captures=len(plan.captures()),
-        samples_per_capture=first.n_samples,
-        sample_rate_hz=first.sample_rate_hz,
-        wall_time_s=estimate_wall_time_s(plan),
         instruments=instruments,
         notes=notes,
     )
