@@ -77,6 +77,13 @@ def _fmt_xy(p: tuple[float, float]) -> str:
     return f"({p[0]:g}, {p[1]:g}) m"
 
 
+def _fmt_samples(n_samples: int, sample_rate_hz: float) -> str:
+    return (
+        f"{n_samples} samples ({n_samples / sample_rate_hz * 1e3:.4g} ms) at "
+        f"{sample_rate_hz / 1e6:g} MS/s"
+    )
+
+
 @dataclass(frozen=True)
 class Step:
     """One thing a campaign does. ``kind`` names the step type in counts and listings."""
@@ -86,6 +93,10 @@ class Step:
 
     def describe(self) -> str:
         return repr(self)
+
+    def rotator_targets(self) -> dict[str, float]:
+        """The azimuth each rotator role turns to in this step (none for most steps)."""
+        return {}
 
 
 @dataclass(frozen=True)
@@ -123,6 +134,9 @@ class PointHorns(Step):
     location_index: int
     direction_index: int
 
+    def rotator_targets(self) -> dict[str, float]:
+        return {"rotator_tx": self.tx_azimuth_deg, "rotator_rx": self.rx_azimuth_deg}
+
     def describe(self) -> str:
         return (
             f"horns to {self.direction_deg:g} deg (rotator_tx {self.tx_azimuth_deg:g}, "
@@ -147,9 +161,8 @@ class Capture(Step):
 
     def describe(self) -> str:
         return (
-            f"{self.capture_id}: {self.n_samples} samples "
-            f"({self.n_samples / self.sample_rate_hz * 1e3:.4g} ms) at "
-            f"{self.sample_rate_hz / 1e6:g} MS/s, looking at {self.azimuth_deg:g} deg"
+            f"{self.capture_id}: {_fmt_samples(self.n_samples, self.sample_rate_hz)}, "
+            f"looking at {self.azimuth_deg:g} deg"
         )
 
 
@@ -191,13 +204,13 @@ class Orient(Step):
     bs_azimuth_deg: float | None = None  # bs_rotator target
     needs_person: bool = False  # a side without a rotator must be turned by hand
 
+    def rotator_targets(self) -> dict[str, float]:
+        targets = {"ue_rotator": self.ue_azimuth_deg, "bs_rotator": self.bs_azimuth_deg}
+        return {role: az for role, az in targets.items() if az is not None}
+
     def describe(self) -> str:
         hand = " (by hand)" if self.needs_person else ""
-        targets = [
-            f"{side}_rotator {az:g}"
-            for side, az in (("ue", self.ue_azimuth_deg), ("bs", self.bs_azimuth_deg))
-            if az is not None
-        ]
+        targets = [f"{role} {az:g}" for role, az in self.rotator_targets().items()]
         rotators = f" [{', '.join(targets)} deg]" if targets else ""
         return (
             f"orient UE {self.ue_deg:g} deg, BS {self.bs_deg:g} deg{rotators}{hand} "
@@ -224,9 +237,8 @@ class SweepCapture(Step):
 
     def describe(self) -> str:
         return (
-            f"{self.capture_id}: {self.frames} frame(s), {self.n_samples} samples "
-            f"({self.n_samples / self.sample_rate_hz * 1e3:.4g} ms) at "
-            f"{self.sample_rate_hz / 1e6:g} MS/s"
+            f"{self.capture_id}: {self.frames} frame(s), "
+            f"{_fmt_samples(self.n_samples, self.sample_rate_hz)}"
         )
 
 
@@ -318,17 +330,13 @@ class Plan:
         and a guard shorter than the array's switching time; duplicate capture ids.
         """
         problems: list[PlanProblem] = []
-        if isinstance(self.campaign, MonostaticCampaign):
-            inst = self.campaign.instruments
-            for i, s in enumerate(self.steps):
-                if isinstance(s, PointHorns):
-                    problems += _limit_problems(
-                        i, s, "rotator_tx", inst.rotator_tx, s.tx_azimuth_deg
-                    )
-                    problems += _limit_problems(
-                        i, s, "rotator_rx", inst.rotator_rx, s.rx_azimuth_deg
-                    )
-        else:
+        inst = self.campaign.instruments
+        for i, s in enumerate(self.steps):
+            for role, target_deg in s.rotator_targets().items():
+                rotator = getattr(inst, role)
+                if rotator is not None:
+                    problems += _limit_problems(i, s, role, rotator, target_deg)
+        if isinstance(self.campaign, BistaticCampaign):
             problems += self._check_bistatic()
         ids = self.capture_ids()
         if len(set(ids)) != len(ids):
@@ -340,17 +348,6 @@ class Plan:
         c = self.campaign
         assert isinstance(c, BistaticCampaign)
         problems: list[PlanProblem] = []
-        inst = c.instruments
-        for i, s in enumerate(self.steps):
-            if isinstance(s, Orient):
-                if inst.ue_rotator is not None and s.ue_azimuth_deg is not None:
-                    problems += _limit_problems(
-                        i, s, "ue_rotator", inst.ue_rotator, s.ue_azimuth_deg
-                    )
-                if inst.bs_rotator is not None and s.bs_azimuth_deg is not None:
-                    problems += _limit_problems(
-                        i, s, "bs_rotator", inst.bs_rotator, s.bs_azimuth_deg
-                    )
         for track in c.plan.ue_tracks:
             for j, pairs in enumerate(orientation_sets(c.plan, len(track.points_m))):
                 if not pairs:

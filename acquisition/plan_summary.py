@@ -72,12 +72,7 @@ def _slew_s(rotator: RotatorConfig | None, angle_deg: float) -> float:
 def estimate_wall_time_s(plan: Plan) -> float:
     """Walk the plan: person moves, rotator slews (the slowest rotator counts), captures."""
     c = plan.campaign
-    inst = c.instruments
-    if isinstance(c, MonostaticCampaign):
-        rotators = {"tx": inst.rotator_tx, "rx": inst.rotator_rx}
-    else:
-        rotators = {"ue": inst.ue_rotator, "bs": inst.bs_rotator}
-    position: dict[str, float | None] = dict.fromkeys(rotators)
+    position: dict[str, float] = {}  # rotator role -> azimuth it stands at
     total = 0.0
     moved = False
     for step in plan.steps:
@@ -85,17 +80,11 @@ def estimate_wall_time_s(plan: Plan) -> float:
             total += c.plan.relocation_s if moved else 0.0
             moved = True
         elif isinstance(step, PointHorns | Orient):
-            targets = (
-                {"tx": step.tx_azimuth_deg, "rx": step.rx_azimuth_deg}
-                if isinstance(step, PointHorns)
-                else {"ue": step.ue_azimuth_deg, "bs": step.bs_azimuth_deg}
-            )
             slews = []
-            for role, target in targets.items():
-                if target is None:
-                    continue
-                here = position[role]
-                slews.append(_slew_s(rotators[role], 0.0 if here is None else target - here))
+            for role, target in step.rotator_targets().items():
+                here = position.get(role)
+                rotator = getattr(c.instruments, role)
+                slews.append(_slew_s(rotator, 0.0 if here is None else target - here))
                 position[role] = target
             total += max(slews, default=0.0)
         elif isinstance(step, Capture | SweepCapture):
