@@ -247,6 +247,22 @@ class Transmission:
         return out
 
 
+@dataclass(frozen=True)
+class _Link:
+    """One transmission reaching one receiver in one window: its paths and the tap span.
+
+    Taps h[k], k = ``k_lo``..``k_hi``, at sample rate ``fs`` cover every path's delay.
+    """
+
+    tr: Transmission
+    tx: Node
+    rx: Node
+    paths: Paths
+    fs: float
+    k_lo: int
+    k_hi: int
+
+
 class World:
     """Scenario, nodes, beams and transmissions, shared by all simulated instruments.
 
@@ -458,23 +474,15 @@ class World:
         return self._raytracer.trace(tx_xy_m, rx_xy_m)
 
     def _impulse_response(
-        self,
-        paths: Paths,
-        tx: Node,
-        rx: Node,
-        tx_beam: int,
-        rx_beam: int,
-        fs: float,
-        f_tx: float,
-        k_lo: int,
-        k_hi: int,
-        amplitudes: np.ndarray | None = None,
+        self, link: _Link, tx_beam: int, rx_beam: int, amplitudes: np.ndarray | None = None
     ) -> np.ndarray:
         """Taps h[k], k = k_lo..k_hi, of the band-limited baseband channel for one beam pair.
 
         ``amplitudes``: the paths' amplitudes with both patterns applied, when the caller has
         them (``sims.channel.path_amplitudes`` of this beam pair).
         """
+        paths, tx, rx, fs, k_lo, k_hi = link.paths, link.tx, link.rx, link.fs, link.k_lo, link.k_hi
+        f_tx = link.tr.rf_center_hz
         if amplitudes is None:
             amplitudes = path_amplitudes(
                 paths,
@@ -583,6 +591,7 @@ class World:
                 f"{tr.sample_rate_hz:g} S/s; resampling between radios is not modelled"
             )
         tx = self.node(tr.node)
+        link = _Link(tr, tx, rx, paths, fs, k_lo, k_hi)
         i0, i1 = n0 - k_hi, n0 + n - k_lo  # transmit samples that can reach this window
         out = acc if df == 0 else np.zeros(n, dtype=complex)
         tx_runs = tx.beam_runs(i0 / fs, i1 - i0, fs)
@@ -596,9 +605,7 @@ class World:
         ):
             # a looped waveform on for the whole window through one beam pair: the received
             # samples are a circular convolution over one period, y[m] = c[(m - k_lo - a0) mod N]
-            h = self._impulse_response(
-                paths, tx, rx, tx_runs[0][2], rx_runs[0][2], fs, tr.rf_center_hz, k_lo, k_hi
-            )
+            h = self._impulse_response(link, tx_runs[0][2], rx_runs[0][2])
             c = tr.circular_response(h)
             period = len(c)
             pos, phase = 0, (n0 - k_lo - a0) % period
@@ -607,9 +614,7 @@ class World:
                 out[pos : pos + take] += c[phase : phase + take]
                 pos, phase = pos + take, 0
         else:
-            self._convolve_runs(
-                tr, tx, rx, paths, i0, i1, n0, fs, k_lo, k_hi, tx_runs, rx_runs, out
-            )
+            self._convolve_runs(link, i0, n0, tx_runs, rx_runs, out)
         if df:
             m = np.arange(n0, n0 + n, dtype=float)
             out *= np.exp(2j * np.pi * df * m / fs)
@@ -617,23 +622,17 @@ class World:
 
     def _convolve_runs(
         self,
-        tr: Transmission,
-        tx: Node,
-        rx: Node,
-        paths: Paths,
+        link: _Link,
         i0: int,
-        i1: int,
         n0: int,
-        fs: float,
-        k_lo: int,
-        k_hi: int,
         tx_runs: list[tuple[int, int, int]],
         rx_runs: list[tuple[int, int, int]],
         out: np.ndarray,
     ) -> None:
         """Add each (TX run, RX run) piece of the transmission, convolved with its taps, to out."""
+        tr, fs, k_lo, k_hi = link.tr, link.fs, link.k_lo, link.k_hi
         n_taps = k_hi - k_lo + 1
-        pair_taps = self._beam_pair_taps(tr, tx, rx, paths, fs, k_lo, k_hi, tx_runs, rx_runs)
+        pair_taps = self._beam_pair_taps(link, tx_runs, rx_runs)
         spectra: dict[tuple[int, int, int], np.ndarray] = {}
         for s, e, tb in tx_runs:
             offset, seg = tr.sounding(i0 + s, i0 + e, fs)  # its silence adds nothing
@@ -655,17 +654,12 @@ class World:
 
     def _beam_pair_taps(
         self,
-        tr: Transmission,
-        tx: Node,
-        rx: Node,
-        paths: Paths,
-        fs: float,
-        k_lo: int,
-        k_hi: int,
+        link: _Link,
         tx_runs: list[tuple[int, int, int]],
         rx_runs: list[tuple[int, int, int]],
     ) -> Callable[[int, int], np.ndarray]:
         """taps(tx beam, rx beam): the impulse response of each beam pair, computed once."""
+        paths, tx, rx = link.paths, link.tx, link.rx
         taps: dict[tuple[int, int], np.ndarray] = {}
         # many beam pairs: each beam's pattern at the paths' angles once, not once per pair;
         # (gain g_tx) g_rx is path_amplitudes' own product, so the taps are the same bits
@@ -690,9 +684,7 @@ class World:
                         unit, tx_field=_isotropic, rx_field=rx.field_for_beam(rb), **headings
                     )
                 amplitudes = tx_part[tb] * rx_part[rb]
-            h = self._impulse_response(
-                paths, tx, rx, tb, rb, fs, tr.rf_center_hz, k_lo, k_hi, amplitudes
-            )
+            h = self._impulse_response(link, tb, rb, amplitudes)
             taps[(tb, rb)] = h
             return h
 
