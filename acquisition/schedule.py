@@ -62,7 +62,7 @@ there once and used here.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Literal
 
 import numpy as np
@@ -176,6 +176,13 @@ class SsbSweep:
     first_cp_samples: np.ndarray  # CP length of the SSB's first symbol
     bs_word: np.ndarray = field(repr=False)  # BS word (TX), latch high
     ue_word: np.ndarray = field(repr=False)  # UE word (RX), latch high
+
+    def __post_init__(self) -> None:
+        # every array is a read-only copy, however the sweep is built (ssb_sweep, replace)
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, np.ndarray):
+                object.__setattr__(self, f.name, _readonly(value))
 
     # ----------------------------------------------------------------- derived arrays
     @property
@@ -414,16 +421,16 @@ def ssb_sweep(
         latch_hold_samples=hold,
         bs_pins=bs_pins,
         ue_pins=ue_pins,
-        ssb_index=_readonly(k),
-        bs_beam=_readonly(bs_beam),
-        ue_beam=_readonly(ue_beam),
-        start_sample=_readonly(start),
-        end_sample=_readonly(end),
-        switch_sample=_readonly(switch),
-        clearance_samples=_readonly(switch - prev_end),
-        first_cp_samples=_readonly(first_cp),
-        bs_word=_readonly(_words(bs_beam, bs_pins, tx=True, latch=True)),
-        ue_word=_readonly(_words(ue_beam, ue_pins, tx=False, latch=True)),
+        ssb_index=k,
+        bs_beam=bs_beam,
+        ue_beam=ue_beam,
+        start_sample=start,
+        end_sample=end,
+        switch_sample=switch,
+        clearance_samples=switch - prev_end,
+        first_cp_samples=first_cp,
+        bs_word=_words(bs_beam, bs_pins, tx=True, latch=True),
+        ue_word=_words(ue_beam, ue_pins, tx=False, latch=True),
     )
 
 
