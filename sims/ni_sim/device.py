@@ -69,6 +69,7 @@ from typing import Any
 
 import numpy as np
 
+from instruments.checks import finite
 from sims.faults import check_fault
 from sims.ni_sim import _errors
 
@@ -165,13 +166,9 @@ class SimulatedVst:
         for label, lo in (("tx_lo", tx_lo), ("rx_lo", rx_lo)):
             if lo is not None and not callable(lo):
                 raise TypeError(f"{label} must be a callable returning (frequency_hz, rf_on)")
-        for label, value in (
-            ("tx_gain_db", tx_gain_db),
-            ("rx_gain_db", rx_gain_db),
-            ("rfsa_noise_figure_db", rfsa_noise_figure_db),
-        ):
-            if not (isinstance(value, int | float) and math.isfinite(value)):
-                raise ValueError(f"{label} must be a finite number in dB, got {value!r}")
+        tx_gain_db = finite("tx_gain_db", tx_gain_db, "dB")
+        rx_gain_db = finite("rx_gain_db", rx_gain_db, "dB")
+        rfsa_noise_figure_db = finite("rfsa_noise_figure_db", rfsa_noise_figure_db, "dB")
         if rf_band_hz is not None and not (0 < rf_band_hz[0] < rf_band_hz[1]):
             raise ValueError(
                 f"rf_band_hz must be (low_hz, high_hz) with 0 < low < high, got {rf_band_hz!r}"
@@ -184,10 +181,10 @@ class SimulatedVst:
         self.rx_node = rx_node
         self.tx_lo = tx_lo
         self.rx_lo = rx_lo
-        self.tx_gain_db = float(tx_gain_db)
-        self.rx_gain_db = float(rx_gain_db)
+        self.tx_gain_db = tx_gain_db
+        self.rx_gain_db = rx_gain_db
         self.rf_band_hz = rf_band_hz
-        self.rfsa_noise_figure_db = float(rfsa_noise_figure_db)
+        self.rfsa_noise_figure_db = rfsa_noise_figure_db
         self.adc_bits = adc_bits
         self.model = model
         self.serial_number = serial_number
