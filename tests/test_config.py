@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -334,6 +335,20 @@ def _fault(**spec) -> dict:
     return _mono(lambda d: d["simulation"].update(inject_faults=[spec]))
 
 
+def _set_at(data: dict, key: str, value: object) -> None:
+    """Set the value at a problem's key path (``plan.ue_tracks[0].name``) in ``data``."""
+    *parents, leaf = re.findall(r"\w+", key)
+    for part in parents:
+        data = data[int(part)] if part.isdigit() else data[part]
+    data[leaf] = value
+
+
+def _refused_at(what: str, base, key: str, value: object, words: str) -> tuple:
+    """A REFUSED row whose document (``base``: _mono or _bi) has ``value`` at ``key``, the
+    key path the problem must name."""
+    return (what, base(lambda d: _set_at(d, key, value)), key, words)
+
+
 CORRIDOR_TEXT = CORRIDOR.read_text()
 ALIAS_BOMB = "a: &a [x, x, x, x, x, x, x, x, x]\n" + "".join(
     f"{chr(98 + i)}: &{chr(98 + i)} [{', '.join(['*' + chr(97 + i)] * 9)}]\n" for i in range(9)
@@ -341,38 +356,13 @@ ALIAS_BOMB = "a: &a [x, x, x, x, x, x, x, x, x]\n" + "".join(
 
 REFUSED = [
     # (what, document or YAML text, key path, words in the message)
-    (
-        "settle_s .inf",
-        _mono(lambda d: d["instruments"]["rotator_tx"].update(settle_s=float("inf"))),
-        "instruments.rotator_tx.settle_s",
-        "finite",
-    ),
-    (
-        "relocation_s .inf",
-        _mono(lambda d: d["plan"].update(relocation_s=float("inf"))),
-        "plan.relocation_s",
-        "finite",
-    ),
-    (
-        "n_symbols 1e9",
-        _mono(lambda d: d["waveform"].update(n_symbols=10**9)),
-        "waveform.n_symbols",
-        "less than or equal to 11200",
-    ),
-    (
-        "count 1e9",
-        _mono(lambda d: d["plan"]["locations"].update(count=10**9)),
-        "plan.locations.count",
-        "less than or equal to 10000",
-    ),
-    (
-        "step_deg 1e-9",
-        _mono(lambda d: d["plan"]["scan"].update(step_deg=1e-9)),
-        "plan.scan.step_deg",
-        "at most 3601",
-    ),
-    ("5000-character name", _mono(lambda d: d.update(name="x" * 5000)), "name", "at most 64"),
-    ("NUL in a name", _mono(lambda d: d.update(name="a\x00b")), "name", "U+0000"),
+    _refused_at("settle_s .inf", _mono, "instruments.rotator_tx.settle_s", float("inf"), "finite"),
+    _refused_at("relocation_s .inf", _mono, "plan.relocation_s", float("inf"), "finite"),
+    _refused_at("n_symbols 1e9", _mono, "waveform.n_symbols", 10**9, "less than or equal to 11200"),
+    _refused_at("count 1e9", _mono, "plan.locations.count", 10**9, "less than or equal to 10000"),
+    _refused_at("step_deg 1e-9", _mono, "plan.scan.step_deg", 1e-9, "at most 3601"),
+    _refused_at("5000-character name", _mono, "name", "x" * 5000, "at most 64"),
+    _refused_at("NUL in a name", _mono, "name", "a\x00b", "U+0000"),
     ("alias bomb", ALIAS_BOMB, None, "more than 50000 values"),  # at the key the walk reached
     ("20 000 nested lists", "plan: " + "[" * 20_000 + "]" * 20_000 + "\n", "", "nesting depth"),
     (
@@ -381,94 +371,50 @@ REFUSED = [
         "",
         "nested deeper",
     ),
-    (
-        "UE track ../../evil",
-        _bi(lambda d: d["plan"]["ue_tracks"][0].update(name="../../evil")),
-        "plan.ue_tracks[0].name",
-        "letters, digits",
+    _refused_at(
+        "UE track ../../evil", _bi, "plan.ue_tracks[0].name", "../../evil", "letters, digits"
     ),
-    (
-        "UE track 'a b'",
-        _bi(lambda d: d["plan"]["ue_tracks"][0].update(name="a b")),
-        "plan.ue_tracks[0].name",
-        "letters, digits",
+    _refused_at("UE track 'a b'", _bi, "plan.ue_tracks[0].name", "a b", "letters, digits"),
+    _refused_at("campaign name as a path", _mono, "name", "../runs", "letters, digits"),
+    _refused_at("true as metres", _mono, "antenna_separation_m", True, "not true/false"),
+    _refused_at(
+        "true as deg/s", _mono, "instruments.rotator_tx.slew_deg_s", True, "not true/false"
     ),
-    (
-        "campaign name as a path",
-        _mono(lambda d: d.update(name="../runs")),
-        "name",
-        "letters, digits",
-    ),
-    (
-        "true as metres",
-        _mono(lambda d: d.update(antenna_separation_m=True)),
-        "antenna_separation_m",
-        "not true/false",
-    ),
-    (
-        "true as deg/s",
-        _mono(lambda d: d["instruments"]["rotator_tx"].update(slew_deg_s=True)),
-        "instruments.rotator_tx.slew_deg_s",
-        "not true/false",
-    ),
-    (
-        "true in a point",
-        _mono(lambda d: d["plan"]["locations"].update(start_m=[True, 1.0])),
-        "plan.locations.start_m",
-        "not true/false",
-    ),
+    _refused_at("true in a point", _mono, "plan.locations.start_m", [True, 1.0], "not true/false"),
     (
         "!!binary name",
         CORRIDOR_TEXT.replace("name: corridor-dry-run", "name: !!binary aGVsbG8="),
         "",
         "tag 'tag:yaml.org,2002:binary' is not allowed",
     ),
-    (
-        "slew_deg_s .inf",
-        _mono(lambda d: d["instruments"]["rotator_tx"].update(slew_deg_s=float("inf"))),
-        "instruments.rotator_tx.slew_deg_s",
-        "finite",
+    _refused_at(
+        "slew_deg_s .inf", _mono, "instruments.rotator_tx.slew_deg_s", float("inf"), "finite"
     ),
-    (
+    _refused_at(
         "slew_deg_s 1e-300",
-        _mono(lambda d: d["instruments"]["rotator_tx"].update(slew_deg_s=1e-300)),
+        _mono,
         "instruments.rotator_tx.slew_deg_s",
+        1e-300,
         "greater than or equal to 0.1",
     ),
-    (
-        "baudrate 1e20",
-        _mono(lambda d: d["instruments"]["rotator_tx"].update(baudrate=10**20)),
-        "instruments.rotator_tx.baudrate",
-        "64 bits",
-    ),
-    (
+    _refused_at("baudrate 1e20", _mono, "instruments.rotator_tx.baudrate", 10**20, "64 bits"),
+    _refused_at(
         "baudrate 12345",
-        _mono(lambda d: d["instruments"]["rotator_tx"].update(baudrate=12345)),
+        _mono,
         "instruments.rotator_tx.baudrate",
+        12345,
         "standard serial baud rate",
     ),
-    (
-        "rotator timeout .inf",
-        _mono(lambda d: d["instruments"]["rotator_tx"].update(timeout_s=float("inf"))),
-        "instruments.rotator_tx.timeout_s",
-        "finite",
+    _refused_at(
+        "rotator timeout .inf", _mono, "instruments.rotator_tx.timeout_s", float("inf"), "finite"
     ),
-    (
-        "fft_size 2^40",
-        _mono(lambda d: d["waveform"].update(fft_size=2**40)),
-        "waveform.fft_size",
-        "less than or equal to 65536",
-    ),
-    (
-        "max_range_m .inf",
-        _mono(lambda d: d["processing"].update(max_range_m=float("inf"))),
-        "processing.max_range_m",
-        "finite",
-    ),
-    (
+    _refused_at("fft_size 2^40", _mono, "waveform.fft_size", 2**40, "less than or equal to 65536"),
+    _refused_at("max_range_m .inf", _mono, "processing.max_range_m", float("inf"), "finite"),
+    _refused_at(
         "max_range_m beyond the unambiguous range",
-        _mono(lambda d: d["processing"].update(max_range_m=5000.0)),
+        _mono,
         "processing.max_range_m",
+        5000.0,
         "unambiguous range",
     ),
     (
@@ -483,10 +429,11 @@ REFUSED = [
         "processing.model_priors[0]",
         "finite",
     ),
-    (
+    _refused_at(
         "model priors that do not sum to 1",
-        _mono(lambda d: d["processing"].update(model_priors=[0.5, 0.2])),
+        _mono,
         "processing.model_priors",
+        [0.5, 0.2],
         "sum to 0.7",
     ),
     (
@@ -517,41 +464,47 @@ REFUSED = [
         "simulation.inject_faults[0].fault",
         "needs register and bit",
     ),
-    (
+    _refused_at(
         "bistatic bridge without a serial",
-        _bi(lambda d: d["instruments"]["bs_array"].update(bridge="ftdi://ftdi:232h/1")),
+        _bi,
         "instruments.bs_array.bridge",
+        "ftdi://ftdi:232h/1",
         "names no serial",
     ),
-    (
+    _refused_at(
         "two arrays on one bridge",
-        _bi(lambda d: d["instruments"]["ue_array"].update(bridge="ftdi://ftdi:232h:BS0001/1")),
+        _bi,
         "instruments.ue_array.bridge",
+        "ftdi://ftdi:232h:BS0001/1",
         "same device",
     ),
-    (
+    _refused_at(
         "bridge that is not a pyftdi URL",
-        _bi(lambda d: d["instruments"]["ue_array"].update(bridge="/dev/ttyUSB3")),
+        _bi,
         "instruments.ue_array.bridge",
+        "/dev/ttyUSB3",
         "pyftdi URL",
     ),
-    (
+    _refused_at(
         "bs_agent not an endpoint",
-        _bi(lambda d: d["instruments"].update(bs_agent="not an endpoint")),
+        _bi,
         "instruments.bs_agent",
+        "not an endpoint",
         "tcp://HOST:PORT",
     ),
-    (
+    _refused_at(
         "bs_agent port out of range",
-        _bi(lambda d: d["instruments"].update(bs_agent="tcp://127.0.0.1:99999")),
+        _bi,
         "instruments.bs_agent",
+        "tcp://127.0.0.1:99999",
         "ZMQ endpoint",
     ),
     ("duplicate key", CORRIDOR_TEXT + "name: again\n", "", "duplicate key 'name'"),
-    (
+    _refused_at(
         "VISA resource that is not one",
-        _mono(lambda d: d["instruments"]["lo_tx"].update(resource="not a visa string")),
+        _mono,
         "instruments.lo_tx.resource",
+        "not a visa string",
         "not a VISA resource string",
     ),
     (
@@ -562,22 +515,19 @@ REFUSED = [
         "instruments.lo_rx.resource",
         "TCP port",
     ),
-    (
+    _refused_at(
         "UHD args that are not key=value",
-        _bi(lambda d: d["instruments"]["bs_usrp"].update(args="x300 please")),
+        _bi,
         "instruments.bs_usrp.args",
+        "x300 please",
         "key=value",
     ),
-    (
-        "bad plan.locations line",
-        _mono(lambda d: d["plan"]["locations"].update(count="many")),
-        "plan.locations.count",
-        "valid integer",
-    ),
-    (
+    _refused_at("bad plan.locations line", _mono, "plan.locations.count", "many", "valid integer"),
+    _refused_at(
         "plan.locations neither a line nor a list",
-        _mono(lambda d: d["plan"].update(locations="here")),
+        _mono,
         "plan.locations",
+        "here",
         "a line {start_m, step_m, count} or a list of [x, y]",
     ),
     (
@@ -586,10 +536,11 @@ REFUSED = [
         "plan.locations[1]",
         "outside the scenario",
     ),
-    (
+    _refused_at(
         "I/Q rate above the radio's",
-        _bi(lambda d: d["waveform"].update(fft_size=2048)),
+        _bi,
         "waveform.fft_size",
+        2048,
         "245.76 MS/s, above the 200 MS/s",
     ),
     (
@@ -598,10 +549,11 @@ REFUSED = [
         "processing.range_cells",
         "chart cells",
     ),
-    (
+    _refused_at(
         "a GS-232B mount offset the protocol cannot command",
-        _mono(lambda d: d["instruments"]["rotator_rx"].update(mount_offset_deg=-180.0)),
+        _mono,
         "instruments.rotator_rx.mount_offset_deg",
+        -180.0,
         "equivalent offset in that range (e.g. 180)",
     ),
     (
@@ -610,12 +562,7 @@ REFUSED = [
         "waveform.tx_power_dbm",
         "would clip the BS DAC",
     ),
-    (
-        "an unhashable kind",
-        _mono(lambda d: d.update(kind=["monostatic"])),
-        "kind",
-        "must be one of",
-    ),
+    _refused_at("an unhashable kind", _mono, "kind", ["monostatic"], "must be one of"),
 ]
 
 
