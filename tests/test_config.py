@@ -64,89 +64,58 @@ def test_defaults_are_the_papers_values() -> None:
     assert b.instruments.bs_array.spacing_wl == 0.588
 
 
+def _set_at(data: dict, key: str, value: object) -> None:
+    """Set the value at a problem's key path (``plan.ue_tracks[0].name``) in ``data``."""
+    *parents, leaf = re.findall(r"\w+", key)
+    for part in parents:
+        data = data[int(part)] if part.isdigit() else data[part]
+    data[leaf] = copy.deepcopy(value)  # a fresh value in each document, as a literal gives
+
+
+def _bad_at(what: str, key: str, value: object, words: str) -> tuple:
+    """A BAD_INPUTS row that sets ``value`` at ``key``, the key path the problem must name."""
+    return (what, lambda d: _set_at(d, key, value), key, words)
+
+
 BAD_INPUTS = [
     # (what, mutate, expected key path, expected words)
-    ("unknown top-level key", lambda d: d.update(scan_speed=3), "scan_speed", "unknown key"),
-    (
-        "unknown nested key",
-        lambda d: d["plan"]["scan"].update(stpe_deg=1),
-        "plan.scan.stpe_deg",
-        "unknown key",
+    _bad_at("unknown top-level key", "scan_speed", 3, "unknown key"),
+    _bad_at("unknown nested key", "plan.scan.stpe_deg", 1, "unknown key"),
+    _bad_at("wrong type", "waveform.n_symbols", "many", "integer"),
+    _bad_at("negative bandwidth", "waveform.bandwidth_hz", -400e6, "greater than 0"),
+    _bad_at("scan step of 0", "plan.scan.step_deg", 0, ""),
+    _bad_at(
+        "scan step that does not divide the sector", "plan.scan.step_deg", 3.0, "does not divide"
     ),
-    (
-        "wrong type",
-        lambda d: d["waveform"].update(n_symbols="many"),
-        "waveform.n_symbols",
-        "integer",
-    ),
-    (
-        "negative bandwidth",
-        lambda d: d["waveform"].update(bandwidth_hz=-400e6),
-        "waveform.bandwidth_hz",
-        "greater than 0",
-    ),
-    ("scan step of 0", lambda d: d["plan"]["scan"].update(step_deg=0), "plan.scan.step_deg", ""),
-    (
-        "scan step that does not divide the sector",
-        lambda d: d["plan"]["scan"].update(step_deg=3.0),
-        "plan.scan.step_deg",
-        "does not divide",
-    ),
-    (
-        "FFT smaller than the active subcarriers",
-        lambda d: d["waveform"].update(fft_size=2048),
-        "waveform.fft_size",
-        "n_active",
-    ),
-    (
-        "FFT size not a power of two",
-        lambda d: d["waveform"].update(fft_size=4000),
-        "waveform.fft_size",
-        "power of two",
-    ),
-    (
+    _bad_at("FFT smaller than the active subcarriers", "waveform.fft_size", 2048, "n_active"),
+    _bad_at("FFT size not a power of two", "waveform.fft_size", 4000, "power of two"),
+    _bad_at(
         "max power above the hardware limit",
-        lambda d: d["instruments"]["lo_tx"].update(max_power_dbm=35.0),
         "instruments.lo_tx.max_power_dbm",
+        35.0,
         "hardware limit",
     ),
-    (
-        "power above the configured maximum",
-        lambda d: d["instruments"]["lo_rx"].update(power_dbm=17.0),
-        "instruments.lo_rx.power_dbm",
-        "max_power_dbm",
+    _bad_at(
+        "power above the configured maximum", "instruments.lo_rx.power_dbm", 17.0, "max_power_dbm"
     ),
-    (
+    _bad_at(
         "VST power above its hardware limit",
-        lambda d: d["instruments"]["vst"].update(max_power_dbm=25.0),
         "instruments.vst.max_power_dbm",
+        25.0,
         "hardware limit",
     ),
-    (
-        "LO that does not reach the carrier",
-        lambda d: d["instruments"]["lo_rx"].update(frequency_hz=24.0e9),
-        "instruments.lo_rx.frequency_hz",
-        "carrier",
+    _bad_at(
+        "LO that does not reach the carrier", "instruments.lo_rx.frequency_hz", 24.0e9, "carrier"
     ),
-    (
-        "unknown rotator driver",
-        lambda d: d["instruments"]["rotator_tx"].update(driver="spid"),
-        "instruments.rotator_tx.driver",
-        "gs232b",
-    ),
-    (
-        "inverted rotator limits",
-        lambda d: d["instruments"]["rotator_rx"].update(limits_deg=[90, -90]),
-        "instruments.rotator_rx.limits_deg",
-        "min < max",
-    ),
+    _bad_at("unknown rotator driver", "instruments.rotator_tx.driver", "spid", "gs232b"),
+    _bad_at("inverted rotator limits", "instruments.rotator_rx.limits_deg", [90, -90], "min < max"),
     (
         "missing required key",
         lambda d: d["instruments"].pop("lo_tx"),
         "instruments.lo_tx",
         "missing",
     ),
-    ("unknown kind", lambda d: d.update(kind="sonar"), "kind", "must be one of"),
+    _bad_at("unknown kind", "kind", "sonar", "must be one of"),
 ]
 
 
@@ -333,14 +302,6 @@ def _bi(mutate) -> dict:
 
 def _fault(**spec) -> dict:
     return _mono(lambda d: d["simulation"].update(inject_faults=[spec]))
-
-
-def _set_at(data: dict, key: str, value: object) -> None:
-    """Set the value at a problem's key path (``plan.ue_tracks[0].name``) in ``data``."""
-    *parents, leaf = re.findall(r"\w+", key)
-    for part in parents:
-        data = data[int(part)] if part.isdigit() else data[part]
-    data[leaf] = value
 
 
 def _refused_at(what: str, base, key: str, value: object, words: str) -> tuple:
