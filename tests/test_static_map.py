@@ -461,15 +461,17 @@ def test_em_is_monotone_in_likelihood_and_converges() -> None:
     assert em_path_loss(d, rss, start).converged
 
 
+@pytest.mark.parametrize(
+    "bad",
+    [{"p_prior": 0.0}, {"p_th": 1.5}, {"sigma_h1_db": -1.0}, {"history_locations": 0}],
+    ids=lambda bad: next(iter(bad)),
+)
+def test_selector_refuses_a_bad_setting_naming_it(bad: dict) -> None:
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        MeasurementSelector(**bad)
+
+
 def test_selector_rejects_bad_input() -> None:
-    with pytest.raises(ValueError, match="p_prior"):
-        MeasurementSelector(p_prior=0.0)
-    with pytest.raises(ValueError, match="p_th"):
-        MeasurementSelector(p_th=1.5)
-    with pytest.raises(ValueError, match="sigma_h1_db"):
-        MeasurementSelector(sigma_h1_db=-1.0)
-    with pytest.raises(ValueError, match="history_locations"):
-        MeasurementSelector(history_locations=0)
     with pytest.raises(TypeError, match="LocationScan"):
         MeasurementSelector().update([])  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="no path-loss estimate"):
