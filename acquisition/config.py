@@ -206,6 +206,17 @@ def _check_driver(name: str, kind: str) -> str:
     return name
 
 
+def _check_protocol_range(low_deg: float, high_deg: float, info: ValidationInfo, hint: str) -> None:
+    """Refuse rotator azimuths [low, high] that the configured driver's protocol cannot
+    command; ``hint`` says how to fix the config."""
+    span = PROTOCOL_AZIMUTH_RANGE_DEG.get(info.data.get("driver", ""))
+    if span and not (span[0] <= low_deg and high_deg <= span[1]):
+        raise ValueError(
+            f"the {info.data['driver']} protocol can only command azimuths in "
+            f"[{span[0]:g}, {span[1]:g}] deg; {hint}"
+        )
+
+
 def _check_power_ceiling(driver: str | None, max_power_dbm: float) -> float:
     info = DRIVERS.get(driver or "")
     hw = info.max_power_dbm if info else None
@@ -310,12 +321,7 @@ class RotatorConfig(StrictModel):
     def _ordered(cls, v: tuple[float, float], info: ValidationInfo) -> tuple[float, float]:
         if not v[0] < v[1]:
             raise ValueError("limits_deg must be [min, max] with min < max")
-        span = PROTOCOL_AZIMUTH_RANGE_DEG.get(info.data.get("driver", ""))
-        if span and not (span[0] <= v[0] and v[1] <= span[1]):
-            raise ValueError(
-                f"the {info.data['driver']} protocol can only command azimuths in "
-                f"[{span[0]:g}, {span[1]:g}] deg; use mount_offset_deg to shift the range"
-            )
+        _check_protocol_range(v[0], v[1], info, "use mount_offset_deg to shift the range")
         return v
 
     @field_validator("mount_offset_deg")
@@ -323,13 +329,8 @@ class RotatorConfig(StrictModel):
     def _offset_in_protocol_range(cls, v: float, info: ValidationInfo) -> float:
         # the offset is a rotator azimuth (the antenna faces forward there): one the
         # protocol can command
-        span = PROTOCOL_AZIMUTH_RANGE_DEG.get(info.data.get("driver", ""))
-        if span and not span[0] <= v <= span[1]:
-            raise ValueError(
-                f"the {info.data['driver']} protocol can only command azimuths in "
-                f"[{span[0]:g}, {span[1]:g}] deg; give the equivalent offset in that range "
-                f"(e.g. {v % 360:g})"
-            )
+        hint = f"give the equivalent offset in that range (e.g. {v % 360:g})"
+        _check_protocol_range(v, v, info, hint)
         return v
 
     def azimuth_for(self, direction_deg: float) -> float:
