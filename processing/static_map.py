@@ -548,6 +548,16 @@ def _accumulate(
 # ---------------------------------------------------------------------------------------
 
 
+def _ids_per_point(value: ArrayLike | None, k: int, name: str, expected: str) -> list[int | str]:
+    """One integer id per point of a scatterers.csv column, or empty fields for None."""
+    if value is None:
+        return [""] * k
+    ids = np.asarray(value)
+    if ids.shape != (k,) or not np.issubdtype(ids.dtype, np.integer):
+        raise ValueError(f"{name} must be {expected}, got shape {ids.shape} dtype {ids.dtype}")
+    return [int(v) for v in ids]
+
+
 def map_rows(
     method: str,
     location: int | ArrayLike | None,
@@ -574,18 +584,12 @@ def map_rows(
         raise ValueError("points must have finite coordinates")
     k = p.shape[0]
 
-    if location is None:
-        locs: list[int | str] = [""] * k
-    elif np.ndim(location) == 0:
-        locs = [_int(location, "location")] * k
+    if location is not None and np.ndim(location) == 0:
+        locs: list[int | str] = [_int(location, "location")] * k
     else:
-        loc_arr = np.asarray(location)
-        if loc_arr.shape != (k,) or not np.issubdtype(loc_arr.dtype, np.integer):
-            raise ValueError(
-                f"location must be an int, None, or {k} integer location indices, got "
-                f"shape {loc_arr.shape} dtype {loc_arr.dtype}"
-            )
-        locs = [int(v) for v in loc_arr]
+        locs = _ids_per_point(
+            location, k, "location", f"an int, None, or {k} integer location indices"
+        )
 
     if cov is None:
         var_x: list[float | str] = [""] * k
@@ -605,15 +609,7 @@ def map_rows(
         var_y = [float(v) for v in c[:, 1, 1]]
         cov_xy = [float(v) for v in c[:, 0, 1]]
 
-    if track is None:
-        tracks: list[int | str] = [""] * k
-    else:
-        t = np.asarray(track)
-        if t.shape != (k,) or not np.issubdtype(t.dtype, np.integer):
-            raise ValueError(
-                f"track must be None or {k} integer track ids, got shape {t.shape} dtype {t.dtype}"
-            )
-        tracks = [int(v) for v in t]
+    tracks = _ids_per_point(track, k, "track", f"None or {k} integer track ids")
 
     return [
         {
