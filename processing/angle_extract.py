@@ -34,6 +34,19 @@ Details the paper leaves open, decided here:
   e.g. a few dB above the noise per RE) guard against extracting noise; the SLAM stage
   tolerates the occasional false alarm or miss (IV-A).
 
+Stop at the noise (an addition to Algorithm 1; ``stop="noise"``, the default when the matrix
+carries the noise per RE that the RSRP stage measures on the zero REs of the PSS symbol,
+:class:`processing.rsrp.SweepRsrp`). The relative ε_re above stops once 95 % of the energy is
+explained, so a wall 13 dB or more under the LOS (less than 5 % of the energy) is never
+extracted, however far above the noise it is (on the raytrace suite, walls 16-18 dB under
+the LOS were lost this way). With the noise stop there is no energy rule: extraction goes on
+while the strongest residual element exceeds the noise per RE of its cell
+(:data:`NOISE_STOP_SNR_DB` = 0 dB: above it a cell's RSRP is more signal than noise),
+within ``max_paths``; side lobes and duplicates are still cancelled by the fitted footprints
+below. A matrix without noise (or ``stop="energy"``) uses ε_re, the paper's rule. Measured
+over the eight cached raytrace suite runs (101, 103, 104, 105, 107, 109, 112, 113): median UE
+error 0.83 -> 0.56 m, map OSPA 3.27 -> 2.92 m.
+
 Side lobes (an addition to Algorithm 1). With the default codebook (4 active elements, beams
 45 deg of phase apart) a path's gain two beams off its peak is a null and three beams off a
 side lobe about 11 dB down. The support box of eqs. (9)-(10) stops growing at that null, so
@@ -100,6 +113,8 @@ __all__ = [
     "DEFAULT_EPSILON_SE",
     "DEFAULT_MAX_PATHS",
     "DEFAULT_SIDELOBE_MARGIN_DB",
+    "NOISE_STOP_SNR_DB",
+    "STOP_RULES",
     "ExtractedPath",
     "PathFit",
     "SupportBox",
@@ -130,6 +145,10 @@ DEFAULT_EPSILON_SE = 0.1
 """Rate threshold of the energy a support box ring may still add, ε_se (not in the paper)."""
 DEFAULT_EPSILON_RE_FRACTION = 0.05
 """Remaining-energy threshold ε_re as a fraction of the matrix's total energy (not in the paper)."""
+STOP_RULES: tuple[str, ...] = ("noise", "energy")
+"""Where Angle-Extract stops: at the measured noise ("noise"), or at ε_re ("energy", the paper)."""
+NOISE_STOP_SNR_DB = 0.0
+"""With the noise stop, a residual peak is a path while its RSRP exceeds the noise per RE."""
 DEFAULT_MAX_PATHS = 10
 """Most paths extracted from one matrix."""
 DEFAULT_SIDELOBE_MARGIN_DB = 3.0
@@ -235,7 +254,7 @@ def _cancel(
     eps_se: float,
     eps_re: float,
     n_max: int,
-    floor: float | None,
+    floor: float | np.ndarray | None,
     sidelobe: _SidelobeModel | _ModelFootprints | None,
 ) -> list[SupportBox]:
     """The loop of Algorithm 1 on checked inputs; ``sidelobe`` predicts the known paths."""
@@ -245,7 +264,7 @@ def _cancel(
     while residual.sum() > eps_re and len(supports) < n_max:
         row, col = (int(i) for i in np.unravel_index(np.argmax(residual), shape))
         peak = float(residual[row, col])
-        if peak <= 0.0 or (floor is not None and peak < floor):
+        if peak <= 0.0 or (floor is not None and peak < np.broadcast_to(floor, shape)[row, col]):
             break
         half = 1
         eta = float(residual[_box(shape, row, col, half)].sum())  # eq. (10)
@@ -657,6 +676,7 @@ def angle_extract(
     angle_method: str = "fit",
     ue_codebook: DftCodebook | None = None,
     bs_codebook: DftCodebook | None = None,
+    stop: str = "noise",
 ) -> list[ExtractedPath]:
     """Angle-Extract (Algorithm 1) on an RSRP matrix: z_t of eq. (6) with each path's RSRP.
 
@@ -668,7 +688,9 @@ def angle_extract(
     (module docstring; ``ue_codebook``/``bs_codebook`` default to :class:`DftCodebook`, and
     must be the ones the matrix was measured with); "dictionary" reports the
     orientation-compensated dictionary angles of the strongest cell (Algorithm 1 as written),
-    with the standard deviation of a uniform error over one dictionary cell.
+    with the standard deviation of a uniform error over one dictionary cell. ``stop``
+    "noise" (default) stops at the measured noise when the matrix carries it (module
+    docstring, "Stop"), else, as "energy", at ε_re.
     """
     if not isinstance(matrix, RsrpMatrix):
         raise TypeError(f"matrix must be a processing.rsrp.RsrpMatrix, got {type(matrix).__name__}")
@@ -679,9 +701,15 @@ def angle_extract(
     for name, cb in (("ue_codebook", ue_cb), ("bs_codebook", bs_cb)):
         if not isinstance(cb, DftCodebook):
             raise TypeError(f"{name} must be an instruments.codebook.DftCodebook, got {cb!r}")
+    if stop not in STOP_RULES:
+        raise ValueError(f"stop must be one of {STOP_RULES}, got {stop!r}")
     power = matrix.power_mw
-    threshold = _remaining_energy_mw(power, epsilon_re_mw, epsilon_re_fraction)
     floor = _peak_floor_mw(min_peak_rsrp_dbm)
+    if stop == "noise" and matrix.noise_dbm_per_re is not None:
+        threshold = 0.0  # no energy rule: every path above the noise is extracted
+        floor = _noise_floor_mw(matrix.noise_dbm_per_re, floor)
+    else:
+        threshold = _remaining_energy_mw(power, epsilon_re_mw, epsilon_re_fraction)
     gains = _BeamGains(matrix, ue_cb, bs_cb)
     if angle_method == "fit":
         eps_se = _check_positive("epsilon_se", epsilon_se)
@@ -732,6 +760,17 @@ def _peak_floor_mw(min_peak_rsrp_dbm: float | None) -> float | None:
     if not math.isfinite(float(min_peak_rsrp_dbm)):
         raise ValueError(f"min_peak_rsrp_dbm must be finite, got {min_peak_rsrp_dbm!r}")
     return 10.0 ** (float(min_peak_rsrp_dbm) / 10.0)
+
+
+def _noise_floor_mw(noise_dbm_per_re: np.ndarray, floor_mw: float | None) -> np.ndarray:
+    """Per cell, the smallest peak still extracted: the noise per RE times the detection SNR
+    (:data:`NOISE_STOP_SNR_DB`), and at least ``floor_mw``; where no noise was measured
+    (unmeasured cells, zero power) nothing is added."""
+    with np.errstate(invalid="ignore"):
+        noise_mw = np.where(
+            np.isfinite(noise_dbm_per_re), 10.0 ** ((noise_dbm_per_re + NOISE_STOP_SNR_DB) / 10), 0
+        )
+    return noise_mw if floor_mw is None else np.maximum(noise_mw, floor_mw)
 
 
 def _dictionary_fit(matrix: RsrpMatrix, gains: _BeamGains, s: SupportBox) -> PathFit:

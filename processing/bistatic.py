@@ -172,6 +172,7 @@ def process_capture(job: CaptureJob) -> CaptureResult:
     n_frames = max(1, min(job.frames, samples.size // spf))
     power_sum = np.zeros((job.sweep.n_bs_beams, job.sweep.n_ue_beams))
     power_count = np.zeros_like(power_sum)
+    noise_sum = np.zeros_like(power_sum)  # noise per RE, for Angle-Extract's noise stop
     n_missing = n_corrupted = 0
     cfo_hz: float = math.nan
     frame_start: int | None = None
@@ -189,18 +190,21 @@ def process_capture(job: CaptureJob) -> CaptureResult:
         ok = np.isfinite(pair_dbm)
         power_sum[ok] += 10.0 ** (pair_dbm[ok] / 10.0)
         power_count[ok] += 1
+        noise_sum[ok] += 10.0 ** (sweep_rsrp.pair_noise_dbm()[ok] / 10.0)
         if f == 0:
             cfo_hz, frame_start = sweep_rsrp.cfo_hz, sweep_rsrp.frame_start_sample
     with np.errstate(divide="ignore", invalid="ignore"):
         mean_dbm = np.where(
             power_count > 0, 10.0 * np.log10(power_sum / np.maximum(power_count, 1)), np.nan
         )
+        noise_dbm = np.where(power_count > 0, 10.0 * np.log10(noise_sum / power_count), np.nan)
     matrix = rsrp_matrix(
         mean_dbm,
         ue_orientation_deg=job.ue_orientation_deg,
         bs_orientation_deg=job.bs_orientation_deg,
         bs_codebook=job.bs_codebook,
         ue_codebook=job.ue_codebook,
+        noise_dbm_per_re=noise_dbm,
     )
     return CaptureResult(
         capture_id=job.capture_id,

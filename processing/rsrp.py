@@ -436,6 +436,13 @@ class SweepRsrp:
         out[self.bs_beam, self.ue_beam] = self.rsrp_dbm
         return out
 
+    def pair_noise_dbm(self) -> np.ndarray:
+        """Noise per RE in dBm per pair, laid out as :meth:`pair_rsrp_dbm`; NaN if unusable."""
+        out = np.full((self.n_bs_beams, self.n_ue_beams), np.nan)
+        ok = self.valid
+        out[self.bs_beam[ok], self.ue_beam[ok]] = self.noise_dbm_per_re[ok]
+        return out
+
 
 def measure_sweep_rsrp(
     samples: ArrayLike,
@@ -647,7 +654,10 @@ class RsrpMatrix:
     the orientation-compensated global azimuths (dictionary angle + orientation, wrapped to
     (-180, 180]) of those beams; ``ue_beam``, ``bs_beam`` their codebook indices and
     ``ue_orientation_deg``, ``bs_orientation_deg`` the orientation (the paper's alpha) of
-    the array each row / column was measured with.
+    the array each row / column was measured with. ``noise_dbm_per_re[row, col]``, when
+    known, is the noise power per RE measured with that cell's SSBs (:class:`SweepRsrp`,
+    the zero REs of the PSS symbol; NaN where not measured), which lets Angle-Extract stop
+    at the noise (:mod:`processing.angle_extract`); ``None`` when no noise was measured.
     """
 
     rsrp_dbm: np.ndarray
@@ -657,6 +667,7 @@ class RsrpMatrix:
     bs_beam: np.ndarray
     ue_orientation_deg: np.ndarray
     bs_orientation_deg: np.ndarray
+    noise_dbm_per_re: np.ndarray | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -689,6 +700,7 @@ def rsrp_matrix(
     bs_orientation_deg: float,
     bs_codebook: DftCodebook | None = None,
     ue_codebook: DftCodebook | None = None,
+    noise_dbm_per_re: ArrayLike | None = None,
 ) -> RsrpMatrix:
     """The RSRP matrix R_{p,q} of eq. (8) for one orientation pair, orientation-compensated.
 
@@ -697,10 +709,14 @@ def rsrp_matrix(
     ``n`` BS beam ``bs_order[n]``, with the orders of the eq. (7) dictionary (5, 6, 7, 0, 1,
     2, 3, 4 for the default codebook), so ``R[m, n] = r[bs_order[n], ue_order[m]]``. The
     orientations are the paper's alpha_u and alpha_pa (degrees; Tables I/II).
+    ``noise_dbm_per_re`` (same layout as ``pair_rsrp_dbm``; a :class:`SweepRsrp` brings its
+    own) is the measured noise per RE of each pair, kept in the matrix's layout.
     """
     bs_cb = _check_codebook("bs_codebook", bs_codebook)
     ue_cb = _check_codebook("ue_codebook", ue_codebook)
     if isinstance(pair_rsrp_dbm, SweepRsrp):
+        if noise_dbm_per_re is None:
+            noise_dbm_per_re = pair_rsrp_dbm.pair_noise_dbm()
         pair_rsrp_dbm = pair_rsrp_dbm.pair_rsrp_dbm()
     r = np.asarray(pair_rsrp_dbm)
     if r.dtype == np.bool_ or not (
@@ -721,8 +737,10 @@ def rsrp_matrix(
     ue_order = ue_cb.dictionary_beam_order()
     bs_order = bs_cb.dictionary_beam_order()
     matrix = r[np.ix_(bs_order, ue_order)].T
+    noise = _pair_noise(noise_dbm_per_re, expected)
     return RsrpMatrix(
         rsrp_dbm=matrix,
+        noise_dbm_per_re=None if noise is None else noise[np.ix_(bs_order, ue_order)].T,
         aoa_deg=wrap_angle_deg(ue_cb.dictionary_deg() + alpha_ue),
         aod_deg=wrap_angle_deg(bs_cb.dictionary_deg() + alpha_bs),
         ue_beam=ue_order.copy(),
@@ -730,6 +748,21 @@ def rsrp_matrix(
         ue_orientation_deg=np.full(ue_order.size, alpha_ue),
         bs_orientation_deg=np.full(bs_order.size, alpha_bs),
     )
+
+
+def _pair_noise(noise_dbm_per_re: ArrayLike | None, shape: tuple[int, int]) -> np.ndarray | None:
+    """``noise_dbm_per_re`` checked to be real dBm of shape (n_bs_beams, n_ue_beams), or None."""
+    if noise_dbm_per_re is None:
+        return None
+    noise = np.asarray(noise_dbm_per_re)
+    if noise.dtype == np.bool_ or not np.issubdtype(noise.dtype, np.number):
+        raise TypeError(f"noise_dbm_per_re must be real numbers in dBm, got dtype {noise.dtype}")
+    if noise.shape != shape or np.iscomplexobj(noise):
+        raise ValueError(
+            f"noise_dbm_per_re must be real dBm of shape (n_bs_beams, n_ue_beams) = {shape}, "
+            f"got {noise.shape}"
+        )
+    return noise.astype(float)
 
 
 def _distinct_orientations(values: Sequence[float]) -> np.ndarray:
@@ -812,8 +845,13 @@ def group_rsrp_matrices(matrices: Sequence[RsrpMatrix]) -> RsrpMatrix:
     row_at = np.concatenate([[0], np.cumsum(row_sizes)])
     col_at = np.concatenate([[0], np.cumsum(col_sizes)])
     grouped = np.full((row_at[-1], col_at[-1]), np.nan)
+    with_noise = all(m.noise_dbm_per_re is not None for m in matrices)
+    noise = np.full_like(grouped, np.nan) if with_noise else None
     for (p, q), i in placed.items():
-        grouped[row_at[p] : row_at[p + 1], col_at[q] : col_at[q + 1]] = matrices[i].rsrp_dbm
+        block = (slice(row_at[p], row_at[p + 1]), slice(col_at[q], col_at[q + 1]))
+        grouped[block] = matrices[i].rsrp_dbm
+        if noise is not None:
+            noise[block] = matrices[i].noise_dbm_per_re
 
     def stack(src: dict[int, RsrpMatrix], attr: str, n_blocks: int) -> np.ndarray:
         return np.concatenate([getattr(src[b], attr) for b in range(n_blocks)])
@@ -826,4 +864,5 @@ def group_rsrp_matrices(matrices: Sequence[RsrpMatrix]) -> RsrpMatrix:
         bs_beam=stack(col_src, "bs_beam", bs_blocks.size),
         ue_orientation_deg=stack(row_src, "ue_orientation_deg", ue_blocks.size),
         bs_orientation_deg=stack(col_src, "bs_orientation_deg", bs_blocks.size),
+        noise_dbm_per_re=noise,
     )

@@ -23,10 +23,17 @@ def _wrap(a: float) -> float:
 
 
 def noiseless_matrix(
-    paths: list[tuple[float, float, float]], pairs: list[tuple[float, float]] | None = None
+    paths: list[tuple[float, float, float]],
+    pairs: list[tuple[float, float]] | None = None,
+    noise_mw: float | None = None,
 ) -> RsrpMatrix:
-    """Grouped R of paths (aod_deg, aoa_deg, power_mw) over the orientation pairs (UE, BS)."""
+    """Grouped R of paths (aod_deg, aoa_deg, power_mw) over the orientation pairs (UE, BS).
+
+    With ``noise_mw`` (noise power per RE) every cell also gets the error of eq. (5) on
+    noise, |mean of 239 products of unit complex Gaussians| x noise, and carries the noise.
+    """
     pairs = pairs or [(u, b) for u in ALPHAS_DEG for b in ALPHAS_DEG]
+    rng = np.random.default_rng(12)
     mats = []
     for ue_deg, bs_deg in pairs:
         pair = np.full((8, 8), 1e-20)
@@ -34,8 +41,18 @@ def noiseless_matrix(
             gb = np.abs([CODEBOOK.pattern(i, aod - bs_deg) for i in range(8)]) ** 2
             gu = np.abs([CODEBOOK.pattern(j, aoa - ue_deg) for j in range(8)]) ** 2
             pair += p * np.outer(gb, gu)
+        noise = None
+        if noise_mw is not None:
+            z = rng.standard_normal((8, 8, 2)) @ np.array([1.0, 1j]) / np.sqrt(2 * 239)
+            pair = pair + noise_mw * np.abs(z)
+            noise = np.full((8, 8), 10 * np.log10(noise_mw))
         mats.append(
-            rsrp_matrix(10 * np.log10(pair), ue_orientation_deg=ue_deg, bs_orientation_deg=bs_deg)
+            rsrp_matrix(
+                10 * np.log10(pair),
+                ue_orientation_deg=ue_deg,
+                bs_orientation_deg=bs_deg,
+                noise_dbm_per_re=noise,
+            )
         )
     return group_rsrp_matrices(mats)
 
@@ -102,3 +119,25 @@ def test_paths_within_one_dictionary_cell_are_reported_once() -> None:
     ]
     assert len(near) == 1
     assert 40.0 <= near[0].aod_deg <= 52.0 and 60.0 <= near[0].aoa_deg <= 72.0
+
+
+def test_the_noise_stop_extracts_a_weak_path_above_the_noise() -> None:
+    # a wall 16 dB under the LOS (2.5 % of the energy) but 24 dB above the noise per RE:
+    # the paper's relative ε_re (95 % explained) stops before it, the noise stop finds it
+    truth = [(100.0, -80.0, 1e-8), (-30.0, 40.0, 1e-8 * 10**-1.6)]
+    m = noiseless_matrix(truth, noise_mw=1e-12)
+    by_noise = angle_extract(m)
+    by_energy = angle_extract(m, stop="energy")
+    assert len(by_energy) == 1
+    assert len(by_noise) == 2
+    for (aod, aoa, _), fit in zip(truth, by_noise, strict=True):
+        assert abs(_wrap(fit.aod_deg - aod)) < 1.0
+        assert abs(_wrap(fit.aoa_deg - aoa)) < 1.0
+
+
+def test_the_noise_stop_extracts_nothing_from_noise_alone() -> None:
+    m = noiseless_matrix([], noise_mw=1e-12)
+    assert angle_extract(m) == []
+    assert len(angle_extract(m, stop="energy")) >= 1  # ε_re keeps explaining the noise
+    with pytest.raises(ValueError, match="stop"):
+        angle_extract(m, stop="snr")

@@ -455,3 +455,31 @@ def test_side_lobes_of_a_separable_path_are_not_reported() -> None:
     assert all(b.peak_mw < 1e-12 for b in aware[2:])
     with pytest.raises(ValueError, match="row_block"):
         successive_cancellation(power, epsilon_re_mw=0.0, sidelobe_margin_db=3.0, row_block=[0])
+
+
+def test_the_noise_per_re_follows_its_cells_through_the_grouping() -> None:
+    # noise = RSRP - 30 dB in every pair: after the dictionary reordering of eq. (8) and the
+    # grouping of IV-A each cell's noise must still be its own pair's
+    rng = np.random.default_rng(3)
+    mats = []
+    for ue_deg, bs_deg in ((0.0, 0.0), (120.0, 0.0), (0.0, 240.0)):
+        r = rng.uniform(-110.0, -70.0, (8, 8))
+        mats.append(
+            rsrp_matrix(
+                r, ue_orientation_deg=ue_deg, bs_orientation_deg=bs_deg, noise_dbm_per_re=r - 30
+            )
+        )
+    grouped = group_rsrp_matrices(mats)
+    ok = grouped.measured
+    assert grouped.noise_dbm_per_re is not None
+    np.testing.assert_allclose(grouped.noise_dbm_per_re[ok], grouped.rsrp_dbm[ok] - 30.0)
+    assert np.all(np.isnan(grouped.noise_dbm_per_re[~ok]))
+    bare = rsrp_matrix(np.zeros((8, 8)), ue_orientation_deg=0.0, bs_orientation_deg=120.0)
+    assert group_rsrp_matrices([*mats, bare]).noise_dbm_per_re is None  # not all measured
+    with pytest.raises(ValueError, match="noise_dbm_per_re"):
+        rsrp_matrix(
+            np.zeros((8, 8)),
+            ue_orientation_deg=0.0,
+            bs_orientation_deg=0.0,
+            noise_dbm_per_re=np.zeros((8, 4)),
+        )
