@@ -33,7 +33,7 @@ import math
 import time
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -377,15 +377,7 @@ def _select(scans: Sequence[LocationScan], p: Any) -> list[LocationScan]:
         sigma_h0_db=p.sigma_h0_db,
         sigma_h1_db=p.sigma_h1_db,
     )
-    out = []
-    for scan in scans:
-        keep = selector.update(scan) if scan.detections else []
-        out.append(
-            replace(
-                scan, detections=tuple(d for d, k in zip(scan.detections, keep, strict=True) if k)
-            )
-        )
-    return out
+    return selector.select_all(scans)
 
 
 class TrackingResult(NamedTuple):

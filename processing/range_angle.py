@@ -374,18 +374,6 @@ class RangeAngleGrid:
             self.delays_s[:, None], self.angles_deg[None, :], d_ant_m, baseline_deg=baseline_deg
         )
 
-    def cell_xy(
-        self,
-        d_ant_m: float,
-        ue_xy_m: Sequence[float] = (0.0, 0.0),
-        ue_heading_deg: float = 0.0,
-        *,
-        baseline_deg: float = CART_BASELINE_DEG,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Floor-plan x, y of every cell (eq. (15)), each (C_R, C_phi)."""
-        rho = self.cell_ranges_m(d_ant_m, baseline_deg=baseline_deg)
-        return cells_to_xy(rho, self.angles_deg[None, :], ue_xy_m, ue_heading_deg)
-
 
 # ---------------------------------------------------------------------------------------
 # the model matrices: C (eq. (9), (11c)) and G (eq. (11b), (13c))

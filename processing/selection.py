@@ -628,7 +628,13 @@ class MeasurementSelector:
         return [bool(k) for k in keep]
 
     def select(self, scan: LocationScan) -> LocationScan:
-        """:meth:`update`, returning the scan with only the kept detections."""
+        """:meth:`update`, returning the scan with only the kept detections.
+
+        A location without detections is returned as it is and does not enter the EM history
+        (it holds no range or RSS to fit).
+        """
+        if not scan.detections:
+            return scan
         keep = self.update(scan)
         kept = tuple(det for det, k in zip(scan.detections, keep, strict=True) if k)
         return replace(scan, detections=kept)
