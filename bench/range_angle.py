@@ -102,7 +102,10 @@ def timed(fn, repeats: int = 1, label: str | None = None):
     return out, best
 
 
-def main() -> None:
+def _problem() -> tuple[
+    UplinkRadarWaveform, np.ndarray, RangeAngleGrid, np.ndarray, RangeAngleModel
+]:
+    """The paper-size waveform, scan, grid, a synthesised capture and its model."""
     wf = UplinkRadarWaveform(n_active=3168, fft_size=4096, n_symbols=28, seed=0)
     scan = np.linspace(-50.0, 50.0, 101)
     grid = RangeAngleGrid(30.0, 391, 221, (-50.0, 50.0))
@@ -117,7 +120,11 @@ def main() -> None:
         f"model (C, G, Gram matrices, eigenvalues; once per grid/scan): {t_model:.2f} s; "
         f"lambda_max(C^H C) = {model.lmax_range:.4g}, lambda_max(G G^H) = {model.lmax_pattern:.4g}"
     )
+    return wf, scan, grid, y, model
 
+
+def _integration(wf: UplinkRadarWaveform, scan: np.ndarray, y: np.ndarray, model: RangeAngleModel):
+    """Coherent integration against its FFT floor, the LS chart and the back-projection."""
     x = wf.symbols_freq
     rng = np.random.default_rng(0)
     shape = (scan.size, wf.n_symbols, wf.fft_size)
@@ -131,7 +138,11 @@ def main() -> None:
     ls, t_ls = timed(lambda: ls_chart(z, model), 3)
     _, t_bp = timed(lambda: model.back_projection(z), 3, "bp")
     print(f"LS chart (chirp-z + pattern) {t_ls * 1e3:.0f} ms; back-projection {t_bp * 1e3:.0f} ms")
+    return z, ls, t_bp
 
+
+def _solvers(z: np.ndarray, model: RangeAngleModel, ls: np.ndarray) -> dict:
+    """Algorithm 1, and FISTA to its objective (working set, full grid) and by its own rule."""
     ista, t_ista = timed(
         lambda: ista_chart(z, model, beta=0.5, tol=TOL, max_iter=MAX_ITER), label="ista"
     )
@@ -149,6 +160,16 @@ def main() -> None:
         )
     )
     rule, t_rule = timed(lambda: fista_chart(z, model, tol=TOL, max_iter=150), 3)
+    return {
+        "ista": (ista, t_ista), "dense": t_ista_dense, "fista": (fista, t_fista),
+        "full": (full, t_full), "rule": (rule, t_rule),
+    }  # fmt: skip
+
+
+def _report(runs: dict, t_bp: float) -> None:
+    """One line a solver, then the equal-objective ratios by wall clock and CPU time."""
+    (ista, t_ista), t_ista_dense = runs["ista"], runs["dense"]
+    (fista, t_fista), (full, t_full), (rule, t_rule) = runs["fista"], runs["full"], runs["rule"]
 
     def line(name: str, res, t: float) -> str:
         per = t / max(res.iterations, 1)
@@ -158,9 +179,10 @@ def main() -> None:
         )
 
     print(line("ISTA, Algorithm 1 (beta 0.5, tol 1e-3)", ista, t_ista))
+    per_dense_s = t_ista_dense / max(ista.iterations, 1)
     print(
         f"{'  same with dense Gram products (estimated)':<46} {ista.iterations:5d} it"
-        f"{'':9} {t_ista_dense * 1e3:8.1f} ms {t_dense * 1e3:6.2f} ms/it"
+        f"{'':9} {t_ista_dense * 1e3:8.1f} ms {per_dense_s * 1e3:6.2f} ms/it"
     )
     print(line("FISTA + restart, working set, to ISTA's F", fista, t_fista))
     print(line("FISTA + restart, full grid, to ISTA's F", full, t_full))
@@ -179,6 +201,18 @@ def main() -> None:
         f"Algorithm 1 (structured) {cpu['ista'] * 1e3:.0f} ms, {cpu['ista'] / cpu['fista']:.0f}x"
     )
 
+
+def _detections(
+    y: np.ndarray,
+    wf: UplinkRadarWaveform,
+    grid: RangeAngleGrid,
+    model: RangeAngleModel,
+    ls: np.ndarray,
+    runs: dict,
+) -> None:
+    """Each solver's detections beside the synthesised targets."""
+    x = wf.symbols_freq
+    ista, fista, rule = runs["ista"][0], runs["fista"][0], runs["rule"][0]
     noise_std = ls_noise_std(model, estimate_noise_variance(y, x), x)
     gain_db = 20 * np.log10(model.boresight_gain)
     for name, res in (("ISTA", ista), ("FISTA (working set)", fista), ("FISTA own rule", rule)):
@@ -190,6 +224,14 @@ def main() -> None:
         print(f"{name + ' detections:':<30} {found}")
     truth = ", ".join(f"({r:.2f} m, {a:+.1f} deg)" for r, a, _ in TARGETS)
     print(f"{'truth:':<30} {truth}")
+
+
+def main() -> None:
+    wf, scan, grid, y, model = _problem()
+    z, ls, t_bp = _integration(wf, scan, y, model)
+    runs = _solvers(z, model, ls)
+    _report(runs, t_bp)
+    _detections(y, wf, grid, model, ls, runs)
 
 
 if __name__ == "__main__":
