@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from builders import ROOT
 
 from acquisition import session
 from acquisition.config import load_config
@@ -31,7 +32,6 @@ from processing.bistatic import (
     process_point,
 )
 
-ROOT = Path(__file__).resolve().parents[1]
 HALL = ROOT / "configs" / "hall_slam_dry_run.yaml"
 N_POINTS = 5
 

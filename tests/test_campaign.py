@@ -15,6 +15,7 @@ from pathlib import Path
 import builders
 import pytest
 import yaml
+from builders import ROOT
 
 from acquisition import session
 from acquisition.campaign import needed_steps
@@ -23,7 +24,6 @@ from acquisition.plan import build_plan
 from acquisition.recorder import verify_capture
 from acquisition.run_dir import Manifest
 
-ROOT = Path(__file__).resolve().parents[1]
 # one definition, in builders.py (the conftest fixtures small_config, data_bytes); re-exported
 # for the module that still imports them from here (test_monostatic_pipeline)
 small_config = builders.corridor_config

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from builders import ROOT
 
 from acquisition.config import (
     BistaticCampaign,
@@ -23,7 +24,6 @@ from acquisition.config import (
 from acquisition.plan_summary import summarize
 from instruments.validation import ConfigError
 
-ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = sorted((ROOT / "configs").glob("*.yaml"))
 CORRIDOR = ROOT / "configs" / "corridor_dry_run.yaml"
 HALL = ROOT / "configs" / "hall_slam_dry_run.yaml"

@@ -40,6 +40,7 @@ from unittest import mock
 
 import pytest
 import yaml
+from builders import ROOT
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -50,7 +51,6 @@ from acquisition.plan_summary import summarize
 from acquisition.preflight import Prepared, prepare
 from instruments.validation import MAX_PROBLEMS_SHOWN, parse_yaml
 
-ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = sorted((ROOT / "configs").glob("*.yaml"))
 SCENARIOS = {p.stem: p for p in (ROOT / "sims" / "scenarios").glob("*.yaml")}
 EXAMPLES = int(os.environ.get("MMSENSE_FUZZ_EXAMPLES", "150"))

@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 import pytest
+from builders import ROOT
 from test_monitor import monitor_config
 
 from acquisition import session
@@ -32,7 +33,6 @@ from acquisition.plan import build_plan
 
 webdriver = pytest.importorskip("selenium.webdriver")
 
-ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMEDRIVER = Path(shutil.which("chromedriver") or "/usr/bin/chromedriver")
 CHROMIUM_ARGS = (

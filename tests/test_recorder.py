@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import sigmf
+from builders import ROOT
 from sigmf.utils import parse_iso8601_datetime
 
 from acquisition.disk_rate import write_rate_bytes_per_s
@@ -45,7 +46,6 @@ from acquisition.recorder import (
     verify_capture,
 )
 
-ROOT = Path(__file__).resolve().parents[1]
 FS_HZ = 122.88e6
 F_RF_HZ = 28e9
 BUF = 4096

@@ -11,10 +11,9 @@ from pathlib import Path
 
 import pytest
 import yaml
+from builders import ROOT
 
 from acquisition.run_dir import Manifest, RunDirectory, RunDirectoryError
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_create_lays_out_the_contract(tmp_path: Path) -> None:

@@ -5,17 +5,16 @@ from __future__ import annotations
 import subprocess
 import sys
 import textwrap
-from pathlib import Path
 
 import numpy as np
 import pytest
+from builders import ROOT
 
 from acquisition.scenario import Scenario
 from sims.world import SimulationError, World
 from sims.world_service import RemoteWorld, WorldServer
 
 FS, FC = 122.88e6, 28e9
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def make_world() -> World:
