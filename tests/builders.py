@@ -1,6 +1,5 @@
 """Builders the test modules share: small dry-run configs, a run's capture bytes, a free port,
-a dry run with injected faults, the check that a killed and resumed run equals an
-uninterrupted one.
+a dry run with injected faults.
 
 ``conftest.py`` offers each as a fixture; helpers that are not tests import them from here
 (test modules never import each other).
@@ -84,20 +83,6 @@ def faulted_dry_run(config: Path, run_path: Path, n_captures: int) -> list[dict[
     faults = reading.faults()
     assert all(f["action"] == "retry" for f in faults)
     return faults
-
-
-def assert_resumed_like_uninterrupted(run: Path, expected: dict[str, bytes]) -> None:
-    """A run that was killed and resumed: the same capture bytes as the uninterrupted run
-    (``expected``, from :func:`capture_data_bytes`), and a run log that started, resumed and
-    finished."""
-    from acquisition.run_dir import Manifest
-
-    got = capture_data_bytes(run)
-    assert got.keys() == expected.keys()
-    for cid in expected:
-        assert got[cid] == expected[cid], f"{cid} differs from the uninterrupted run"
-    events = [r["event"] for r in Manifest(run / "manifest.jsonl").read().of_type("run")]
-    assert events[0] == "start" and events[-1] == "finished" and "resume" in events
 
 
 def detection_at(

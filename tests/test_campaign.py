@@ -204,7 +204,12 @@ def test_resume_after_sigkill_equals_uninterrupted_run(
         )
         assert r.returncode == 0, (r.stdout, r.stderr)
     assert kills >= 1
-    builders.assert_resumed_like_uninterrupted(run, expected)
+    got = data_bytes(run)
+    assert got.keys() == expected.keys()
+    for cid in expected:
+        assert got[cid] == expected[cid], f"{cid} differs from the uninterrupted run"
+    events = [r["event"] for r in Manifest(run / "manifest.jsonl").read().of_type("run")]
+    assert events[0] == "start" and events[-1] == "finished" and "resume" in events
 
 
 def _flaky_reopen(monkeypatch: pytest.MonkeyPatch, role: str, failures: int | None) -> list[str]:
