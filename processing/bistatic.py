@@ -108,11 +108,11 @@ ADC_CLIP_AMPLITUDE = 1.0
 """|I| or |Q| of a saturated sc16 sample in full-scale units (32767 / 32767)."""
 
 DEFAULT_PATH_DYNAMIC_RANGE_DB: float | None = None
-"""Optional floor for Angle-Extract, in dB under the strongest RSRP of R. ``None`` (the
-paper's Algorithm 1, ε_re = 5 % of the energy, with its side-lobe rule: a path's own codebook
-side lobes, about 11 dB under it, are predicted from its row and column and not reported; see
-``processing.angle_extract``). A 10-15 dB floor cut real wall reflections on the hall dry run,
-so no floor is the default."""
+"""Optional floor for Angle-Extract, in dB under the strongest RSRP of R. ``None``: extraction
+stops at the measured noise per RE carried by R (or, without it, the paper's ε_re = 5 % of the
+energy), with the side-lobe rule: a path's own codebook side lobes, about 11 dB under it, are
+predicted from its row and column and not reported; see ``processing.angle_extract``).
+A 10-15 dB floor cut real wall reflections on the hall dry run, so no floor is the default."""
 
 TRAJECTORY_CSV_COLUMNS: tuple[str, ...] = ("ue", "step", "x", "y", "var_x", "var_y")
 FEATURES_CSV_COLUMNS: tuple[str, ...] = ("id", "kind", "x", "y", "existence")
