@@ -54,12 +54,18 @@ def machine_workers() -> int:
 def local_client(workers: int | None = None) -> Iterator[Any]:
     """A ``LocalCluster`` of ``workers`` single-threaded worker processes (default: one per
     core) and a client of it, both closed on exit."""
+    import dask
     from distributed import Client, LocalCluster
 
     n = workers or machine_workers()
     if n < 1:
         raise ValueError(f"workers must be >= 1, got {n}")
+    # Dask's nanny sets MALLOC_TRIM_THRESHOLD_=65536 in its workers; setting it at all turns off
+    # glibc's dynamic mmap threshold, so every NumPy temporary over 128 KiB is mmapped and
+    # unmapped again: a paper-size location then took 3x the CPU (12.8 s against 4.3 s for three
+    # locations, 15 M against 0.08 M minor page faults). Leave glibc's default in our workers.
     with (
+        dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}),
         LocalCluster(
             n_workers=n,
             threads_per_worker=1,
