@@ -127,3 +127,17 @@ def test_two_runs_in_one_call_land_in_their_own_processed(runs, client, capsys) 
             k: v for k, v in ref.items() if k.endswith(".csv")
         }
     assert a_out["detections.csv"] != b_out["detections.csv"]  # two runs, not one twice
+
+
+def _malloc_trim_threshold() -> str | None:
+    return os.environ.get("MALLOC_TRIM_THRESHOLD_")
+
+
+def test_local_workers_keep_glibc_malloc_defaults() -> None:
+    """Dask's nanny sets MALLOC_TRIM_THRESHOLD_, which turns off glibc's dynamic mmap threshold
+    (every NumPy temporary over 128 KiB mmapped and unmapped: 3x the CPU of a paper-size
+    location); the project's local cluster leaves it unset in its workers."""
+    from processing.cluster import local_client
+
+    with local_client(1) as client:
+        assert set(client.run(_malloc_trim_threshold).values()) == {None}
