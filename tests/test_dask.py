@@ -133,11 +133,14 @@ def _malloc_trim_threshold() -> str | None:
     return os.environ.get("MALLOC_TRIM_THRESHOLD_")
 
 
-def test_local_workers_keep_glibc_malloc_defaults() -> None:
+def test_local_workers_keep_glibc_malloc_defaults(monkeypatch: pytest.MonkeyPatch) -> None:
     """Dask's nanny sets MALLOC_TRIM_THRESHOLD_, which turns off glibc's dynamic mmap threshold
     (every NumPy temporary over 128 KiB mmapped and unmapped: 3x the CPU of a paper-size
-    location); the project's local cluster leaves it unset in its workers."""
+    location); the project's local cluster does not set it in its workers. (A default
+    LocalCluster earlier in this process leaks it into os.environ, hence the delenv.)"""
     from processing.cluster import local_client
+
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
 
     with local_client(1) as client:
         assert set(client.run(_malloc_trim_threshold).values()) == {None}
