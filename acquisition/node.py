@@ -910,6 +910,10 @@ class NodeClient:
         self._req: zmq.Socket | None = None
         self._stop = threading.Event()
         self._last_beat: float | None = None
+        # when the monitor thread last finished draining the SUB socket: silence is counted
+        # only up to then, so a controller too busy to run that thread (GIL, a loaded host)
+        # does not mistake its own stall for the agent's
+        self._listened: float | None = None
         self._instance: str | None = None
         self.configured_instance: str | None = None
         self.events: deque[dict[str, Any]] = deque(maxlen=256)
@@ -939,20 +943,31 @@ class NodeClient:
         sub.connect(self.pub_endpoint)
         try:
             while not self._stop.is_set():
-                if not sub.poll(int(_POLL_S * 1000)):
-                    continue
-                try:
-                    _, body = sub.recv_multipart()
-                    message = json.loads(body)
-                except (ValueError, zmq.ZMQError):
-                    continue
-                if message.get("topic") == "heartbeat":
-                    self._last_beat = time.monotonic()
-                    self._instance = message.get("instance")
-                else:
-                    self.events.append(message)
+                if sub.poll(int(_POLL_S * 1000)):
+                    while self._take(sub):  # drain what queued while this thread waited
+                        pass
+                self._listened = time.monotonic()
         finally:
             sub.close(linger=0)
+
+    def _take(self, sub: zmq.Socket) -> bool:
+        """One queued monitor message (heartbeat or event), if any."""
+        try:
+            frames = sub.recv_multipart(zmq.NOBLOCK)
+        except zmq.ZMQError:  # zmq.Again: nothing queued
+            return False
+        try:
+            message = json.loads(frames[-1])
+        except ValueError:
+            return True
+        if not isinstance(message, dict):
+            return True
+        if message.get("topic") == "heartbeat":
+            self._last_beat = time.monotonic()
+            self._instance = message.get("instance")
+        else:
+            self.events.append(message)
+        return True
 
     def _ping(self) -> None:
         while not self._stop.wait(self.heartbeat_interval_s):
@@ -967,9 +982,8 @@ class NodeClient:
 
     @property
     def alive(self) -> bool:
-        """A heartbeat arrived within ``heartbeat_timeout_s``."""
-        beat = self._last_beat
-        return beat is not None and time.monotonic() - beat <= self.heartbeat_timeout_s
+        """A heartbeat arrived within ``heartbeat_timeout_s`` of listening."""
+        return self.silent_s() <= self.heartbeat_timeout_s
 
     @property
     def instance(self) -> str | None:
@@ -977,8 +991,13 @@ class NodeClient:
         return self._instance
 
     def silent_s(self) -> float:
-        beat = self._last_beat
-        return math.inf if beat is None else time.monotonic() - beat
+        """How long the monitor thread has listened without a heartbeat (infinite before the
+        first). Time this process did not get to listen (the thread starved) is not counted:
+        heartbeats sent meanwhile are still queued in the socket."""
+        beat, listened = self._last_beat, self._listened
+        if beat is None:
+            return math.inf
+        return max(0.0, (listened if listened is not None else beat) - beat)
 
     def wait_alive(self, timeout_s: float) -> bool:
         """Wait until heartbeats arrive (the agent is back); False after ``timeout_s``."""

@@ -161,6 +161,40 @@ def _start_agent(ready: Path, bind: str = "tcp://127.0.0.1:*", pub: str = "tcp:/
     return proc, json.loads(ready.read_text())
 
 
+def test_a_stalled_controller_does_not_take_its_own_stall_for_a_lost_agent(
+    tmp_path: Path,
+) -> None:
+    """The controller's monitor thread held up longer than the heartbeat timeout (a loaded host,
+    a long call holding the GIL): the heartbeats sent meanwhile wait in the socket, so the agent
+    is still alive and a request goes through."""
+    timeout_s = 1.0
+    proc, info = _start_agent(tmp_path / "ready.json")
+    try:
+        with NodeClient(
+            info["endpoint"], pub_endpoint=info["pub_endpoint"], heartbeat_timeout_s=timeout_s
+        ).start() as client:
+            assert client.wait_alive(10.0)
+            take, stalled = client._take, threading.Event()
+
+            def stall_once(sub: zmq.Socket) -> bool:
+                if not stalled.is_set():
+                    stalled.set()
+                    time.sleep(2.5 * timeout_s)
+                return take(sub)
+
+            client._take = stall_once  # type: ignore[method-assign]
+            assert stalled.wait(5.0)
+            stall_ends = time.monotonic() + 2.5 * timeout_s
+            while time.monotonic() < stall_ends:
+                assert client.alive, f"lost after {client.silent_s():.2f} s of a stall"
+                time.sleep(0.05)
+            assert client.request("hello")["pid"] == proc.pid
+            assert client.silent_s() <= timeout_s
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+
+
 def test_heartbeats_detect_a_killed_agent_and_its_restart(tmp_path: Path) -> None:
     timeout_s = 1.0
     proc, info = _start_agent(tmp_path / "ready.json")
@@ -299,7 +333,10 @@ def test_dry_run_pauses_and_resumes_across_an_agent_restart(tmp_path: Path) -> N
     assert sorted(reading.completed_captures()) == sorted(plan.capture_ids())
     assert all(verify_capture(run.captures, cid) for cid in plan.capture_ids())
     lost = [f for f in reading.faults() if f["error"]["instrument"] == "bs_agent"]
-    assert lost and all(f["action"] == "retry" for f in lost)
+    # the loss, then possibly more met while re-configuring the new agent on a loaded host
+    # (recorded as "recover", the next attempt decides): never a skip or an abort
+    assert lost and lost[0]["action"] == "retry"
+    assert {f["action"] for f in lost} <= {"retry", "recover"}
     assert {f["error"]["type"] for f in lost} <= {"AgentLost", "AgentNotReady"}
     restarted = json.loads((run_path / "agent" / "ready.json").read_text())
     assert restarted["pid"] != killed[0]  # the supervisor brought up a new agent
