@@ -73,7 +73,13 @@ from processing.rsrp import (
     measure_sweep_rsrp,
     rsrp_matrix,
 )
-from processing.slam import SlamParams, TrackResult, UeTrack, run_crowdsourced
+from processing.slam import (
+    SlamParams,
+    TrackResult,
+    UeTrack,
+    crowdsourced_map,
+    run_crowdsourced,
+)
 
 __all__ = [
     "FEATURES_CSV_COLUMNS",
@@ -591,7 +597,7 @@ def finish_run(
     metrics["position_error"], errors_of = position_scores(slam)
     if errors_of:
         metrics["mean_position_error_m"] = float(np.mean(np.concatenate(list(errors_of.values()))))
-    final = slam.results[-1].features if slam.results else []
+    final = crowdsourced_map(slam.results)
     final_xy = np.array([f.xy for f in final], dtype=float).reshape(-1, 2)
     metrics["map"] = {
         "n_pa": sum(f.kind == "pa" for f in final),
@@ -686,7 +692,7 @@ def _write_slam_csvs(
                 }
             )
     write_csv(out / "trajectory.csv", rows, TRAJECTORY_CSV_COLUMNS)
-    final = slam_results[-1].features if slam_results else []
+    final = crowdsourced_map(slam_results)
     write_csv(
         out / "features.csv",
         [
@@ -781,7 +787,7 @@ def _figures(
         true_xy = np.asarray(tr.points_m, dtype=float)
         ax.plot(true_xy[:, 0], true_xy[:, 1], "k--", lw=1, label=f"true track {tr.name}")
         ax.plot(res.ue_xy_m[:, 0], res.ue_xy_m[:, 1], ".-", lw=1.5, label=f"estimated {tr.name}")
-    final = slam_results[-1].features if slam_results else []
+    final = crowdsourced_map(slam_results)
     for kind, colour in (("pa", "tab:red"), ("va", "tab:blue")):
         pts = np.array([f.xy for f in final if f.kind == kind]).reshape(-1, 2)
         ax.plot(pts[:, 0], pts[:, 1], "x", color=colour, ms=9, mew=2, label=f"estimated {kind}")

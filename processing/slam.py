@@ -125,6 +125,7 @@ __all__ = [
     "UeTrack",
     "associate_bp",
     "associate_exact",
+    "crowdsourced_map",
     "pa_path_angles_deg",
     "reflection_point_xy_m",
     "run_crowdsourced",
@@ -1192,3 +1193,22 @@ def run_crowdsourced(
         results.append(res)
         prior = res.final_map
     return results
+
+
+def crowdsourced_map(results: Sequence[TrackResult]) -> list[FeatureEstimate]:
+    """The map of a crowdsourced run (sec. V-A4): every feature that was confirmed when some
+    UE's track ended, at the estimate of the last UE that still held it, by feature id.
+
+    A later UE that does not detect a feature lowers its existence (eq. 16), but that is no
+    evidence against it: P_d is zero only while that UE is behind the feature's wall
+    (:meth:`AngleSlam._likelihood`), not while the reflection point falls off the wall's
+    finite extent, which the 2-D model does not know. So the map of UE k is every map
+    before it updated by UE k, not UE k's last map alone (for one UE the two are the same).
+    """
+    merged: dict[int, FeatureEstimate] = {}
+    for res in results:
+        if not isinstance(res, TrackResult):
+            raise TypeError(f"results must hold TrackResult, got {type(res).__name__}")
+        for feature in res.features:
+            merged[feature.id] = feature  # the later UE's estimate replaces the earlier
+    return sorted(merged.values(), key=lambda f: f.id)

@@ -31,6 +31,7 @@ from processing.slam import (
     UeTrack,
     associate_bp,
     associate_exact,
+    crowdsourced_map,
     pa_path_angles_deg,
     reflection_point_xy_m,
     run_crowdsourced,
@@ -443,6 +444,33 @@ def test_crowdsourcing_improves_later_ues() -> None:
     print("later UEs, OSPA MU / SU:", np.round(multi_ospa, 2), np.round(single_ospa, 2))
     assert np.mean(multi_err) < 0.8 * np.mean(single_err)
     assert np.mean(multi_ospa) < 0.7 * np.mean(single_ospa)
+
+
+def test_the_crowdsourced_map_keeps_what_an_earlier_ue_confirmed() -> None:
+    """UE 1 sees the LOS and the three walls; UE 2, later, not wall 1 (its reflection points
+    off the finite wall, which the model cannot know). UE 2's misses drop wall 1's VA from
+    its own map, but the run's map still holds all four features, where UE 2 left them if
+    it kept them."""
+    rng = np.random.default_rng(11)
+    tracks = [TRACK_PERIMETER[:10], TRACK_RIGHT_BOTTOM]
+    seen = [np.array([0, 1, 2, 3]), np.array([0, 2, 3])]  # rows of true_paths_deg
+    meas = [
+        [true_paths_deg(ue)[rows] + 1.0 * rng.standard_normal((len(rows), 2)) for ue in track]
+        for track, rows in zip(tracks, seen, strict=True)
+    ]
+    prm = SlamParams(n_particles=5_000, angle_std_deg=1.0, seed=2)
+    results = run_crowdsourced(
+        prm, PA, [UeTrack(tuple(t[0]), m) for t, m in zip(tracks, meas, strict=True)]
+    )
+    merged = crowdsourced_map(results)
+    assert sorted(f.kind for f in merged) == ["pa", "va", "va", "va"]
+    xy = np.array([f.xy for f in merged])
+    assert ospa(TRUE_MAP, xy, c_m=5.0, p=2.0) < 0.5
+    last = {f.id: f for f in results[-1].features}
+    assert len(last) == 3  # wall 1's VA is not in UE 2's own map
+    assert {f.id: f for f in merged if f.id in last} == last  # UE 2's estimates where it has one
+    with pytest.raises(TypeError, match="TrackResult"):
+        crowdsourced_map([merged])
 
 
 def turning_track() -> np.ndarray:
