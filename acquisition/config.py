@@ -493,14 +493,8 @@ class OfdmRadarWaveform(StrictModel):
         link budget reads)."""
         from acquisition.nr import UplinkRadarWaveform
 
-        return UplinkRadarWaveform(
-            n_active=self.n_active,
-            fft_size=self.fft_size,
-            scs_khz=self.scs_khz,
-            n_symbols=self.n_symbols,
-            modulation=self.modulation,
-            seed=self.seed,
-        )
+        # every field but the occupied bandwidth, which only bounds n_active, is a parameter
+        return UplinkRadarWaveform(**self.model_dump(exclude={"bandwidth_hz"}))
 
 
 class SsbWaveform(StrictModel):

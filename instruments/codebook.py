@@ -463,8 +463,8 @@ class ArrayBeam:
 
 
 class CodebookConfig(Protocol):
-    """The fields of a phased array's config that fix its codebook
-    (``acquisition.config.PhasedArrayConfig`` has them)."""
+    """The fields of a phased array's config that fix its codebook, named as
+    :class:`DftCodebook`'s parameters (``acquisition.config.PhasedArrayConfig`` has them)."""
 
     n_elements: int
     active: int
@@ -477,11 +477,4 @@ class CodebookConfig(Protocol):
 def codebook_for(cfg: CodebookConfig) -> DftCodebook:
     """The codebook of a phased array's config: what the driver, its simulator and the
     processing all use (instruments sit below acquisition and processing)."""
-    return DftCodebook(
-        n_elements=cfg.n_elements,
-        active=cfg.active,
-        phase_bits=cfg.phase_bits,
-        spacing_wl=cfg.spacing_wl,
-        n_beams=cfg.n_beams,
-        index_step=cfg.index_step,
-    )
+    return DftCodebook(**{field: getattr(cfg, field) for field in CodebookConfig.__annotations__})

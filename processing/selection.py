@@ -560,6 +560,14 @@ class MeasurementSelector:
             prior[np.asarray(range_m) <= self.d_th_m] = 1.0
         return prior
 
+    def _mixture(self) -> dict[str, float | bool]:
+        """The eq. (18) mixture settings EM and the posterior both take."""
+        return {
+            "sigma_h0_db": self.sigma_h0_db,
+            "sigma_h1_db": self.sigma_h1_db,
+            "one_sided": self.one_sided,
+        }
+
     def _require_params(self) -> PathLossParameters:
         if self._params is None:
             raise ValueError("no path-loss estimate yet: update() has not seen a measurement")
@@ -590,12 +598,10 @@ class MeasurementSelector:
                 em_rss,
                 start,
                 p_prior=self.prior_h0(em_d),
-                sigma_h0_db=self.sigma_h0_db,
-                sigma_h1_db=self.sigma_h1_db,
                 max_iter=self.max_iter,
                 tol_db=self.tol_db,
-                one_sided=self.one_sided,
                 min_alpha_prime=self.min_alpha_prime,
+                **self._mixture(),
             )
             self._params = result.params
             iterations, converged = result.iterations, result.converged
@@ -603,13 +609,7 @@ class MeasurementSelector:
             posterior = np.full(d.size, np.nan)
         else:
             posterior = h0_posterior(
-                d,
-                rss,
-                self._params,
-                p_prior=self.prior_h0(d),
-                sigma_h0_db=self.sigma_h0_db,
-                sigma_h1_db=self.sigma_h1_db,
-                one_sided=self.one_sided,
+                d, rss, self._params, p_prior=self.prior_h0(d), **self._mixture()
             )
         keep = select_measurements(posterior, d, p_th=self.p_th, d_th_m=self.d_th_m)
         self.posterior_h0 = posterior
