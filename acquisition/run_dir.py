@@ -166,31 +166,22 @@ def _json_default(value: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
+def _below(name: str) -> property:
+    """The path ``<run>/<name>``, as a read-only property of a :class:`RunDirectory`."""
+    return property(lambda run: run.path / name, doc=f"The run's {name} (a Path).")
+
+
 class RunDirectory:
     """One campaign's directory on disk."""
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
 
-    @property
-    def captures(self) -> Path:
-        return self.path / "captures"
-
-    @property
-    def tx(self) -> Path:
-        return self.path / "tx"
-
-    @property
-    def truth(self) -> Path:
-        return self.path / "truth"
-
-    @property
-    def processed(self) -> Path:
-        return self.path / "processed"
-
-    @property
-    def config_path(self) -> Path:
-        return self.path / CONFIG
+    captures = _below("captures")
+    tx = _below("tx")
+    truth = _below("truth")
+    processed = _below("processed")
+    config_path = _below(CONFIG)
 
     @property
     def manifest(self) -> Manifest:
