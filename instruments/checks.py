@@ -1,6 +1,7 @@
-"""Argument checks shared by drivers, simulators and the lab: a number, named in the message.
+"""Argument checks shared by drivers, simulators and the lab: a number (or an object of a
+type), named in the message.
 
-Each returns the value as a float or raises :class:`InvalidArgument` naming the argument (and
+Each returns the value (a number as a float) or raises :class:`InvalidArgument` naming the argument (and
 its unit), so bad input never surfaces as a traceback from deep inside. There is one error
 type: :class:`InvalidArgument` is both a ``ValueError`` and a ``TypeError``, so callers that
 catch either (a wrong type, a value out of range) keep working.
@@ -9,9 +10,11 @@ catch either (a wrong type, a value out of range) keep working.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
+
+T = TypeVar("T")
 
 
 class InvalidArgument(ValueError, TypeError):
@@ -59,3 +62,11 @@ def finite_array(name: str, value: Any, unit: str | None = None) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise InvalidArgument(f"{name} must be finite{_in(unit)}, got {arr[~np.isfinite(arr)]}")
     return arr
+
+
+def instance(name: str, value: Any, cls: type[T], expected: str) -> T:
+    """``value`` itself if it is a ``cls``; else the error names it: ``<name> must be
+    <expected>, got <its type>`` (``expected`` reads as the type wanted, "an RsrpMatrix")."""
+    if not isinstance(value, cls):
+        raise InvalidArgument(f"{name} must be {expected}, got {type(value).__name__}")
+    return value

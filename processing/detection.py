@@ -75,7 +75,7 @@ from numpy.typing import ArrayLike
 from scipy.ndimage import maximum_filter
 
 from instruments.antennas import wrap_angle_deg
-from instruments.checks import finite
+from instruments.checks import finite, instance
 from processing.range_angle import CART_BASELINE_DEG, RangeAngleGrid, RangeAngleModel, cells_to_xy
 
 __all__ = [
@@ -186,8 +186,7 @@ def noise_lambda(model: RangeAngleModel, noise_variance: float, x: ArrayLike) ->
     sigma^2 per resource element (:func:`processing.range_angle.estimate_noise_variance`),
     ``x`` the transmitted symbols (M, N) or (D, M, N).
     """
-    if not isinstance(model, RangeAngleModel):
-        raise TypeError(f"model must be a RangeAngleModel, got {type(model).__name__}")
+    instance("model", model, RangeAngleModel, "a RangeAngleModel")
     sigma2 = finite("noise_variance", noise_variance, "(units of |y|)^2")
     if sigma2 < 0.0:
         raise ValueError(f"noise_variance must be >= 0, got {sigma2}")
@@ -235,8 +234,7 @@ def detect_targets(
     possibly circular grid), non-maximum suppression with the separation rule, and the
     detections' eq. (4)/(15) quantities.
     """
-    if not isinstance(grid, RangeAngleGrid):
-        raise TypeError(f"grid must be a RangeAngleGrid, got {type(grid).__name__}")
+    instance("grid", grid, RangeAngleGrid, "a RangeAngleGrid")
     values = _chart(chart, "chart", grid.shape)
     reference = (
         values
@@ -434,8 +432,7 @@ def detections_to_rows(
         raise ValueError(f"angle must be 'global' or 'relative', got {angle!r}")
     rows = []
     for det in detections:
-        if not isinstance(det, Detection):
-            raise TypeError(f"detections must be Detection objects, got {type(det).__name__}")
+        instance("detections", det, Detection, "Detection objects")
         rows.append(
             {
                 "location": int(location),

@@ -122,6 +122,7 @@ from acquisition.nr import (
 )
 from acquisition.schedule import SsbSweep
 from instruments.antennas import wrap_angle_deg
+from instruments.checks import instance
 from instruments.codebook import DftCodebook
 
 __all__ = [
@@ -162,21 +163,6 @@ _EMPTY_PSS_SUBCARRIERS = np.setdiff1d(np.arange(SSB_N_SUBCARRIERS), SSB_PSS_SUBC
 
 
 # ============================================================================ argument checks
-
-
-def _check_numerology(numerology: object) -> Numerology:
-    if not isinstance(numerology, Numerology):
-        raise TypeError(f"numerology must be a Numerology, got {type(numerology).__name__}")
-    return numerology
-
-
-def _check_sweep(sweep: object) -> SsbSweep:
-    if not isinstance(sweep, SsbSweep):
-        raise TypeError(
-            f"sweep must be an acquisition.schedule.SsbSweep (from ssb_sweep), got "
-            f"{type(sweep).__name__}"
-        )
-    return sweep
 
 
 def _check_int(name: str, value: object, low: int | None = None, high: int | None = None) -> int:
@@ -228,7 +214,7 @@ def pss_time_replica(
     The PSS d_PSS of TS 38.211 7.4.2.2 on SSB subcarriers 56..182 (Table 7.4.3.1-1), all
     other REs zero, modulated with :func:`acquisition.nr.ofdm_modulate`'s scaling.
     """
-    numerology = _check_numerology(numerology)
+    numerology = instance("numerology", numerology, Numerology, "a Numerology")
     grid = np.zeros((1, SSB_N_SUBCARRIERS), dtype=np.complex128)
     grid[0, SSB_PSS_SUBCARRIERS] = pss(n_id2)
     # frame symbol 1 has a normal CP; the useful part does not depend on it
@@ -277,7 +263,7 @@ def estimate_frame_timing(
     Non-finite samples are treated as zero here (the SSB holding them is flagged by
     :func:`measure_sweep_rsrp`).
     """
-    numerology = _check_numerology(numerology)
+    numerology = instance("numerology", numerology, Numerology, "a Numerology")
     x = _check_samples(samples)
     n_id_cell = _check_int("n_id_cell", n_id_cell, 0, N_ID_CELL_MAX)
     max_offset = _check_int("max_offset_samples", max_offset_samples, 0)
@@ -463,7 +449,7 @@ def measure_sweep_rsrp(
     samples (0 for samples in sqrt(mW)); ``clip_amplitude``, if given, is the |I| or |Q|
     at which the ADC saturates. Timing, detection and corruption tests: module docstring.
     """
-    sweep = _check_sweep(sweep)
+    sweep = instance("sweep", sweep, SsbSweep, "an acquisition.schedule.SsbSweep (from ssb_sweep)")
     x = _check_samples(samples)
     n_id_cell = _check_int("n_id_cell", n_id_cell, 0, N_ID_CELL_MAX)
     dbm_fs = _check_real("dbm_per_full_scale", dbm_per_full_scale)
@@ -803,8 +789,7 @@ def group_rsrp_matrices(matrices: Sequence[RsrpMatrix]) -> RsrpMatrix:
     if len(matrices) == 0:
         raise ValueError("matrices must hold at least one orientation pair's RsrpMatrix")
     for i, m in enumerate(matrices):
-        if not isinstance(m, RsrpMatrix):
-            raise TypeError(f"matrices[{i}] must be an RsrpMatrix, got {type(m).__name__}")
+        instance(f"matrices[{i}]", m, RsrpMatrix, "an RsrpMatrix")
         if np.ptp(m.ue_orientation_deg) > 0 or np.ptp(m.bs_orientation_deg) > 0:
             raise ValueError(
                 f"matrices[{i}] is already grouped; expected single orientation-pair matrices "

@@ -56,7 +56,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy import ndimage
 
-from instruments.checks import finite
+from instruments.checks import finite, instance
 from processing.detection import LocationScan
 from processing.range_angle import CART_BASELINE_DEG, RangeAngleGrid, cells_to_xy
 
@@ -152,8 +152,7 @@ def ista_map_points(scans: Iterable[LocationScan]) -> IstaMapPoints:
     ang: list[float] = []
     rss: list[float] = []
     for scan in scans:
-        if not isinstance(scan, LocationScan):
-            raise TypeError(f"scans must be LocationScan objects, got {type(scan).__name__}")
+        instance("scans", scan, LocationScan, "LocationScan objects")
         for det in scan.detections:
             xy.append((det.x, det.y))
             loc.append(int(scan.location))
@@ -227,8 +226,7 @@ def location_chart(
     baseline ``baseline_deg`` from the heading) and angle phi~_q, and on the floor plan at
     eq. (15) for the cart pose (``ue_xy_m``, ``ue_heading_deg``).
     """
-    if not isinstance(grid, RangeAngleGrid):
-        raise TypeError(f"grid must be a RangeAngleGrid, got {type(grid).__name__}")
+    instance("grid", grid, RangeAngleGrid, "a RangeAngleGrid")
     values = _numeric(chart, "chart")
     if values.shape != grid.shape:
         raise ValueError(
@@ -255,8 +253,7 @@ def detections_chart(scan: LocationScan, *, value: ChartValue = "chart") -> Loca
     Only detected cells are samples, so ``average="coverage"`` is not meaningful for such
     charts (a location covers exactly the cells it detected in).
     """
-    if not isinstance(scan, LocationScan):
-        raise TypeError(f"scan must be a LocationScan, got {type(scan).__name__}")
+    instance("scan", scan, LocationScan, "a LocationScan")
     if value not in ("chart", "rss", "unit"):
         raise ValueError(f"value must be 'chart', 'rss' or 'unit', got {value!r}")
     dets = scan.detections
@@ -408,12 +405,9 @@ def _chart_source(
 
 
 def _checked(chart: object) -> LocationChart:
-    if not isinstance(chart, LocationChart):
-        raise TypeError(
-            f"each location's chart must be a LocationChart (see location_chart), got "
-            f"{type(chart).__name__}"
-        )
-    return chart
+    return instance(
+        "each location's chart", chart, LocationChart, "a LocationChart (see location_chart)"
+    )
 
 
 def _auto_extent(
