@@ -61,6 +61,28 @@ def capture_data_bytes(run: Path) -> dict[str, bytes]:
     return {p.stem: p.read_bytes() for p in sorted((run / "captures").glob("*.sigmf-data"))}
 
 
+def uninterrupted_capture_bytes(config: Path, tmp_path: Path) -> dict[str, bytes]:
+    """The capture data files of one uninterrupted dry run of ``config`` (in
+    ``tmp_path / "reference"``): what a killed and resumed run must reproduce byte for byte."""
+    from acquisition import session
+
+    reference, _ = session.start(config, tmp_path / "reference", dry=True, live=False)
+    return capture_data_bytes(reference.path)
+
+
+def assert_resumed_run_equals(run: Path, expected: dict[str, bytes]) -> None:
+    """Check that ``run`` holds exactly the ``expected`` capture bytes and that its
+    manifest's run events start, resume at least once and finish."""
+    from acquisition.run_dir import Manifest
+
+    got = capture_data_bytes(run)
+    assert got.keys() == expected.keys()
+    for cid in expected:
+        assert got[cid] == expected[cid], f"{cid} differs from the uninterrupted run"
+    events = [r["event"] for r in Manifest(run / "manifest.jsonl").read().of_type("run")]
+    assert events[0] == "start" and events[-1] == "finished" and "resume" in events
+
+
 def free_tcp_port() -> int:
     """A TCP port on 127.0.0.1 that nothing listens on now."""
     with socket.socket() as s:

@@ -232,8 +232,7 @@ def _done(run: Path) -> int:
 @pytest.mark.slow
 def test_resume_after_sigkill_equals_uninterrupted_run(tmp_path: Path) -> None:
     config = small_config(tmp_path)
-    reference, _ = session.start(config, tmp_path / "reference", dry=True, live=False)
-    expected = data_bytes(reference.path)
+    expected = builders.uninterrupted_capture_bytes(config, tmp_path)
     assert len(expected) == 4
 
     run = tmp_path / "killed"
@@ -255,12 +254,7 @@ def test_resume_after_sigkill_equals_uninterrupted_run(tmp_path: Path) -> None:
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, (out, err)
     assert kills >= 1
-    got = data_bytes(run)
-    assert got.keys() == expected.keys()
-    for cid in expected:
-        assert got[cid] == expected[cid], f"{cid} differs from the uninterrupted run"
-    events = [r["event"] for r in Manifest(run / "manifest.jsonl").read().of_type("run")]
-    assert events[0] == "start" and events[-1] == "finished" and "resume" in events
+    builders.assert_resumed_run_equals(run, expected)
 
 
 @pytest.mark.parametrize("fault", ["unpowered", "corrupt_readback"])

@@ -156,12 +156,9 @@ def test_signal_during_capture_leaves_rf_off(
 
 
 @pytest.mark.slow
-def test_resume_after_sigkill_equals_uninterrupted_run(
-    small_config, data_bytes, tmp_path: Path
-) -> None:
+def test_resume_after_sigkill_equals_uninterrupted_run(small_config, tmp_path: Path) -> None:
     config = small_config(tmp_path)
-    reference, _ = session.start(config, tmp_path / "reference", dry=True, live=False)
-    expected = data_bytes(reference.path)
+    expected = builders.uninterrupted_capture_bytes(config, tmp_path)
     assert len(expected) == 6
 
     run = tmp_path / "killed"
@@ -204,12 +201,7 @@ def test_resume_after_sigkill_equals_uninterrupted_run(
         )
         assert r.returncode == 0, (r.stdout, r.stderr)
     assert kills >= 1
-    got = data_bytes(run)
-    assert got.keys() == expected.keys()
-    for cid in expected:
-        assert got[cid] == expected[cid], f"{cid} differs from the uninterrupted run"
-    events = [r["event"] for r in Manifest(run / "manifest.jsonl").read().of_type("run")]
-    assert events[0] == "start" and events[-1] == "finished" and "resume" in events
+    builders.assert_resumed_run_equals(run, expected)
 
 
 def _flaky_reopen(monkeypatch: pytest.MonkeyPatch, role: str, failures: int | None) -> list[str]:
