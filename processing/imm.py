@@ -120,6 +120,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -237,13 +238,10 @@ class CwnvModel:
 
     psd_m2_s: float = 1e-6
     name: str = "CWNV"
+    dim: ClassVar[int] = 2  # state dimension
 
     def __post_init__(self) -> None:
         _positive(self.psd_m2_s, "CwnvModel.psd_m2_s", "m^2/s")
-
-    @property
-    def dim(self) -> int:
-        return 2
 
     def transition(self, dt_s: float) -> np.ndarray:
         _check_dt(dt_s)
@@ -264,13 +262,10 @@ class CwnaModel:
 
     psd_m2_s3: float = 0.05
     name: str = "CWNA"
+    dim: ClassVar[int] = 4  # state dimension
 
     def __post_init__(self) -> None:
         _positive(self.psd_m2_s3, "CwnaModel.psd_m2_s3", "m^2/s^3")
-
-    @property
-    def dim(self) -> int:
-        return 4
 
     def transition(self, dt_s: float) -> np.ndarray:
         dt = _check_dt(dt_s)
