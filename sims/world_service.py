@@ -13,8 +13,11 @@ frame (dtype and shape in the header). The reply is ``[json header, *array frame
 
 from __future__ import annotations
 
+import functools
+import inspect
 import json
 import threading
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -105,8 +108,45 @@ class WorldServer:
         self.stop()
 
 
+#: How an argument of a remote World method travels: converted to the JSON (or array-frame)
+#: type its name stands for in every World method (None always travels as null).
+_WIRE: dict[str, Callable[[Any], Any]] = {
+    "t0_s": float,
+    "t_s": float,
+    "samples": lambda x: np.asarray(x, dtype=np.complex128),
+    "sample_rate_hz": float,
+    "rf_center_hz": float,
+    "n_samples": int,
+    "beam": int,
+    "periodic": bool,
+    "noise": bool,
+    "position_m": lambda xy: [float(v) for v in xy],
+}
+
+
+def _remote(method: str) -> Callable[..., Any]:
+    """``RemoteWorld.<method>``: World's method of that name, called in the serving process
+    with the arguments bound as World binds them (defaults filled in), each put on the wire."""
+    world_method = getattr(World, method)
+    signature = inspect.signature(world_method)
+
+    @functools.wraps(world_method)
+    def call(self: RemoteWorld, *args: Any, **kwargs: Any) -> Any:
+        bound = signature.bind(self, *args, **kwargs)
+        bound.apply_defaults()
+        del bound.arguments["self"]
+        wire = {
+            name: value if value is None or name not in _WIRE else _WIRE[name](value)
+            for name, value in bound.arguments.items()
+        }
+        return self._call(method, **wire)
+
+    return call
+
+
 class RemoteWorld:
-    """The parts of :class:`~sims.world.World` a simulated instrument uses, over ZMQ."""
+    """The parts of :class:`~sims.world.World` a simulated instrument uses, over ZMQ: every
+    method of ``REMOTE_METHODS``, with World's signature (set below the class)."""
 
     def __init__(self, endpoint: str, *, timeout_s: float = 10.0):
         self.endpoint = endpoint
@@ -140,64 +180,10 @@ class RemoteWorld:
             raise SimulationError(f"world service: {reply.get('error')}: {reply.get('message')}")
         return reply["array"] if "array" in reply else reply.get("result")
 
-    def transmit(
-        self,
-        name: str,
-        t0_s: float,
-        samples: np.ndarray,
-        sample_rate_hz: float,
-        rf_center_hz: float,
-        *,
-        periodic: bool = False,
-        until_s: float | None = None,
-    ) -> None:
-        self._call(
-            "transmit",
-            name=name,
-            t0_s=float(t0_s),
-            samples=np.asarray(samples, dtype=np.complex128),
-            sample_rate_hz=float(sample_rate_hz),
-            rf_center_hz=float(rf_center_hz),
-            periodic=bool(periodic),
-            until_s=until_s,
-        )
-
-    def stop_transmissions(self, name: str, t_s: float) -> None:
-        self._call("stop_transmissions", name=name, t_s=float(t_s))
-
-    def set_beam(self, name: str, t_s: float, beam: int) -> None:
-        self._call("set_beam", name=name, t_s=float(t_s), beam=int(beam))
-
-    def set_pose(self, name: str, position_m: Any = None, heading_deg: float | None = None) -> None:
-        pos = None if position_m is None else [float(v) for v in position_m]
-        self._call("set_pose", name=name, position_m=pos, heading_deg=heading_deg)
-
-    def receive(
-        self,
-        name: str,
-        t0_s: float,
-        n_samples: int,
-        sample_rate_hz: float,
-        rf_center_hz: float,
-        *,
-        noise: bool = True,
-    ) -> np.ndarray:
-        return self._call(
-            "receive",
-            name=name,
-            t0_s=float(t0_s),
-            n_samples=int(n_samples),
-            sample_rate_hz=float(sample_rate_hz),
-            rf_center_hz=float(rf_center_hz),
-            noise=bool(noise),
-        )
-
-    def now_s(self) -> float:
-        return float(self._call("now_s"))
-
-    def advance_to(self, t_s: float) -> None:
-        self._call("advance_to", t_s=float(t_s))
-
     def close(self) -> None:
         with self._lock:
             self._sock.close()
+
+
+for _method in sorted(REMOTE_METHODS):
+    setattr(RemoteWorld, _method, _remote(_method))
