@@ -215,8 +215,38 @@ def _rate_setter(field: str) -> Callable[..., None]:
     return set_rate
 
 
+def _direction_methods(d: str) -> dict[str, Callable[..., Any]]:
+    """UHD's tuning, gain, rate and antenna reads of one direction (``"rx"`` or ``"tx"``), each
+    on the device's field of that direction (the ranges are shared by both)."""
+    return {
+        f"set_{d}_freq": _tuner(f"{d}_if_hz"),
+        f"get_{d}_freq": _channel_reader(f"{d}_if_hz", float),
+        f"get_{d}_freq_range": _channel_reader("if_range_hz", MetaRange),
+        f"set_{d}_gain": _gain_setter(f"{d}_gain_db"),
+        f"get_{d}_gain": _channel_reader(f"{d}_gain_db", float),
+        f"get_{d}_gain_range": _channel_reader("gain_range_db", MetaRange),
+        f"set_{d}_rate": _rate_setter(f"{d}_rate_hz"),
+        f"get_{d}_rate": _channel_reader(f"{d}_rate_hz", float),
+        f"get_{d}_antenna": _channel_reader(f"{d}_antenna", str),
+    }
+
+
+def _source_methods(kind: str, choices: Sequence[str]) -> dict[str, Callable[..., Any]]:
+    """``set_<kind>_source``, ``get_<kind>_source`` and ``get_<kind>_sources`` (``kind``
+    "clock" or "time") on the board's setting of that name."""
+    field = f"{kind}_source"
+    return {
+        f"set_{field}": _source_setter(field, choices, f"{kind} source"),
+        f"get_{field}": _mboard_reader(field),
+        f"get_{field}s": _mboard_choices(choices),
+    }
+
+
 class MultiUSRP:
-    """A session on one simulated USRP, found by its device args (``uhd.usrp.MultiUSRP``)."""
+    """A session on one simulated USRP, found by its device args (``uhd.usrp.MultiUSRP``).
+
+    The calls that come in rx/tx or clock/time pairs are set below the class, one definition
+    per pair (:func:`_direction_methods`, :func:`_source_methods`)."""
 
     def __init__(self, args: str = "") -> None:
         self._dev = find_device(args)
@@ -261,37 +291,27 @@ class MultiUSRP:
         return 1
 
     def get_usrp_rx_info(self, chan: int = 0) -> dict[str, str]:
-        self._chan(chan)
-        return {
-            "mboard_id": _MBOARD_NAME,
-            "mboard_name": "simulated",
-            "mboard_serial": self._dev.serial,
-            "rx_id": "UBX-160",
-            "rx_subdev_name": "UBX RX",
-            "rx_subdev_spec": "A:0",
-            "rx_antenna": self._dev.rx_antenna,
-        }
+        return self._usrp_info("rx", chan)
 
     def get_usrp_tx_info(self, chan: int = 0) -> dict[str, str]:
+        return self._usrp_info("tx", chan)
+
+    def _usrp_info(self, d: str, chan: int) -> dict[str, str]:
+        """UHD's info dict of direction ``d`` ("rx" or "tx"): the board and that front end."""
         self._chan(chan)
         return {
             "mboard_id": _MBOARD_NAME,
             "mboard_name": "simulated",
             "mboard_serial": self._dev.serial,
-            "tx_id": "UBX-160",
-            "tx_subdev_name": "UBX TX",
-            "tx_subdev_spec": "A:0",
-            "tx_antenna": self._dev.tx_antenna,
+            f"{d}_id": "UBX-160",
+            f"{d}_subdev_name": f"UBX {d.upper()}",
+            f"{d}_subdev_spec": "A:0",
+            f"{d}_antenna": getattr(self._dev, f"{d}_antenna"),
         }
 
     # ------------------------------------------------------------------ clocking
 
-    set_clock_source = _source_setter("clock_source", CLOCK_SOURCES, "clock source")
-    get_clock_source = _mboard_reader("clock_source")
-    get_clock_sources = _mboard_choices(CLOCK_SOURCES)
-    set_time_source = _source_setter("time_source", TIME_SOURCES, "time source")
-    get_time_source = _mboard_reader("time_source")
-    get_time_sources = _mboard_choices(TIME_SOURCES)
+    # set_/get_clock_source, get_clock_sources and the same for time: below the class
 
     def get_mboard_sensor_names(self, mboard: int = 0) -> list[str]:
         self._mboard(mboard)
@@ -360,39 +380,15 @@ class MultiUSRP:
             result.target_dsp_freq = result.actual_dsp_freq = lo - clipped
         return clipped, result
 
-    set_rx_freq = _tuner("rx_if_hz")
-    get_rx_freq = _channel_reader("rx_if_hz", float)
-    get_rx_freq_range = _channel_reader("if_range_hz", MetaRange)
+    # set_/get_<rx|tx>_freq, _gain, _rate, get_*_range, get_*_antenna: below the class
 
-    set_tx_freq = _tuner("tx_if_hz")
-    get_tx_freq = _channel_reader("tx_if_hz", float)
-    get_tx_freq_range = _channel_reader("if_range_hz", MetaRange)
-
-    # ------------------------------------------------------------------ gain
-
-    set_rx_gain = _gain_setter("rx_gain_db")
-    get_rx_gain = _channel_reader("rx_gain_db", float)
-    get_rx_gain_range = _channel_reader("gain_range_db", MetaRange)
-
-    set_tx_gain = _gain_setter("tx_gain_db")
-    get_tx_gain = _channel_reader("tx_gain_db", float)
-    get_tx_gain_range = _channel_reader("gain_range_db", MetaRange)
-
-    # ------------------------------------------------------------------ rates, antennas
-
-    set_rx_rate = _rate_setter("rx_rate_hz")
-    get_rx_rate = _channel_reader("rx_rate_hz", float)
-
-    set_tx_rate = _rate_setter("tx_rate_hz")
-    get_tx_rate = _channel_reader("tx_rate_hz", float)
+    # ------------------------------------------------------------------ antennas
 
     def set_rx_antenna(self, ant: str, chan: int = 0) -> None:
         self._chan(chan)
         if ant not in ("TX/RX", "RX2"):
             raise uhd_error("LookupError", f"RX antenna {ant!r}; expected TX/RX or RX2")
         self._dev.rx_antenna = ant
-
-    get_rx_antenna = _channel_reader("rx_antenna", str)
 
     def get_rx_antennas(self, chan: int = 0) -> list[str]:
         self._chan(chan)
@@ -403,8 +399,6 @@ class MultiUSRP:
         if ant != "TX/RX":
             raise uhd_error("LookupError", f"TX antenna {ant!r}; expected TX/RX")
         self._dev.tx_antenna = ant
-
-    get_tx_antenna = _channel_reader("tx_antenna", str)
 
     def get_tx_antennas(self, chan: int = 0) -> list[str]:
         self._chan(chan)
@@ -452,6 +446,18 @@ class MultiUSRP:
                 f"GPIO attribute {attr!r}; expected {GPIO_ATTRS + GPIO_READ_ONLY_ATTRS}",
             )
         return self._dev.gpio[attr]
+
+
+for _methods in (
+    _direction_methods("rx"),
+    _direction_methods("tx"),
+    _source_methods("clock", CLOCK_SOURCES),
+    _source_methods("time", TIME_SOURCES),
+):
+    for _name, _method in _methods.items():
+        _method.__name__ = _name
+        _method.__qualname__ = f"MultiUSRP.{_name}"
+        setattr(MultiUSRP, _name, _method)
 
 
 def _timespec(value: object) -> TimeSpec:
