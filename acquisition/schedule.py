@@ -80,6 +80,7 @@ from acquisition.nr import (
     ssb_start_samples,
     ssb_start_symbols,
 )
+from instruments.checks import integer
 from instruments.phased_array import BeamPinMap, strobe_sequence
 
 __all__ = [
@@ -279,14 +280,6 @@ def _check_side(side: object) -> Side:
     return side  # type: ignore[return-value]
 
 
-def _check_count(name: str, value: object, low: int = 0) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        raise TypeError(f"{name} must be an integer, got {value!r}")
-    if int(value) < low:
-        raise ValueError(f"{name} must be >= {low}, got {value}")
-    return int(value)
-
-
 def _ssb_ends(numerology: Numerology, pattern: str) -> np.ndarray:
     """One past the last sample of each SSB (the start of the symbol after its fourth)."""
     symbols = ssb_start_symbols(pattern, scs_khz=numerology.scs_khz)
@@ -296,8 +289,8 @@ def _ssb_ends(numerology: Numerology, pattern: str) -> np.ndarray:
 
 def _exhaustive_beam_counts(n_bs_beams: object, n_ue_beams: object) -> tuple[int, int]:
     """BS and UE beam counts whose pairs are the 64 SSBs of a burst, one pair each."""
-    n_bs = _check_count("n_bs_beams", n_bs_beams, 1)
-    n_ue = _check_count("n_ue_beams", n_ue_beams, 1)
+    n_bs = integer("n_bs_beams", n_bs_beams, 1)
+    n_ue = integer("n_ue_beams", n_ue_beams, 1)
     if n_bs * n_ue != SSB_PER_BURST:
         raise ValueError(
             f"an exhaustive sweep needs n_bs_beams * n_ue_beams = {SSB_PER_BURST} SSBs, got "
@@ -390,7 +383,7 @@ def ssb_sweep(
     bs_pins = BeamPinMap.coerce(GpioPinMap() if bs_pins is None else bs_pins)
     ue_pins = BeamPinMap.coerce(GpioPinMap() if ue_pins is None else ue_pins)
     t_switch = switching_samples(numerology, switching_time_s)
-    guard = t_switch if guard_samples is None else _check_count("guard_samples", guard_samples)
+    guard = t_switch if guard_samples is None else integer("guard_samples", guard_samples, 0)
     setup = max(_time_to_samples("latch_setup_s", latch_setup_s, numerology), 1)
     hold = max(_time_to_samples("latch_hold_s", latch_hold_s, numerology), 1)
 
@@ -498,5 +491,5 @@ def orientation_sets(plan: BistaticPlan, n_points: int) -> list[list[Orientation
     """The orientation pairs measured at each of ``n_points`` trajectory points (0-based)."""
     if not isinstance(plan, BistaticPlan):
         raise TypeError(f"plan must be a BistaticPlan, got {type(plan).__name__}")
-    n_points = _check_count("n_points", n_points)
+    n_points = integer("n_points", n_points, 0)
     return [plan.orientations_at(i) for i in range(n_points)]

@@ -1,8 +1,9 @@
-"""Argument checks shared by drivers, simulators and the lab: a number (or an object of a
-type), named in the message.
+"""Argument checks shared by drivers, simulators and the lab: a number, an integer or an object
+of a type, named in the message.
 
-Each returns the value (a number as a float) or raises :class:`InvalidArgument` naming the argument (and
-its unit), so bad input never surfaces as a traceback from deep inside. There is one error
+Each returns the value (a real number as a float, an integer as an int) or raises
+:class:`InvalidArgument` naming the argument (and its unit), so bad input never surfaces as a
+traceback from deep inside. There is one error
 type: :class:`InvalidArgument` is both a ``ValueError`` and a ``TypeError``, so callers that
 catch either (a wrong type, a value out of range) keep working.
 """
@@ -70,3 +71,18 @@ def instance(name: str, value: Any, cls: type[T], expected: str) -> T:
     if not isinstance(value, cls):
         raise InvalidArgument(f"{name} must be {expected}, got {type(value).__name__}")
     return value
+
+
+def integer(name: str, value: Any, low: int | None = None, high: int | None = None) -> int:
+    """An integer (Python or NumPy, never a bool) in ``low..high`` (either bound optional), as
+    an int."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        raise InvalidArgument(f"{name} must be an integer, got {value!r}")
+    v = int(value)
+    if (low is not None and v < low) or (high is not None and v > high):
+        if high is None:
+            expected = f">= {low}"
+        else:
+            expected = f"<= {high}" if low is None else f"{low}..{high}"
+        raise InvalidArgument(f"{name} must be {expected}, got {v}")
+    return v

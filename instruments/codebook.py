@@ -68,6 +68,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from instruments.antennas import as_angles_deg, wrap_angle_deg
+from instruments.checks import integer
 
 __all__ = [
     "ArrayBeam",
@@ -197,16 +198,6 @@ def element_pattern(
     return np.sqrt(peak * shape)
 
 
-def _check_int(value: object, name: str, low: int, high: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        raise TypeError(f"{name} must be an integer, got {value!r}")
-    v = int(value)
-    if v < low or (high is not None and v > high):
-        expected = f"{low}..{high}" if high is not None else f">= {low}"
-        raise ValueError(f"{name} must be {expected}, got {v}")
-    return v
-
-
 class DftCodebook:
     """The SLAM paper's DFT beam codebook for the mmPSA-1808 (sec. III-B, eqs. (6)-(8)).
 
@@ -231,12 +222,12 @@ class DftCodebook:
         element_exponent_q: float = DEFAULT_ELEMENT_EXPONENT_Q,
         element_backlobe_floor_db: float = DEFAULT_ELEMENT_BACKLOBE_FLOOR_DB,
     ) -> None:
-        self.n_elements = _check_int(n_elements, "n_elements", 1)
-        self.active = _check_int(active, "active", 1, self.n_elements)
-        self.phase_bits = _check_int(phase_bits, "phase_bits", 1, _MAX_PHASE_BITS)
+        self.n_elements = integer("n_elements", n_elements, 1)
+        self.active = integer("active", active, 1, self.n_elements)
+        self.phase_bits = integer("phase_bits", phase_bits, 1, _MAX_PHASE_BITS)
         self.spacing_wl = _check_spacing_wl(spacing_wl)
-        self.n_beams = _check_int(n_beams, "n_beams", 1)
-        self.index_step = _check_int(index_step, "index_step", 1)
+        self.n_beams = integer("n_beams", n_beams, 1)
+        self.index_step = integer("index_step", index_step, 1)
         if self.n_beams * self.index_step > self.n_codes:
             raise ValueError(
                 f"n_beams * index_step = {self.n_beams} * {self.index_step} = "
@@ -270,9 +261,7 @@ class DftCodebook:
         return 360.0 / self.n_codes
 
     def _check_beam(self, b: object) -> int:
-        if isinstance(b, bool) or not isinstance(b, int | np.integer):
-            raise TypeError(f"beam index must be an integer, got {b!r}")
-        if not 0 <= int(b) < self.n_beams:
+        if not 0 <= integer("beam index", b) < self.n_beams:
             raise ValueError(
                 f"beam index {int(b)} is out of range; expected 0..{self.n_beams - 1} "
                 f"(n_beams={self.n_beams})"

@@ -179,14 +179,6 @@ _MIN_DISTANCE_M = 1e-9
 # ---------------------------------------------------------------------------------------
 
 
-def _real(value: object, name: str, unit: str) -> float:
-    return finite(name, value, unit)
-
-
-def _positive(value: object, name: str, unit: str) -> float:
-    return positive(name, value, unit)
-
-
 def _vector(value: ArrayLike, name: str, size: int | None = None) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.ndim != 1 or (size is not None and arr.shape[0] != size):
@@ -241,7 +233,7 @@ class CwnvModel:
     dim: ClassVar[int] = 2  # state dimension
 
     def __post_init__(self) -> None:
-        _positive(self.psd_m2_s, "CwnvModel.psd_m2_s", "m^2/s")
+        positive("CwnvModel.psd_m2_s", self.psd_m2_s, "m^2/s")
 
     def transition(self, dt_s: float) -> np.ndarray:
         _check_dt(dt_s)
@@ -265,7 +257,7 @@ class CwnaModel:
     dim: ClassVar[int] = 4  # state dimension
 
     def __post_init__(self) -> None:
-        _positive(self.psd_m2_s3, "CwnaModel.psd_m2_s3", "m^2/s^3")
+        positive("CwnaModel.psd_m2_s3", self.psd_m2_s3, "m^2/s^3")
 
     def transition(self, dt_s: float) -> np.ndarray:
         dt = _check_dt(dt_s)
@@ -286,7 +278,7 @@ MotionModel = CwnvModel | CwnaModel
 
 
 def _check_dt(dt_s: object) -> float:
-    dt = _real(dt_s, "dt_s", "seconds")
+    dt = finite("dt_s", dt_s, "seconds")
     if dt < 0.0:
         raise ValueError(f"dt_s must be >= 0 s (time runs forward), got {dt}")
     return dt
@@ -372,7 +364,7 @@ def detection_measurement(detection: Detection, geometry: SensorGeometry) -> np.
     """
     if not isinstance(detection, Detection):
         raise TypeError(f"detection must be a Detection, got {type(detection).__name__}")
-    angle = math.radians(_real(detection.global_angle_deg, "global_angle_deg", "degrees"))
+    angle = math.radians(finite("global_angle_deg", detection.global_angle_deg, "degrees"))
     point = np.array([detection.x, detection.y], dtype=float)
     half_path = float(measurement_function(point, geometry)[1])
     return np.array([angle, half_path])
@@ -395,7 +387,7 @@ def specular_point_velocity(ue_velocity_m_s: ArrayLike, angle_rad: float) -> np.
     motion: v = (I - u u^T) v_UE.
     """
     v = _vector(ue_velocity_m_s, "ue_velocity_m_s", 2)
-    phi = _real(angle_rad, "angle_rad", "radians")
+    phi = finite("angle_rad", angle_rad, "radians")
     u = np.array([math.cos(phi), math.sin(phi)])
     return v - (v @ u) * u
 
@@ -553,7 +545,7 @@ class ImmEstimator:
                 f"row sums {pi.sum(axis=1)}"
             )
         self.transition_matrix = _frozen(pi)
-        self.augment_var = _positive(augment_var, "augment_var", "state units squared")
+        self.augment_var = positive("augment_var", augment_var, "state units squared")
 
     @property
     def n_models(self) -> int:
@@ -670,7 +662,7 @@ class ImmEstimator:
 
 def gate_threshold(gate_probability: float) -> float:
     """D_max with D_max^2 = chi2_2^-1(p) = -2 ln(1 - p): the p-percent ellipse in 2-D."""
-    p = _real(gate_probability, "gate_probability", "(probability)")
+    p = finite("gate_probability", gate_probability, "(probability)")
     if not 0.0 < p < 1.0:
         raise ValueError(f"gate_probability must be in (0, 1), e.g. 0.99, got {p}")
     return math.sqrt(-2.0 * math.log1p(-p))
@@ -758,12 +750,12 @@ class ImmParams:
     initialise_velocity: bool = True
 
     def __post_init__(self) -> None:
-        _positive(self.cwnv_psd_m2_s, "cwnv_psd_m2_s", "m^2/s")
-        _positive(self.cwna_psd_m2_s3, "cwna_psd_m2_s3", "m^2/s^3")
-        _positive(self.angle_std_deg, "angle_std_deg", "degrees")
-        _positive(self.range_std_m, "range_std_m", "metres")
-        _positive(self.initial_position_var_m2, "initial_position_var_m2", "m^2")
-        _positive(self.initial_velocity_var_m2_s2, "initial_velocity_var_m2_s2", "m^2/s^2")
+        positive("cwnv_psd_m2_s", self.cwnv_psd_m2_s, "m^2/s")
+        positive("cwna_psd_m2_s3", self.cwna_psd_m2_s3, "m^2/s^3")
+        positive("angle_std_deg", self.angle_std_deg, "degrees")
+        positive("range_std_m", self.range_std_m, "metres")
+        positive("initial_position_var_m2", self.initial_position_var_m2, "m^2")
+        positive("initial_velocity_var_m2_s2", self.initial_velocity_var_m2_s2, "m^2/s^2")
         priors = np.asarray(self.model_priors, dtype=float)
         if priors.shape != (2,) or np.any(priors <= 0.0) or abs(priors.sum() - 1.0) > 1e-9:
             raise ValueError(
@@ -970,7 +962,7 @@ class ImmTracker:
     def step(self, scan: LocationScan) -> list[TrackEstimate]:
         """Predict, associate, update, terminate and initiate for one sensing location."""
         geometry = SensorGeometry.from_scan(scan)
-        time_s = _real(scan.time_s, "scan.time_s", "seconds")
+        time_s = finite("scan.time_s", scan.time_s, "seconds")
         if self._last_time_s is not None and time_s <= self._last_time_s:
             raise ValueError(
                 f"scan.time_s must increase from location to location: got {time_s} s after "

@@ -107,7 +107,7 @@ from numpy.typing import ArrayLike
 
 from acquisition.fft_length import fast_fft_length
 from instruments.antennas import Antenna, HornAntenna, combined_pattern, wrap_angle_deg
-from instruments.checks import finite, finite_array
+from instruments.checks import finite, finite_array, integer
 
 __all__ = [
     "CART_BASELINE_DEG",
@@ -153,14 +153,6 @@ _UNIFORM_RTOL = 1e-9
 # ---------------------------------------------------------------------------------------
 # input checks
 # ---------------------------------------------------------------------------------------
-
-
-def _positive_int(value: object, name: str, minimum: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        raise TypeError(f"{name} must be an int, got {value!r}")
-    if value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value}")
-    return int(value)
 
 
 def _complex_array(
@@ -310,8 +302,8 @@ class RangeAngleGrid:
         r = finite("max_range_m", self.max_range_m, "metres")
         if r <= 0.0:
             raise ValueError(f"max_range_m must be > 0 m, got {r}")
-        _positive_int(self.n_range, "n_range", 2)
-        _positive_int(self.n_angle, "n_angle", 2)
+        integer("n_range", self.n_range, 2)
+        integer("n_angle", self.n_angle, 2)
         sector = finite_array("sector_deg", self.sector_deg, "degrees")
         if sector.shape != (2,) or not sector[0] < sector[1]:
             raise ValueError(
@@ -999,7 +991,7 @@ class _Problem:
         self.tol = finite("tol", tol)
         if self.tol < 0.0:
             raise ValueError(f"tol must be >= 0, got {tol}")
-        self.max_iter = _positive_int(max_iter, "max_iter", 1)
+        self.max_iter = integer("max_iter", max_iter, 1)
         lam_value = finite("lam", lam, "(relative) or objective units (absolute)")
         if lam_value < 0.0:
             raise ValueError(f"lam must be >= 0, got {lam_value}")

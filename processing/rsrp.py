@@ -122,7 +122,7 @@ from acquisition.nr import (
 )
 from acquisition.schedule import SsbSweep
 from instruments.antennas import wrap_angle_deg
-from instruments.checks import instance
+from instruments.checks import instance, integer
 from instruments.codebook import DftCodebook
 
 __all__ = [
@@ -163,17 +163,6 @@ _EMPTY_PSS_SUBCARRIERS = np.setdiff1d(np.arange(SSB_N_SUBCARRIERS), SSB_PSS_SUBC
 
 
 # ============================================================================ argument checks
-
-
-def _check_int(name: str, value: object, low: int | None = None, high: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        raise TypeError(f"{name} must be an integer, got {value!r}")
-    v = int(value)
-    if (low is not None and v < low) or (high is not None and v > high):
-        lo = "-inf" if low is None else low
-        hi = "inf" if high is None else high
-        raise ValueError(f"{name} must be in {lo}..{hi}, got {v}")
-    return v
 
 
 def _check_real(name: str, value: object, *, positive: bool = False) -> float:
@@ -265,8 +254,8 @@ def estimate_frame_timing(
     """
     numerology = instance("numerology", numerology, Numerology, "a Numerology")
     x = _check_samples(samples)
-    n_id_cell = _check_int("n_id_cell", n_id_cell, 0, N_ID_CELL_MAX)
-    max_offset = _check_int("max_offset_samples", max_offset_samples, 0)
+    n_id_cell = integer("n_id_cell", n_id_cell, 0, N_ID_CELL_MAX)
+    max_offset = integer("max_offset_samples", max_offset_samples, 0)
     spacing = _min_pss_spacing(numerology, pattern)
     if 2 * max_offset >= spacing:
         raise ValueError(
@@ -451,7 +440,7 @@ def measure_sweep_rsrp(
     """
     sweep = instance("sweep", sweep, SsbSweep, "an acquisition.schedule.SsbSweep (from ssb_sweep)")
     x = _check_samples(samples)
-    n_id_cell = _check_int("n_id_cell", n_id_cell, 0, N_ID_CELL_MAX)
+    n_id_cell = integer("n_id_cell", n_id_cell, 0, N_ID_CELL_MAX)
     dbm_fs = _check_real("dbm_per_full_scale", dbm_per_full_scale)
     step_db = _check_real("max_power_step_db", max_power_step_db, positive=True)
     clip = (

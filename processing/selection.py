@@ -102,7 +102,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.special import expit
 
-from instruments.checks import finite, positive
+from instruments.checks import finite, instance, integer, positive
 from processing.detection import LocationScan
 
 __all__ = [
@@ -130,16 +130,8 @@ _MIN_LOG_SPREAD = 1e-3  # weighted std of log10 d (decades) below which alpha' i
 # ---------------------------------------------------------------------------------------
 
 
-def _real(value: object, name: str, unit: str) -> float:
-    return finite(name, value, unit)
-
-
-def _positive(value: object, name: str, unit: str) -> float:
-    return positive(name, value, unit)
-
-
 def _probability(value: object, name: str, *, open_interval: bool) -> float:
-    p = _real(value, name, "a probability")
+    p = finite(name, value, "a probability")
     ok = 0.0 < p < 1.0 if open_interval else 0.0 <= p <= 1.0
     if not ok:
         interval = "(0, 1)" if open_interval else "[0, 1]"
@@ -205,10 +197,10 @@ class PathLossParameters:
     alpha_prime: float
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "beta_db", _real(self.beta_db, "beta_db", "dB"))
-        object.__setattr__(self, "beta_prime_db", _real(self.beta_prime_db, "beta_prime_db", "dB"))
+        object.__setattr__(self, "beta_db", finite("beta_db", self.beta_db, "dB"))
+        object.__setattr__(self, "beta_prime_db", finite("beta_prime_db", self.beta_prime_db, "dB"))
         object.__setattr__(
-            self, "alpha_prime", _real(self.alpha_prime, "alpha_prime", "dimensionless")
+            self, "alpha_prime", finite("alpha_prime", self.alpha_prime, "dimensionless")
         )
 
     def mean_rss_h0_db(self, range_m: ArrayLike) -> np.ndarray:
@@ -264,13 +256,12 @@ def _mixture_inputs(
     sigma_h1_db: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
     """The checked inputs of the eq. (18) mixture: ranges, RSS, priors, sigma_H0, sigma_H1."""
-    if not isinstance(params, PathLossParameters):
-        raise TypeError(f"{name} must be PathLossParameters, got {type(params).__name__}")
+    instance(name, params, PathLossParameters, "PathLossParameters")
     d = _ranges(range_m)
     rss = _rss(rss_db, d.size)
     prior = _prior(p_prior, d.size)
-    s0 = _positive(sigma_h0_db, "sigma_h0_db", "dB")
-    s1 = _positive(sigma_h1_db, "sigma_h1_db", "dB")
+    s0 = positive("sigma_h0_db", sigma_h0_db, "dB")
+    s1 = positive("sigma_h1_db", sigma_h1_db, "dB")
     return d, rss, prior, s0, s1
 
 
@@ -317,7 +308,7 @@ def select_measurements(
     if np.any((p < 0.0) | (p > 1.0)):
         raise ValueError("p_h0 must hold probabilities in [0, 1] (or NaN for 'unknown')")
     threshold = _probability(p_th, "p_th", open_interval=False)
-    d_th = _real(d_th_m, "d_th_m", "metres")
+    d_th = finite("d_th_m", d_th_m, "metres")
     if d_th < 0.0:
         raise ValueError(f"d_th_m must be >= 0 m, got {d_th}")
     with np.errstate(invalid="ignore"):
@@ -419,9 +410,8 @@ def em_path_loss(
     d, rss_all, prior_all, s0, s1 = _mixture_inputs(
         "init", init, range_m, rss_db, p_prior, sigma_h0_db, sigma_h1_db
     )
-    if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer) or max_iter < 0:
-        raise ValueError(f"max_iter must be an int >= 0, got {max_iter!r}")
-    tol = _real(tol_db, "tol_db", "dB")
+    integer("max_iter", max_iter, 0)
+    tol = finite("tol_db", tol_db, "dB")
     ok = np.isfinite(rss_all)
     log_d, rss, prior = np.log10(d[ok]), rss_all[ok], prior_all[ok]
 
@@ -498,37 +488,28 @@ class MeasurementSelector:
     ) -> None:
         self.p_prior = _probability(p_prior, "p_prior", open_interval=True)
         self.p_th = _probability(p_th, "p_th", open_interval=False)
-        self.d_th_m = _real(d_th_m, "d_th_m", "metres")
+        self.d_th_m = finite("d_th_m", d_th_m, "metres")
         if self.d_th_m < 0.0:
             raise ValueError(f"d_th_m must be >= 0 m, got {self.d_th_m}")
-        self.sigma_h0_db = _positive(sigma_h0_db, "sigma_h0_db", "dB")
-        self.sigma_h1_db = _positive(sigma_h1_db, "sigma_h1_db", "dB")
-        if initial is not None and not isinstance(initial, PathLossParameters):
-            raise TypeError(
-                f"initial must be PathLossParameters or None, got {type(initial).__name__}"
-            )
-        if history_locations is not None and (
-            isinstance(history_locations, bool)
-            or not isinstance(history_locations, int | np.integer)
-            or history_locations < 1
-        ):
-            raise ValueError(
-                f"history_locations must be None (all) or an int >= 1, got {history_locations!r}"
-            )
-        if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer) or max_iter < 0:
-            raise ValueError(f"max_iter must be an int >= 0, got {max_iter!r}")
+        self.sigma_h0_db = positive("sigma_h0_db", sigma_h0_db, "dB")
+        self.sigma_h1_db = positive("sigma_h1_db", sigma_h1_db, "dB")
+        if initial is not None:
+            instance("initial", initial, PathLossParameters, "PathLossParameters or None")
+        if history_locations is not None:
+            integer("history_locations", history_locations, 1)
+        integer("max_iter", max_iter, 0)
         if not isinstance(near_is_h0, bool):
             raise TypeError(f"near_is_h0 must be a bool, got {near_is_h0!r}")
         if not isinstance(one_sided, bool):
             raise TypeError(f"one_sided must be a bool, got {one_sided!r}")
         self.one_sided = one_sided
         self.min_alpha_prime = (
-            None if min_alpha_prime is None else _real(min_alpha_prime, "min_alpha_prime", "")
+            None if min_alpha_prime is None else finite("min_alpha_prime", min_alpha_prime, "")
         )
         self.history_locations = None if history_locations is None else int(history_locations)
         self.near_is_h0 = near_is_h0
         self.max_iter = int(max_iter)
-        self.tol_db = _real(tol_db, "tol_db", "dB")
+        self.tol_db = finite("tol_db", tol_db, "dB")
         self._params: PathLossParameters | None = initial
         self._ranges: list[np.ndarray] = []
         self._rss: list[np.ndarray] = []
@@ -576,8 +557,7 @@ class MeasurementSelector:
     # the recursion ---------------------------------------------------------------------
     def update(self, scan: LocationScan) -> list[bool]:
         """EM at this location, p_post(H0) of its detections, and eq. (19)'s keep flags."""
-        if not isinstance(scan, LocationScan):
-            raise TypeError(f"scan must be a LocationScan, got {type(scan).__name__}")
+        instance("scan", scan, LocationScan, "a LocationScan")
         d = _ranges(np.array([det.range_m for det in scan.detections], dtype=float))
         rss = _rss(np.array([det.rss_db for det in scan.detections], dtype=float), d.size)
         self._ranges.append(d)

@@ -56,7 +56,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy import ndimage
 
-from instruments.checks import finite, instance
+from instruments.checks import finite, instance, integer
 from processing.detection import LocationScan
 from processing.range_angle import CART_BASELINE_DEG, RangeAngleGrid, cells_to_xy
 
@@ -106,12 +106,6 @@ DEFAULT_THRESHOLD_REL = 0.5
 # ---------------------------------------------------------------------------------------
 # input checks
 # ---------------------------------------------------------------------------------------
-
-
-def _int(value: object, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        raise TypeError(f"{name} must be an int, got {value!r}")
-    return int(value)
 
 
 def _numeric(value: ArrayLike, name: str) -> np.ndarray:
@@ -284,8 +278,8 @@ def gaussian_kernel(
     offsets -(U-1)/2 .. (U-1)/2 and -(V-1)/2 .. (V-1)/2; sums to 1. Paper values U = V = 5,
     sigma = 1 cell (sec. VI-B).
     """
-    u_n = _int(u_cells, "u_cells")
-    v_n = _int(v_cells, "v_cells")
+    u_n = integer("u_cells", u_cells)
+    v_n = integer("v_cells", v_cells)
     for name, n in (("u_cells", u_n), ("v_cells", v_n)):
         if n < 1 or n % 2 == 0:
             raise ValueError(
@@ -387,7 +381,7 @@ def _chart_source(
     if callable(charts):
         if n_locations is None:
             raise ValueError("n_locations is required when charts is a callable l -> chart")
-        n = _int(n_locations, "n_locations")
+        n = integer("n_locations", n_locations)
         if n < 0:
             raise ValueError(f"n_locations must be >= 0, got {n}")
         return lambda: (charts(loc) for loc in range(n))
@@ -579,7 +573,7 @@ def map_rows(
     k = p.shape[0]
 
     if location is not None and np.ndim(location) == 0:
-        locs: list[int | str] = [_int(location, "location")] * k
+        locs: list[int | str] = [integer("location", location)] * k
     else:
         locs = _ids_per_point(
             location, k, "location", f"an int, None, or {k} integer location indices"
