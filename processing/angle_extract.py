@@ -47,6 +47,18 @@ below. A matrix without noise (or ``stop="energy"``) uses ε_re, the paper's rul
 over the eight cached raytrace suite runs (101, 103, 104, 105, 107, 109, 112, 113): median UE
 error 0.83 -> 0.56 m, map OSPA 3.27 -> 2.92 m.
 
+With the noise stop a support box also stays inside its peak's orientation block of the
+grouped matrix (eqs. (9)-(12) grow it over R, where the last beam of one orientation and the
+first of the next are neighbours). The fitted footprints below already cancel a path's
+copies in the other orientations; a box grown across the block edge instead zeroes the next
+orientation's cells, which are other paths: on the raytrace suite, side-lobe boxes of the LOS
+wiped walls 12 dB under it. ``bench/extraction.py`` over the same eight runs: first-order
+(point, wall) paths found within 5 deg 39 -> 54 %, extracted paths that match no specular
+path 43 -> 33 %; the pipeline's SLAM (1e5 particles), median UE error 0.56 -> 0.49 m, map
+OSPA 2.92 -> 2.91 m, 90th percentiles 0.75 -> 1.20 m (room 103: its track comes out
+compressed, a scale drift of the angle-only SLAM) and 3.50 -> 3.56 m. With ε_re the boxes
+grow as in Algorithm 1, whose energy rule counts on them.
+
 Side lobes (an addition to Algorithm 1). With the default codebook (4 active elements, beams
 45 deg of phase apart) a path's gain two beams off its peak is a null and three beams off a
 side lobe about 11 dB down. The support box of eqs. (9)-(10) stops growing at that null, so
@@ -96,7 +108,7 @@ and the energy of its support.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -165,28 +177,58 @@ class SupportBox:
     half_size: int
     peak_mw: float
     energy_mw: float
+    bounds: Bounds | None = None  # the block the box is clipped to; None: the whole matrix
 
     def mask(self, shape: tuple[int, int]) -> np.ndarray:
         """The 0/1 support mask M_l of eq. (12) on a matrix of ``shape`` (clipped box)."""
         m = np.zeros(shape)
-        m[_box(shape, self.row, self.col, self.half_size)] = 1.0
+        m[self.slices(shape)] = 1.0
         return m
 
+    def slices(self, shape: tuple[int, int]) -> tuple[slice, slice]:
+        """The box's rows and columns, clipped to the matrix (and to ``bounds``)."""
+        return _box(shape, self.row, self.col, self.half_size, self.bounds)
 
-def _box(shape: tuple[int, int], row: int, col: int, half: int) -> tuple[slice, slice]:
+
+Bounds = tuple[int, int, int, int]
+"""Rows [r0, r1) and columns [c0, c1) a support box is clipped to."""
+
+
+def _box(
+    shape: tuple[int, int], row: int, col: int, half: int, bounds: Bounds | None = None
+) -> tuple[slice, slice]:
+    r0, r1, c0, c1 = (0, shape[0], 0, shape[1]) if bounds is None else bounds
     return (
-        slice(max(row - half, 0), min(row + half + 1, shape[0])),
-        slice(max(col - half, 0), min(col + half + 1, shape[1])),
+        slice(max(row - half, r0), min(row + half + 1, r1)),
+        slice(max(col - half, c0), min(col + half + 1, c1)),
     )
 
 
-def _covers_all(shape: tuple[int, int], row: int, col: int, half: int) -> bool:
-    return (
-        row - half <= 0
-        and col - half <= 0
-        and row + half >= shape[0] - 1
-        and col + half >= shape[1] - 1
-    )
+def _covers_all(
+    shape: tuple[int, int], row: int, col: int, half: int, bounds: Bounds | None = None
+) -> bool:
+    r0, r1, c0, c1 = (0, shape[0], 0, shape[1]) if bounds is None else bounds
+    return row - half <= r0 and col - half <= c0 and row + half >= r1 - 1 and col + half >= c1 - 1
+
+
+def _block_bounds(
+    ue_orientation_deg: np.ndarray, bs_orientation_deg: np.ndarray
+) -> Callable[[int, int], Bounds]:
+    """For a grouped matrix, a function (row, col) -> the bounds of that cell's orientation
+    block: the run of rows with the row's UE orientation and of columns with the column's BS
+    orientation."""
+
+    def runs(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        v = np.asarray(v)
+        start = np.concatenate([[0], np.flatnonzero(v[1:] != v[:-1]) + 1])
+        stop = np.concatenate([start[1:], [len(v)]])
+        lo, hi = np.empty(len(v), int), np.empty(len(v), int)
+        for a, b in zip(start, stop, strict=True):
+            lo[a:b], hi[a:b] = a, b
+        return lo, hi
+
+    (rlo, rhi), (clo, chi) = runs(ue_orientation_deg), runs(bs_orientation_deg)
+    return lambda row, col: (int(rlo[row]), int(rhi[row]), int(clo[col]), int(chi[col]))
 
 
 def _check_positive(name: str, value: object, *, allow_zero: bool = False) -> float:
@@ -256,8 +298,10 @@ def _cancel(
     n_max: int,
     floor: float | np.ndarray | None,
     sidelobe: _SidelobeModel | _ModelFootprints | None,
+    block_of: Callable[[int, int], Bounds] | None = None,
 ) -> list[SupportBox]:
-    """The loop of Algorithm 1 on checked inputs; ``sidelobe`` predicts the known paths."""
+    """The loop of Algorithm 1 on checked inputs; ``sidelobe`` predicts the known paths;
+    ``block_of`` (row, col) -> bounds, if given, keeps each box inside its peak's block."""
     shape: tuple[int, int] = power.shape  # type: ignore[assignment]
     residual = power.copy()
     supports: list[SupportBox] = []
@@ -266,17 +310,18 @@ def _cancel(
         peak = float(residual[row, col])
         if peak <= 0.0 or (floor is not None and peak < np.broadcast_to(floor, shape)[row, col]):
             break
+        bounds = None if block_of is None else block_of(row, col)
         half = 1
-        eta = float(residual[_box(shape, row, col, half)].sum())  # eq. (10)
-        while not _covers_all(shape, row, col, half):
-            eta_grown = float(residual[_box(shape, row, col, half + 1)].sum())  # eq. (9)
+        eta = float(residual[_box(shape, row, col, half, bounds)].sum())  # eq. (10)
+        while not _covers_all(shape, row, col, half, bounds):
+            eta_grown = float(residual[_box(shape, row, col, half + 1, bounds)].sum())  # eq. (9)
             if (eta_grown - eta) / eta <= eps_se:
                 break
             half, eta = half + 1, eta_grown
-        residual[_box(shape, row, col, half)] = 0.0  # eqs. (11)-(12): R̃ - M ⊙ R̃
+        residual[_box(shape, row, col, half, bounds)] = 0.0  # eqs. (11)-(12): R̃ - M ⊙ R̃
         if sidelobe is not None and sidelobe.explains(row, col):
             continue  # a side lobe of a path already found: cancelled, not reported
-        box = SupportBox(row, col, half, peak, eta)
+        box = SupportBox(row, col, half, peak, eta, bounds)
         supports.append(box)
         if sidelobe is not None:
             sidelobe.add(box)
@@ -435,7 +480,7 @@ def fit_path_angles(
     """Fit one path's AoA, AoD and power to its support box (module docstring, "Sub-beam")."""
     m = gains.matrix
     shape = residual_mw.shape
-    rs, cs = _box(shape, support.row, support.col, support.half_size)
+    rs, cs = support.slices(shape)
     rows = np.arange(shape[0])[rs]
     cols = np.arange(shape[1])[cs]
     data = residual_mw[rs, cs]
@@ -705,7 +750,8 @@ def angle_extract(
         raise ValueError(f"stop must be one of {STOP_RULES}, got {stop!r}")
     power = matrix.power_mw
     floor = _peak_floor_mw(min_peak_rsrp_dbm)
-    if stop == "noise" and matrix.noise_dbm_per_re is not None:
+    noise_stop = stop == "noise" and matrix.noise_dbm_per_re is not None
+    if noise_stop:
         threshold = 0.0  # no energy rule: every path above the noise is extracted
         floor = _noise_floor_mw(matrix.noise_dbm_per_re, floor)
     else:
@@ -719,7 +765,12 @@ def angle_extract(
             margin = _check_positive("sidelobe_margin_db", sidelobe_margin_db, allow_zero=True)
             ratio = 10.0 ** (margin / 10.0)
         model = _ModelFootprints(power, matrix.measured, gains, ratio)
-        supports = _cancel(power, eps_se, threshold, n_max, floor, model)
+        # with the noise stop, boxes stay in their orientation block: the fitted footprints,
+        # not box growth, cancel the path's copies in other blocks (module docstring, "Stop")
+        block_of = None
+        if noise_stop:
+            block_of = _block_bounds(matrix.ue_orientation_deg, matrix.bs_orientation_deg)
+        supports = _cancel(power, eps_se, threshold, n_max, floor, model, block_of)
         fits = model.refine(_REFIT_PASSES)
     else:
         supports = successive_cancellation(

@@ -135,6 +135,20 @@ def test_the_noise_stop_extracts_a_weak_path_above_the_noise() -> None:
         assert abs(_wrap(fit.aoa_deg - aoa)) < 1.0
 
 
+def test_a_support_box_does_not_wipe_the_next_orientation_block() -> None:
+    # a wall 12 dB under the LOS, above the noise; the LOS's copies in the other orientation
+    # blocks are cancelled by its fitted footprint. Grown across a block edge (eqs. (9)-(12)
+    # on the grouped R), a cancelled copy's box zeroed the wall's peak in the next block and
+    # its leftovers came out as two ghost paths; kept in its block, the two paths and only
+    # they are reported
+    truth = [(-47.0, -149.5, 1e-8), (-110.0, -103.0, 1e-8 * 10**-1.2)]
+    found = angle_extract(noiseless_matrix(truth, noise_mw=1e-13))
+    assert len(found) == 2
+    for (aod, aoa, _), fit in zip(truth, found, strict=True):
+        assert abs(_wrap(fit.aod_deg - aod)) < 1.0
+        assert abs(_wrap(fit.aoa_deg - aoa)) < 1.0
+
+
 def test_the_noise_stop_extracts_nothing_from_noise_alone() -> None:
     m = noiseless_matrix([], noise_mw=1e-12)
     assert angle_extract(m) == []
