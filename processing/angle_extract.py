@@ -94,11 +94,22 @@ path that the separable one-path model explains badly (two paths in one beam, in
 noise) gets a wide angle variance, which the SLAM measurement model uses
 (:mod:`processing.slam`). After detection every path is refitted twice on R minus all the
 other paths' footprints (space-alternating refinement), so a weaker neighbour found later no
-longer pulls it. The fitted footprints also replace the block-separable side-lobe rule below:
-they cover the whole grouped matrix, so the same path seen again through a neighbouring
-orientation's overlapping beams is cancelled too. A support of fewer than four cells, or a
-fit that ends on the edge of its search window, falls back to the dictionary angle with
-the variance of a uniform error over one cell (cell² / 12).
+longer pulls it. The refit reads, besides the support box, every cell whose UE and BS beams
+both hold the path in their main lobe (in front of the array, between the array factor's
+first nulls: the beamwidth, no chosen level) and where its footprint is at least the others',
+in any orientation block. A box is one orientation's view; a path at the edge of that
+orientation's field of view, near endfire, is where the azimuth-cut model fits worst (its
+floor and ceiling bounces share its azimuths but not its cone angle), and another
+orientation may see it near broadside. A path with its floor and ceiling bounces
+(tests/test_angle_fit.py): median angle error 1.06 -> 0.70 deg over 30 directions. On the
+eight raytrace suite runs (mean of 3 SLAM seeds at 1e5 particles, with the block-confined
+boxes below) the SLAM figures hardly move: median UE error 0.51 -> 0.49 m, 90th percentile
+1.03 -> 0.97 m; map OSPA 2.71 -> 2.72 m, 90th percentile 3.61 -> 3.68 m. The fitted footprints also
+replace the block-separable side-lobe rule below: they cover the whole grouped matrix, so
+the same path seen again through a neighbouring orientation's overlapping beams is
+cancelled too. A support of fewer than four cells, or a fit that ends on the edge of its
+search window, falls back to the dictionary angle with the variance of a uniform error over
+one cell (cell² / 12).
 
 Each detected path reports its global AoD and AoA (degrees, wrapped to (-180, 180]), their
 standard deviations, its RSRP (the strongest element, as the paper's Fig. 7 quotes per path)
@@ -421,6 +432,28 @@ class _BeamGains:
         m = self.matrix
         return _beam_gains(self.bs_cb, m.bs_beam, m.bs_orientation_deg, cols, theta_deg)
 
+    def main_lobe_cells(self, fit: PathFit) -> np.ndarray:
+        """(rows, cols) bool: the cells whose UE beam and BS beam both hold the path's angles
+        in their main lobe (in front of the array, between the array factor's first nulls,
+        |cos a - cos a_b| < 1 / (N d) for N active elements at spacing d wavelengths), in
+        any orientation block."""
+        m = self.matrix
+        rows = _in_main_lobe(self.ue_cb, m.ue_beam, m.ue_orientation_deg, fit.aoa_deg)
+        cols = _in_main_lobe(self.bs_cb, m.bs_beam, m.bs_orientation_deg, fit.aod_deg)
+        return np.outer(rows, cols)
+
+
+def _in_main_lobe(
+    codebook: DftCodebook, beam: np.ndarray, orientation_deg: np.ndarray, global_deg: float
+) -> np.ndarray:
+    """Per row (or column): the global angle is in front of that orientation's array and
+    within its beam's array-factor main lobe."""
+    array_deg = np.mod(global_deg - np.asarray(orientation_deg, dtype=float), 360.0)
+    front = (array_deg > 0.0) & (array_deg < 180.0)
+    u_beam = np.cos(np.deg2rad(codebook.directions_deg()))[np.asarray(beam, dtype=int)]
+    half_width_u = 1.0 / (codebook.active * codebook.spacing_wl)
+    return front & (np.abs(np.cos(np.deg2rad(array_deg)) - u_beam) < half_width_u)
+
 
 def _beam_gains(
     codebook: DftCodebook,
@@ -476,15 +509,21 @@ def fit_path_angles(
     measured: np.ndarray,
     support: SupportBox,
     gains: _BeamGains,
+    region: np.ndarray | None = None,
 ) -> PathFit:
-    """Fit one path's AoA, AoD and power to its support box (module docstring, "Sub-beam")."""
+    """Fit one path's AoA, AoD and power to its support box (module docstring, "Sub-beam"),
+    or to the cells of ``region`` (a bool matrix) and the box."""
     m = gains.matrix
     shape = residual_mw.shape
     rs, cs = support.slices(shape)
-    rows = np.arange(shape[0])[rs]
-    cols = np.arange(shape[1])[cs]
-    data = residual_mw[rs, cs]
-    weight = measured[rs, cs].astype(float)
+    cells = np.zeros(shape, dtype=bool)
+    cells[rs, cs] = True
+    if region is not None:
+        cells |= region
+    rows = np.flatnonzero(cells.any(axis=1))
+    cols = np.flatnonzero(cells.any(axis=0))
+    data = residual_mw[np.ix_(rows, cols)]
+    weight = (cells & measured)[np.ix_(rows, cols)].astype(float)
     n = int(weight.sum())
     phi0, theta0 = float(m.aoa_deg[support.row]), float(m.aod_deg[support.col])
     cell_ue, cell_bs = gains.cell_deg["ue"], gains.cell_deg["bs"]
@@ -696,13 +735,24 @@ class _ModelFootprints:
         """Refit each path on R minus all the others' latest footprints, ``passes`` times.
 
         Space-alternating refinement of the joint least-squares fit: a weaker neighbour's
-        skirt, not yet known when a path was first fitted, no longer pulls its angles.
+        skirt, not yet known when a path was first fitted, no longer pulls its angles. A
+        fitted path is refitted on every cell where both beams hold it in their main lobe
+        and its footprint is at least the others' (any orientation block), not only its
+        support box: a path seen at the edge of one orientation's field of view is then
+        also fitted where another orientation sees it nearer broadside.
         """
         for _ in range(passes):
             total = sum(self._prints, np.zeros_like(self._power))
             for k, box in enumerate(self.boxes):
-                residual = np.clip(self._power - (total - self._prints[k]), 0.0, None)
-                fit = fit_path_angles(residual, self._measured, box, self._gains)
+                others = total - self._prints[k]
+                residual = np.clip(self._power - others, 0.0, None)
+                fit = None
+                if self.fits[k].fitted:
+                    region = self._gains.main_lobe_cells(self.fits[k])
+                    region &= (self._prints[k] >= others) & self._measured
+                    fit = fit_path_angles(residual, self._measured, box, self._gains, region)
+                if fit is None or not fit.fitted:
+                    fit = fit_path_angles(residual, self._measured, box, self._gains)
                 new = self._print_of(box, fit)
                 total += new - self._prints[k]
                 self.fits[k], self._prints[k] = fit, new

@@ -23,11 +23,13 @@ def _wrap(a: float) -> float:
 
 
 def noiseless_matrix(
-    paths: list[tuple[float, float, float]],
+    paths: list[tuple[float, ...]],
     pairs: list[tuple[float, float]] | None = None,
     noise_mw: float | None = None,
 ) -> RsrpMatrix:
-    """Grouped R of paths (aod_deg, aoa_deg, power_mw) over the orientation pairs (UE, BS).
+    """Grouped R of paths (aod_deg, aoa_deg, power_mw[, elevation_deg]) over the orientation
+    pairs (UE, BS); a path with an elevation arrives and departs at it (a floor or ceiling
+    bounce), which the fit's azimuth-cut model does not know.
 
     With ``noise_mw`` (noise power per RE) every cell also gets the error of eq. (5) on
     noise, |mean of 239 products of unit complex Gaussians| x noise, and carries the noise.
@@ -37,10 +39,11 @@ def noiseless_matrix(
     mats = []
     for ue_deg, bs_deg in pairs:
         pair = np.full((8, 8), 1e-20)
-        for aod, aoa, p in paths:
-            gb = np.abs([CODEBOOK.pattern(i, aod - bs_deg) for i in range(8)]) ** 2
-            gu = np.abs([CODEBOOK.pattern(j, aoa - ue_deg) for j in range(8)]) ** 2
-            pair += p * np.outer(gb, gu)
+        for aod, aoa, p, *el in paths:
+            elevation = None if not el else np.array([el[0]])
+            gb = [CODEBOOK.pattern(i, np.array([aod - bs_deg]), elevation) for i in range(8)]
+            gu = [CODEBOOK.pattern(j, np.array([aoa - ue_deg]), elevation) for j in range(8)]
+            pair += p * np.outer(np.abs(np.ravel(gb)) ** 2, np.abs(np.ravel(gu)) ** 2)
         noise = None
         if noise_mw is not None:
             z = rng.standard_normal((8, 8, 2)) @ np.array([1.0, 1j]) / np.sqrt(2 * 239)
@@ -147,6 +150,25 @@ def test_a_support_box_does_not_wipe_the_next_orientation_block() -> None:
     for (aod, aoa, _), fit in zip(truth, found, strict=True):
         assert abs(_wrap(fit.aod_deg - aod)) < 1.0
         assert abs(_wrap(fit.aoa_deg - aoa)) < 1.0
+
+
+def test_a_path_with_its_floor_and_ceiling_bounces_is_fitted_where_it_is_seen_best() -> None:
+    # a path with its floor (-6 dB, 25 deg down) and ceiling (-9 dB, 20 deg up) bounces: the
+    # same azimuths, other cone angles for the linear arrays, which the azimuth-cut model
+    # cannot follow, worst near endfire. Refitted on the main lobes of every orientation
+    # that sees it (not only the support box where it peaked), its angles stay within about
+    # a degree; fitted on the box alone the median error over these draws was 1.06 deg, the
+    # 90th percentile 1.66 deg
+    rng = np.random.default_rng(5)
+    errors = []
+    for _ in range(30):
+        aod, aoa = rng.uniform(-180.0, 180.0, 2)
+        truth = [(aod, aoa, 1e-8, 0.0), (aod, aoa, 1e-8 * 10**-0.6, -25.0)]
+        truth.append((aod, aoa, 1e-8 * 10**-0.9, 20.0))
+        (first, *_) = angle_extract(noiseless_matrix(truth, noise_mw=1e-13))
+        errors.append(max(abs(_wrap(first.aod_deg - aod)), abs(_wrap(first.aoa_deg - aoa))))
+    assert np.median(errors) < 0.85
+    assert np.percentile(errors, 90) < 1.5
 
 
 def test_the_noise_stop_extracts_nothing_from_noise_alone() -> None:
