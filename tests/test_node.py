@@ -174,20 +174,22 @@ def test_a_stalled_controller_does_not_take_its_own_stall_for_a_lost_agent(
             info["endpoint"], pub_endpoint=info["pub_endpoint"], heartbeat_timeout_s=timeout_s
         ).start() as client:
             assert client.wait_alive(10.0)
-            take, stalled = client._take, threading.Event()
+            take, stalled, resumed = client._take, threading.Event(), threading.Event()
 
             def stall_once(sub: zmq.Socket) -> bool:
                 if not stalled.is_set():
                     stalled.set()
-                    time.sleep(2.5 * timeout_s)
+                    time.sleep(2.5 * timeout_s)  # the stall itself, longer than the timeout
+                    resumed.set()
                 return take(sub)
 
             client._take = stall_once  # type: ignore[method-assign]
             assert stalled.wait(5.0)
-            stall_ends = time.monotonic() + 2.5 * timeout_s
-            while time.monotonic() < stall_ends:
+            checks = 0
+            while not resumed.wait(0.05):  # all through the stall
                 assert client.alive, f"lost after {client.silent_s():.2f} s of a stall"
-                time.sleep(0.05)
+                checks += 1
+            assert checks > 0
             assert client.request("hello")["pid"] == proc.pid
             assert client.silent_s() <= timeout_s
     finally:
