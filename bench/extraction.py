@@ -68,6 +68,13 @@ def _traced(
     return out
 
 
+def _empty_found() -> dict:
+    """Per extracted path: class, RSRP relative to the point's strongest, reported std; per
+    traced first-order path: found or not, power relative to the LOS; normalised errors."""
+    lists = {k: [] for k in ("class", "rel_db", "std_deg", "det", "det_rel_db")}
+    return {**lists, "z": {"los": [], "o1": []}}
+
+
 def analyse_run(run: Path, match_deg: float) -> dict:
     """Classes, detections and normalised errors of one processed run."""
     from sims.raytrace import RayTracer  # Sionna RT: imported only when a run is analysed
@@ -87,8 +94,7 @@ def analyse_run(run: Path, match_deg: float) -> dict:
     by_point = collections.defaultdict(list)
     for r in rows:
         by_point[(r["ue"], int(r["step"]))].append(r)
-    found = {"class": [], "rel_db": [], "std_deg": [], "det": [], "det_rel_db": [], "z": {}}
-    found["z"] = {"los": [], "o1": []}
+    found = _empty_found()
     for line in (run / "truth" / "poses.jsonl").read_text().splitlines():
         pose = json.loads(line)
         traced = _traced(tracer, pose["bs_position_m"], pose["position_m"])
@@ -188,8 +194,7 @@ def main() -> int:
     parser.add_argument("runs", nargs="+", type=Path)
     parser.add_argument("--match-deg", type=float, default=5.0)
     args = parser.parse_args()
-    total: dict = {"class": [], "rel_db": [], "std_deg": [], "det": [], "det_rel_db": []}
-    total["z"] = {"los": [], "o1": []}
+    total = _empty_found()
     for run in args.runs:
         missing = [
             p for p in ("processed/angles.csv", "truth/poses.jsonl") if not (run / p).is_file()
