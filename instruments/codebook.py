@@ -328,6 +328,11 @@ class DftCodebook:
         """Beam index of each dictionary entry (eq. (8) column order: 5, 6, 7, 0, 1, 2, 3, 4)."""
         return np.argsort(self.directions_deg(), kind="stable")
 
+    def main_lobe_half_width_u(self) -> float:
+        """Half the null-to-null main-lobe width in direction cosine: 1 / (N d) for the N active
+        elements at spacing d wavelengths."""
+        return 1.0 / (self.active * self.spacing_wl)
+
     def main_lobe_peaks_deg(self) -> np.ndarray:
         """Peak of each beam's full pattern (element pattern included), in beam-index order.
 
@@ -338,7 +343,7 @@ class DftCodebook:
         """
         if self._main_lobe_peaks is None:
             u_b = np.cos(np.deg2rad(self.directions_deg()))
-            half_width_u = 1.0 / (self.active * self.spacing_wl)
+            half_width_u = self.main_lobe_half_width_u()
             theta_lo = np.rad2deg(np.arccos(np.minimum(u_b + half_width_u, 1.0)))
             theta_hi = np.rad2deg(np.arccos(np.maximum(u_b - half_width_u, -1.0)))
             frac = np.linspace(0.0, 1.0, _PEAK_SEARCH_POINTS)

@@ -451,7 +451,7 @@ def _in_main_lobe(
     array_deg = np.mod(global_deg - np.asarray(orientation_deg, dtype=float), 360.0)
     front = (array_deg > 0.0) & (array_deg < 180.0)
     u_beam = np.cos(np.deg2rad(codebook.directions_deg()))[np.asarray(beam, dtype=int)]
-    half_width_u = 1.0 / (codebook.active * codebook.spacing_wl)
+    half_width_u = codebook.main_lobe_half_width_u()
     return front & (np.abs(np.cos(np.deg2rad(array_deg)) - u_beam) < half_width_u)
 
 
