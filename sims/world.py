@@ -46,7 +46,7 @@ from typing import Any
 
 import numpy as np
 import scipy.fft as sp_fft
-from scipy import special
+from scipy import sparse, special
 
 from acquisition.fft_length import fast_fft_length
 from acquisition.scenario import Scenario
@@ -79,11 +79,44 @@ def _isotropic(theta_deg: np.ndarray) -> np.ndarray:
     return np.ones_like(np.asarray(theta_deg, dtype=float), dtype=complex)
 
 
-def _apply_kernel(w: np.ndarray, kernel: np.ndarray) -> np.ndarray:
-    """sum_p w_p kernel[p, :] for complex w and the real (P, T) kernel, as one real product
-    (``w @ kernel`` would first copy the kernel to complex)."""
-    pairs = np.ascontiguousarray(w, dtype=complex).view(np.float64).reshape(-1, 2)
-    return np.ascontiguousarray(kernel.T @ pairs).view(complex)[:, 0]
+@dataclass(frozen=True)
+class _TapKernel:
+    """The (T, P) tap kernel of one set of paths on one tap span, as a sparse matrix: path p's
+    windowed sinc is non-zero only within SINC_HALF_TAPS + 1 samples of its delay, so each
+    path has at most 2 (SINC_HALF_TAPS + 1) taps of the T the span holds."""
+
+    paths: Paths
+    span: tuple[float, int, int]  # (fs, k_lo, k_hi)
+    matrix: sparse.csr_array  # taps x paths, real
+    rf_hz: float  # the transmit RF centre the phases are for
+    phase: np.ndarray  # e^{-j2π f_tx τ_p}, (P,)
+
+    def taps(self, amplitudes: np.ndarray) -> np.ndarray:
+        """h[k] = sum_p w_p kernel[k, p] for w = amplitudes · phase: two real sparse products
+        (one per quadrature; a complex product would copy the real kernel to complex)."""
+        w = amplitudes * self.phase
+        h = np.empty(self.matrix.shape[0], dtype=complex)
+        h.real = self.matrix @ np.ascontiguousarray(w.real)
+        h.imag = self.matrix @ np.ascontiguousarray(w.imag)
+        return h
+
+
+def _tap_matrix(delay_samples: np.ndarray, k_lo: int, k_hi: int) -> sparse.csr_array:
+    """Kaiser-windowed sinc of each path at taps k_lo..k_hi, evaluated only where the window
+    is non-zero (|k - τ_p fs| < SINC_HALF_TAPS + 1): the same values as the dense (P, T)
+    kernel there, zero elsewhere, as a (T, P) CSR matrix (rows in path order)."""
+    n_paths = delay_samples.size
+    band = np.arange(2 * SINC_HALF_TAPS + 2)  # offsets (-25, 25] of the first tap
+    k = np.floor(delay_samples).astype(np.int64)[:, None] - SINC_HALF_TAPS + band  # (P, B)
+    offset = k.astype(float) - delay_samples[:, None]
+    # Kaiser window evaluated at the exact fractional offset of each tap
+    arg = np.clip(1.0 - (offset / (SINC_HALF_TAPS + 1)) ** 2, 0.0, None)
+    window = np.where(arg > 0, special.i0(SINC_KAISER_BETA * np.sqrt(arg)), 0.0)
+    window /= special.i0(SINC_KAISER_BETA)
+    keep = (arg > 0) & (k <= k_hi)
+    values = np.sinc(offset[keep]) * window[keep]
+    cols = np.broadcast_to(np.arange(n_paths)[:, None], k.shape)[keep]
+    return sparse.csr_array((values, (k[keep] - k_lo, cols)), shape=(k_hi - k_lo + 1, n_paths))
 
 
 #: Below this many multiply-adds a piece is convolved directly (np.convolve), above by FFT.
@@ -291,7 +324,7 @@ class World:
         #: any kind, include_diffuse enables diffuse reflection, diffuse_patch_m is unused).
         self.channel = channel
         self._raytracer: Any = None
-        self._tap_kernel: tuple[Paths, tuple[float, int, int], np.ndarray] | None = None
+        self._tap_kernel: _TapKernel | None = None
         self.scenario = scenario
         self.carrier_hz = float(carrier_hz)
         self.seed = int(seed)
@@ -491,22 +524,17 @@ class World:
                 tx_heading_deg=tx.heading_deg(),
                 rx_heading_deg=rx.heading_deg(),
             )
-        w = amplitudes * np.exp(-2j * np.pi * f_tx * paths.delay_s)
-        # The (P, T) tap kernel does not depend on the beams: kept for the last paths, so a
-        # scan over many beam pairs at one pose (10^4 ray-traced paths) computes it once.
-        key = (fs, k_lo, k_hi)
-        cached = self._tap_kernel
-        if cached is not None and cached[0] is paths and cached[1] == key:
-            return _apply_kernel(w, cached[2])
-        k = np.arange(k_lo, k_hi + 1, dtype=float)
-        offset = k[None, :] - paths.delay_s[:, None] * fs  # (P, T)
-        # Kaiser window evaluated at the exact fractional offset of each tap
-        arg = np.clip(1.0 - (offset / (SINC_HALF_TAPS + 1)) ** 2, 0.0, None)
-        window = np.where(arg > 0, special.i0(SINC_KAISER_BETA * np.sqrt(arg)), 0.0)
-        window /= special.i0(SINC_KAISER_BETA)
-        kernel = np.sinc(offset) * window
-        self._tap_kernel = (paths, key, kernel)
-        return _apply_kernel(w, kernel)
+        # The tap kernel and the paths' carrier phases do not depend on the beams: kept for the
+        # last paths, so a scan over many beam pairs at one pose (10^4 ray-traced paths)
+        # computes them once.
+        span = (fs, k_lo, k_hi)
+        kernel = self._tap_kernel
+        same_taps = kernel is not None and kernel.paths is paths and kernel.span == span
+        if kernel is None or not same_taps or kernel.rf_hz != f_tx:
+            matrix = kernel.matrix if same_taps else _tap_matrix(paths.delay_s * fs, k_lo, k_hi)
+            phase = np.exp(-2j * np.pi * f_tx * paths.delay_s)
+            kernel = self._tap_kernel = _TapKernel(paths, span, matrix, f_tx, phase)
+        return kernel.taps(amplitudes)
 
     def noise_power_mw(self, name: str, sample_rate_hz: float) -> float:
         """Thermal noise power kT·fs·F at node ``name``'s receiver, in mW."""
