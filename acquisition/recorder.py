@@ -77,8 +77,6 @@ import numpy as np
 import sigmf
 from sigmf import SigMFFile
 from sigmf import schema as sigmf_schema
-from sigmf.error import SigMFError
-from sigmf.sigmffile import fromfile
 
 from instruments.checks import finite, positive
 
@@ -1019,8 +1017,7 @@ class Recorder:
     def _hash(self, s: _Session) -> None:
         _lower_thread_priority()
         digest = hashlib.sha512()
-        chunk = bytearray(_HASH_CHUNK_BYTES)
-        view = memoryview(chunk)
+        view = _take_hash_buffer()
         pos = 0
         try:
             while True:
@@ -1045,6 +1042,8 @@ class Recorder:
             s.t_hash_done = time.perf_counter()
         except BaseException as exc:
             s.fail(exc)
+        finally:
+            _hash_buffers.put(view)
 
 
 # --------------------------------------------------------------------------- in-memory records
@@ -1241,13 +1240,27 @@ def _unlink_quietly(path: Path) -> bool:
     return True
 
 
+#: Read buffers of the hashing loops, reused: a fresh 8 MiB buffer per file or capture is
+#: an mmap, page faults and an munmap each time (about 0.5 ms a 0.5 MB capture).
+_hash_buffers: queue.SimpleQueue[memoryview] = queue.SimpleQueue()
+
+
+def _take_hash_buffer() -> memoryview:
+    try:
+        return _hash_buffers.get_nowait()
+    except queue.Empty:
+        return memoryview(bytearray(_HASH_CHUNK_BYTES))
+
+
 def _sha512_file(path: Path) -> str:
     digest = hashlib.sha512()
-    chunk = bytearray(_HASH_CHUNK_BYTES)
-    view = memoryview(chunk)
-    with open(path, "rb", buffering=0) as f:
-        while k := f.readinto(view):
-            digest.update(view[:k])
+    view = _take_hash_buffer()
+    try:
+        with open(path, "rb", buffering=0) as f:
+            while k := f.readinto(view):
+                digest.update(view[:k])
+    finally:
+        _hash_buffers.put(view)
     return digest.hexdigest()
 
 
@@ -1282,7 +1295,7 @@ def verify_capture(directory: str | os.PathLike[str], capture_id: str) -> Captur
         sample_bytes = _sample_bytes_of(meta)
     except (CaptureCorruptError, ValueError) as exc:
         return CaptureCheck(False, str(exc))
-    g = meta.get_global_info()
+    g = meta["global"]
     samples = g.get(f"{EXTENSION_NAME}:samples")
     size = data.stat().st_size
     if not isinstance(samples, int) or size != samples * sample_bytes:
@@ -1314,63 +1327,80 @@ def read_capture(
     ``captures`` and ``annotations`` as in the file. ``check_hash`` also recomputes
     ``core:sha512`` (raises :class:`CaptureCorruptError` on mismatch). ``validate`` False
     skips the SigMF schema check, as :func:`read_metadata` does, only for captures already
-    verified (``acquisition.integrity``).
+    verified (``acquisition.integrity``). The samples are the data file's components read
+    with numpy (``core:offset`` bytes skipped, one channel: what this recorder writes).
     """
     data_path, meta_path, _ = _paths(directory, capture_id)
     if not meta_path.is_file():
         raise FileNotFoundError(f"{meta_path} missing: capture {capture_id!r} is incomplete")
-    meta = _load_metadata(meta_path, autoscale=False, validate=validate)
-    g = meta.get_global_info()
+    meta = _load_metadata(meta_path, validate=validate)
+    g = meta["global"]
     if check_hash and g.get(sigmf.SHA512_KEY) != _sha512_file(data_path):
         raise CaptureCorruptError(f"sha512 of {data_path} does not match {meta_path.name}")
-    samples = meta.read_samples()
+    component, _ = _DATATYPES[g[sigmf.DATATYPE_KEY]]  # checked by _load_metadata
+    offset = g.get(sigmf.OFFSET_KEY, 0)
+    if not isinstance(offset, int) or offset < 0 or g.get(sigmf.NUM_CHANNELS_KEY, 1) != 1:
+        raise CaptureCorruptError(
+            f"{meta_path.name}: expected one channel from a non-negative core:offset, got "
+            f"core:num_channels {g.get(sigmf.NUM_CHANNELS_KEY)!r}, core:offset {offset!r}"
+        )
+    components = np.fromfile(data_path, dtype=component, offset=offset)
+    if components.size % 2:
+        raise CaptureCorruptError(f"{data_path.name} ends in half a sample")
+    samples = components.astype(np.float32, copy=False).view(np.complex64)
     if g[sigmf.DATATYPE_KEY] == "ci16_le":
         full_scale = g.get(f"{EXTENSION_NAME}:full_scale")
         if not isinstance(full_scale, (int, float)) or not full_scale > 0:
             raise CaptureCorruptError(f"{meta_path.name}: bad mmsense:full_scale {full_scale!r}")
         np.divide(samples, np.float32(full_scale), out=samples)
-    return samples, _metadata_dict(meta)
+    return samples, meta
 
 
 def read_metadata(
     directory: str | os.PathLike[str], capture_id: str, *, validate: bool = True
 ) -> dict[str, Any]:
-    """A complete recording's metadata, read (and unless ``validate`` is False, validated
-    against the SigMF schema) by the sigmf package, the data file not read: ``global``,
-    ``captures`` and ``annotations`` as :func:`read_capture` gives them. Skip the validation
-    (4 ms a file) only for captures just verified (``acquisition.integrity``)."""
+    """A complete recording's metadata (and unless ``validate`` is False, validated against
+    sigmf's schema), the data file not read: ``global``, ``captures`` and ``annotations`` as
+    :func:`read_capture` gives them. Skip the validation (about 1 ms a file) only for captures
+    just verified (``acquisition.integrity``)."""
     _, meta_path, _ = _paths(directory, capture_id)
     if not meta_path.is_file():
         raise FileNotFoundError(f"{meta_path} missing: capture {capture_id!r} is incomplete")
-    return _metadata_dict(_load_metadata(meta_path, autoscale=False, validate=validate))
+    return _load_metadata(meta_path, validate=validate)
 
 
-def _metadata_dict(meta: SigMFFile) -> dict[str, Any]:
-    return {
-        "global": dict(meta.get_global_info()),
-        "captures": [dict(x) for x in meta.get_captures()],
-        "annotations": [dict(x) for x in meta.get_annotations()],
-    }
+def _load_metadata(meta_path: Path, *, validate: bool = True) -> dict[str, Any]:
+    """A recording's metadata document, validated against sigmf's schema (no hashing).
 
-
-def _load_metadata(meta_path: Path, *, autoscale: bool = True, validate: bool = True) -> SigMFFile:
-    """Open and validate a recording's metadata with the sigmf package (no hashing)."""
+    The JSON is read as it is and validated as a dict: ``sigmf.sigmffile.fromfile`` would
+    also build a ``SigMFFile`` and map its data file, 1.4 ms a capture (read three times
+    by ``process``: 25 s of the paper campaign's processing), for fields read as a dict."""
     try:
-        meta = fromfile(meta_path, skip_checksum=True, autoscale=autoscale)
-        if validate:
-            _validate_sigmf(meta)
-    except (SigMFError, jsonschema.exceptions.ValidationError, json.JSONDecodeError) as exc:
+        meta = json.loads(meta_path.read_bytes())
+    except (ValueError, UnicodeDecodeError) as exc:
         raise CaptureCorruptError(f"{meta_path.name}: invalid SigMF metadata: {exc}") from None
-    if not isinstance(meta, SigMFFile):
-        raise CaptureCorruptError(f"{meta_path.name} is not a single SigMF recording")
-    names = {e.get("name") for e in meta.get_global_field(sigmf.EXTENSIONS_KEY, [])}
+    sections = ("global", "captures", "annotations")
+    if not isinstance(meta, dict) or not all(k in meta for k in sections):
+        raise CaptureCorruptError(
+            f"{meta_path.name} is not a single SigMF recording (expected an object with "
+            f"{', '.join(sections)})"
+        )
+    if validate:
+        try:
+            _validate_sigmf(meta)
+        except jsonschema.exceptions.ValidationError as exc:
+            raise CaptureCorruptError(
+                f"{meta_path.name}: invalid SigMF metadata: {exc.message}"
+            ) from None
+    extensions = meta["global"].get(sigmf.EXTENSIONS_KEY, [])
+    names = {e.get("name") for e in extensions if isinstance(e, dict)}
     if EXTENSION_NAME not in names:
         raise CaptureCorruptError(f"{meta_path.name} does not declare the mmsense extension")
     return meta
 
 
-def _sample_bytes_of(meta: SigMFFile) -> int:
-    datatype = meta.get_global_field(sigmf.DATATYPE_KEY)
+def _sample_bytes_of(meta: Mapping[str, Any]) -> int:
+    datatype = meta["global"].get(sigmf.DATATYPE_KEY)
     if datatype not in _DATATYPES:
         raise CaptureCorruptError(f"unsupported core:datatype {datatype!r}")
     return _DATATYPES[datatype][1]
@@ -1474,9 +1504,7 @@ def _save_recording(
     digest = hashlib.sha512(payload).hexdigest()
     if meta_path.exists():
         existing = _load_metadata(meta_path)
-        if existing.get_global_field(sigmf.SHA512_KEY) == digest and verify_capture(
-            directory, rec_id
-        ):
+        if existing["global"].get(sigmf.SHA512_KEY) == digest and verify_capture(directory, rec_id):
             return meta_path, data_path
         raise CaptureExistsError(f"{meta_path} exists with different data; not overwritten")
     capture = {}
@@ -1522,9 +1550,11 @@ def _sigmf_validator() -> Any:
     return validator_class(schema)
 
 
-def _validate_sigmf(meta: SigMFFile) -> None:
-    """What ``meta.validate()`` checks: sigmf's schema, the best-matching error raised."""
-    errors = _sigmf_validator().iter_errors(meta.ordered_metadata())
+def _validate_sigmf(meta: SigMFFile | Mapping[str, Any]) -> None:
+    """What ``SigMFFile.validate()`` checks: sigmf's schema, the best-matching error raised
+    (of a ``SigMFFile`` or of a metadata document as read from its file)."""
+    doc = meta.ordered_metadata() if isinstance(meta, SigMFFile) else meta
+    errors = _sigmf_validator().iter_errors(doc)
     error = jsonschema.exceptions.best_match(errors)
     if error is not None:
         raise error
