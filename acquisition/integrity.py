@@ -29,6 +29,7 @@ import json
 import os
 import time
 from collections.abc import Iterable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -86,11 +87,15 @@ def check_capture(
     captures_dir: str | os.PathLike[str], capture_id: str, record: dict[str, Any] | None = None
 ) -> CaptureVerdict:
     """The verdict on one capture; ``record`` is its manifest capture record, if any."""
-    d = Path(captures_dir)
+    return _check_in(Path(captures_dir).resolve(), capture_id, record)
+
+
+def _check_in(d: Path, capture_id: str, record: dict[str, Any] | None) -> CaptureVerdict:
+    """:func:`check_capture` in the resolved captures directory ``d`` (resolved once a run)."""
     data, meta = d / f"{capture_id}{DATA_EXT}", d / f"{capture_id}{META_EXT}"
     tmp = meta.with_name(meta.name + ".tmp")
     recorded_sha = record.get("sha512") if record else None
-    key = (str(d.resolve()), capture_id, recorded_sha, record is not None)
+    key = (str(d), capture_id, recorded_sha, record is not None)
     key += (_stat_key(data), _stat_key(meta), _stat_key(tmp))
     if key in _memo:
         return _memo[key]
@@ -170,18 +175,42 @@ class IntegrityReport:
 
 
 def verify_run(run_dir: RunDirectory, planned: Sequence[str] = ()) -> IntegrityReport:
-    """Verdicts on the ``planned`` captures, those the manifest recorded and those on disk."""
+    """Verdicts on the ``planned`` captures, those the manifest recorded and those on disk.
+
+    Captures are checked on a thread per core: hashlib's SHA-512 releases the GIL while it
+    hashes, which is most of a check (1.7 of 2.6 ms for a 0.5 MB capture), so the hashing
+    of a run's files runs on every core."""
     recorded = run_dir.manifest.read().completed_captures()
     ids = list(dict.fromkeys([*planned, *recorded, *_ids_on_disk(run_dir.captures)]))
-    return IntegrityReport({c: check_capture(run_dir.captures, c, recorded.get(c)) for c in ids})
+
+    captures = run_dir.captures.resolve()
+
+    def check(c: str) -> CaptureVerdict:
+        return _check_in(captures, c, recorded.get(c))
+
+    threads = min(os.cpu_count() or 1, len(ids))
+    if threads <= 1:
+        return IntegrityReport({c: check(c) for c in ids})
+    with ThreadPoolExecutor(threads, thread_name_prefix="mmsense-verify") as pool:
+        return IntegrityReport(dict(zip(ids, pool.map(check, ids), strict=True)))
 
 
 def _ids_on_disk(captures_dir: Path) -> list[str]:
+    """Capture ids with some file in ``captures_dir``, in file-name order (names compared as
+    strings: a sort of 12 000 ``Path`` objects alone took 0.6 s)."""
+    if not captures_dir.is_dir():
+        return []
     ids = []
-    for p in sorted(captures_dir.glob("*.sigmf-*")):
+    with os.scandir(captures_dir) as entries:
+        names = sorted(  # what the glob "*.sigmf-*" lists (no hidden files)
+            e.name
+            for e in entries
+            if not e.name.startswith(".") and ".sigmf-" in e.name and e.is_file()
+        )
+    for name in names:
         for ext in (META_EXT + ".tmp", META_EXT, DATA_EXT):
-            if p.name.endswith(ext) and p.is_file():
-                ids.append(p.name[: -len(ext)])
+            if name.endswith(ext):
+                ids.append(name[: -len(ext)])
                 break
     return ids
 
