@@ -124,9 +124,9 @@ class LocationResult:
     grid: RangeAngleGrid = field(repr=False, default_factory=RangeAngleGrid)
 
 
-def _volts_to_sqrt_mw(x: np.ndarray) -> np.ndarray:
+def _sqrt_mw_per_volt() -> float:
     """Analyzer I/Q in volts into 50 ohm (P = |x|^2 / 2R) as amplitudes with |x|^2 in mW."""
-    return x * math.sqrt(1e3 / (2 * LOAD_OHM))
+    return math.sqrt(1e3 / (2 * LOAD_OHM))
 
 
 def _sector(job: LocationJob) -> tuple[float, float]:
@@ -140,7 +140,11 @@ def _sector(job: LocationJob) -> tuple[float, float]:
 
 def read_location(job: LocationJob) -> tuple[np.ndarray, np.ndarray]:
     """(y, X): every direction's demodulated record y (directions, M, N) in sqrt(mW) and the
-    transmitted symbols X_m (M, N) of the run's reference."""
+    transmitted symbols X_m (M, N) of the run's reference.
+
+    Samples are scaled and demodulated in complex64, as they are read (sc16 on disk: a
+    relative step of 3e-5 of full scale, far above complex64's 6e-8 rounding), into a
+    complex128 y for the charts."""
     run, w = Path(job.run_dir), job.campaign.waveform
     _, symbols, _ = read_reference(run / "tx", "uplink_ofdm")
     numerology = Numerology(w.scs_khz, w.fft_size)
@@ -148,8 +152,8 @@ def read_location(job: LocationJob) -> tuple[np.ndarray, np.ndarray]:
     for d, cid in enumerate(job.capture_ids):
         samples, meta = read_samples(run / "captures", cid)
         full_scale_v = float(meta["captures"][0].get("mmsense:full_scale_v", 1.0))
-        x = _volts_to_sqrt_mw(samples.astype(complex) * full_scale_v)
-        y[d] = ofdm_demodulate(x, numerology, w.n_symbols, w.n_active)
+        samples *= np.float32(full_scale_v * _sqrt_mw_per_volt())
+        y[d] = ofdm_demodulate(samples, numerology, w.n_symbols, w.n_active)
     return y, symbols
 
 

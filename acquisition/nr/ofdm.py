@@ -26,6 +26,7 @@ Timing
 from __future__ import annotations
 
 import numpy as np
+import scipy.fft as sp_fft
 
 from acquisition.nr._checks import check_int
 from acquisition.nr.numerology import Numerology
@@ -151,7 +152,8 @@ def ofdm_demodulate(
     The exact inverse of :func:`ofdm_modulate` with the same arguments. ``samples[0]`` must
     be the first CP sample of frame symbol ``first_symbol``; samples after the last symbol
     are ignored. A delay of d samples (0 <= d <= every CP in the run) multiplies RE k by
-    exp(-j 2π f_k d / fs), the OFDM radar phase ramp.
+    exp(-j 2π f_k d / fs), the OFDM radar phase ramp. Single-precision samples give a
+    complex64 grid (the FFTs run in single precision), others complex128.
     """
     numerology = _check_numerology(numerology)
     x = np.asarray(samples)
@@ -167,6 +169,6 @@ def ofdm_demodulate(
             f"{n_symbols} symbols from frame symbol {first_symbol} need {needed} samples, "
             f"got {x.size}"
         )
-    windows = x[(starts + cp)[:, None] + np.arange(fft_size)]
-    spectrum = np.fft.fft(windows, axis=1)
-    return spectrum[:, bins] * (np.sqrt(bins.size) / fft_size)
+    windows = x[(starts + cp)[:, None] + np.arange(fft_size)]  # a copy: transformed in place
+    spectrum = sp_fft.fft(windows, axis=1, overwrite_x=True)  # complex64 stays complex64
+    return spectrum[:, bins] * spectrum.real.dtype.type(np.sqrt(bins.size) / fft_size)
