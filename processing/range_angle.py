@@ -683,11 +683,14 @@ def estimate_noise_variance(y: ArrayLike, x: ArrayLike) -> float:
     total = 0.0
     for i in range(d):  # one direction at a time: no D x M x N temporaries
         k = i % xa.shape[0]
-        h = np.einsum("mn,mn->n", xc[k], ya[i]) / power[k]
-        residual = ya[i] - xa[k] * h[None, :]
-        total += float(np.vdot(residual, residual).real)
+        # |y - x h|^2 = |y|^2 - |x^H y|^2 / |x|^2 per resource (the LS fit is a projection):
+        # no residual array; the cancellation costs ~1e-16 of |y|^2, far below the noise
+        # at any SNR a receiver has
+        projected = np.einsum("mn,mn->n", xc[k], ya[i])
+        energy = float(np.vdot(ya[i], ya[i]).real)
+        total += energy - float(np.sum((projected.real**2 + projected.imag**2) / power[k]))
     _check_finite_result(np.array(total))
-    return total / (d * n * (m - 1))
+    return max(total, 0.0) / (d * n * (m - 1))
 
 
 # ---------------------------------------------------------------------------------------
