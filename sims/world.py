@@ -203,32 +203,42 @@ class Transmission:
     rf_center_hz: float
     periodic: bool = False
     until_s: float | None = None
-    _spectrum: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
+    _blocks: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
+    _blocks_taps: int = field(default=0, init=False, repr=False, compare=False)
     _support: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     def circular_response(self, h: np.ndarray) -> np.ndarray:
         """One period of a periodic transmission through taps h: c[r] = sum_j x[(r - j) mod N] h[j].
 
-        The linear convolution by FFT at a 5-smooth length >= N + len(h) - 1 (a period's own
-        length may have large prime factors; ``fast_fft_length``), its tail folded back onto
-        the period; the spectrum of the period is kept (a looped waveform is received many
-        times). In complex64: the transforms are over twice as fast, and their relative error
-        (about 1e-7 of the strongest sample) is far below the receiver noise and the sc16 grid
-        (3e-5 of full scale) the samples are quantised to. Returns complex64.
+        By overlap-save on blocks of a 5-smooth length F (``fast_fft_length``): output block b
+        (hop F - T + 1 samples) is the valid part of the inverse transform of X_b H, with X_b
+        the spectrum of the period's samples from b·hop - (T - 1) on, taken circularly. The
+        block spectra depend only on the waveform and T and are kept (a looped waveform is
+        received many times with taps of one length per pose), so a capture costs one short
+        transform of h and the inverse transforms: F ≈ 4T (at least 1024 samples, so each
+        transform is long enough to amortise its own overhead) keeps the overlap a quarter of
+        each block, and short transforms are cheaper per sample than one of the whole period
+        (whose own length may have large prime factors). In complex64: the transforms are over
+        twice as fast, and their relative error (about 1e-7 of the strongest sample) is far
+        below the receiver noise and the sc16 grid (3e-5 of full scale) the samples are
+        quantised to. Returns complex64.
         """
         n, taps = len(self.samples), len(h)
         if taps > n:  # taps longer than the period wrap around it
             h = np.add.reduceat(np.pad(h, (0, -taps % n)).reshape(-1, n), [0], axis=0)[0]
             taps = n
-        length = fast_fft_length(n + taps - 1)
-        if self._spectrum is None or self._spectrum.size != length:
-            self._spectrum = sp_fft.fft(self.samples.astype(np.complex64), length)
-        spectrum = sp_fft.fft(h.astype(np.complex64), length)
-        spectrum *= self._spectrum
-        linear = sp_fft.ifft(spectrum, overwrite_x=True)
-        c = linear[:n]
-        c[: taps - 1] += linear[n : n + taps - 1]
-        return c
+        length = min(fast_fft_length(max(4 * taps, 1024)), fast_fft_length(n + taps - 1))
+        hop = length - taps + 1
+        blocks = self._blocks
+        if blocks is None or blocks.shape[1] != length or self._blocks_taps != taps:
+            starts = np.arange(-(-n // hop)) * hop - (taps - 1)
+            period = self.samples.astype(np.complex64)
+            segments = period[(starts[:, None] + np.arange(length)) % n]
+            blocks = self._blocks = sp_fft.fft(segments, axis=-1, overwrite_x=True)
+            self._blocks_taps = taps
+        spectra = blocks * sp_fft.fft(h.astype(np.complex64), length)
+        valid = sp_fft.ifft(spectra, axis=-1, overwrite_x=True)[:, taps - 1 :]
+        return valid.reshape(-1)[:n]
 
     @property
     def end_s(self) -> float:
