@@ -131,9 +131,11 @@ class SimulatedLab:
         self._pending_faults = list(campaign.simulation.inject_faults)
         # every capture happens in its own slot of world time, whatever ran before it, so a
         # capture's I/Q (noise included) is the same in a resumed run as in an uninterrupted one
-        self._capture_slot = {
-            c.capture_id: i for i, c in enumerate(build_plan(campaign).captures())
-        }
+        plan = build_plan(campaign)
+        self._capture_slot = {c.capture_id: i for i, c in enumerate(plan.captures())}
+        # the cart's next pose after each one, so its paths are traced while this one's run
+        carts = [step for step in plan.steps if isinstance(step, MoveCart)]
+        self._next_cart = dict(itertools.pairwise(carts))
         self._poses: list[dict[str, Any]] = []
         self._cart_heading_deg = 0.0
         self._hand_alpha_deg: dict[str, float] = {"bs": 0.0, "ue": 0.0}
@@ -321,6 +323,13 @@ class SimulatedLab:
         self._cart_heading_deg = step.heading_deg
         self.world.set_pose("tx", tx_xy)
         self.world.set_pose("rx", rx_xy)
+        upcoming = self._next_cart.get(step)
+        if upcoming is not None:
+            self.world.prefetch_paths(
+                *cart_antenna_positions(
+                    upcoming.position_m, upcoming.heading_deg, c.antenna_separation_m
+                )
+            )
         self._poses.append(
             {
                 "location": step.location_index,
@@ -511,6 +520,7 @@ class SimulatedLab:
         self.servers.clear()
         self.rotators.clear()
         self.devices.clear()
+        self.world.close()
         if self._clock_dir is not None:  # the node agent has stopped with the session
             if isinstance(self.clock, VirtualClock):
                 self.clock.close()

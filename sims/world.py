@@ -41,6 +41,7 @@ import threading
 import time
 import zlib
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -117,6 +118,11 @@ def _tap_matrix(delay_samples: np.ndarray, k_lo: int, k_hi: int) -> sparse.csr_a
     values = np.sinc(offset[keep]) * window[keep]
     cols = np.broadcast_to(np.arange(n_paths)[:, None], k.shape)[keep]
     return sparse.csr_array((values, (k[keep] - k_lo, cols)), shape=(k_hi - k_lo + 1, n_paths))
+
+
+def _paths_key(tx_xy_m: np.ndarray, rx_xy_m: np.ndarray) -> tuple:
+    """The paths cache's key of a TX and an RX position (to a nanometre)."""
+    return (tuple(np.round(tx_xy_m, 9)), tuple(np.round(rx_xy_m, 9)))
 
 
 #: Below this many multiply-adds a piece is convolved directly (np.convolve), above by FFT.
@@ -350,6 +356,8 @@ class World:
         self._lock = threading.RLock()
         self._draws = threading.local()  # per thread: the float32 buffer of the noise draws
         self._paths_cache: dict[tuple, Paths] = {}
+        self._traces: dict[tuple, Future[Paths]] = {}  # ray traces asked for, not yet collected
+        self._tracer_thread: ThreadPoolExecutor | None = None
         self._t_start = time.monotonic()
         self._virtual_s = 0.0
 
@@ -483,11 +491,15 @@ class World:
         """Propagation paths between two nodes at their current positions (cached)."""
         with self._lock:
             tx, rx = self.node(tx_name), self.node(rx_name)
-            key = (tuple(np.round(tx.position_m, 9)), tuple(np.round(rx.position_m, 9)))
+            key = _paths_key(tx.position_m, rx.position_m)
             paths = self._paths_cache.get(key)
             if paths is None:
                 if self.channel == "raytrace":
-                    paths = self._raytrace(tx.position_m, rx.position_m)
+                    future = self._tracing(key, tx.position_m, rx.position_m)
+                    try:
+                        paths = future.result()
+                    finally:
+                        self._traces.pop(key, None)
                 else:
                     paths = trace_paths(
                         self.scenario,
@@ -501,6 +513,41 @@ class World:
                     self._paths_cache.clear()
                 self._paths_cache[key] = paths
             return paths
+
+    def prefetch_paths(self, tx_xy_m: Sequence[float], rx_xy_m: Sequence[float]) -> None:
+        """Start tracing the paths between two points that nodes will be moved to, while the
+        receivers go on with the paths where they are (the ray-traced backend; a no-op for the
+        image method, which is cheap). :meth:`paths` there then waits for this trace instead
+        of starting its own; the paths are the same as without the prefetch."""
+        if self.channel != "raytrace":
+            return
+        tx = np.asarray(tx_xy_m, dtype=float).reshape(2)
+        rx = np.asarray(rx_xy_m, dtype=float).reshape(2)
+        with self._lock:
+            key = _paths_key(tx, rx)
+            if key not in self._paths_cache:
+                self._tracing(key, tx, rx)
+
+    def _tracing(self, key: tuple, tx_xy_m: np.ndarray, rx_xy_m: np.ndarray) -> Future[Paths]:
+        """The trace of ``key`` under way, or a new one. Every trace runs on the world's one
+        tracing thread, in the order asked for, so the ray tracer (and Dr.Jit under it) is
+        only ever used from that thread; callers hold ``_lock``, the tracer never takes it."""
+        future = self._traces.get(key)
+        if future is None:
+            if self._tracer_thread is None:
+                self._tracer_thread = ThreadPoolExecutor(1, thread_name_prefix="world-raytrace")
+            future = self._tracer_thread.submit(self._raytrace, tx_xy_m.copy(), rx_xy_m.copy())
+            self._traces[key] = future
+        return future
+
+    def close(self) -> None:
+        """Stop the tracing thread (traces not started are dropped). The world stays usable:
+        a later trace starts a new thread."""
+        with self._lock:
+            executor, self._tracer_thread = self._tracer_thread, None
+            self._traces.clear()
+        if executor is not None:
+            executor.shutdown(wait=True, cancel_futures=True)
 
     def _raytrace(self, tx_xy_m: np.ndarray, rx_xy_m: np.ndarray) -> Paths:
         """Paths of the ray-traced backend; its 3-D scene is built on first use and kept."""
