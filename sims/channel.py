@@ -55,6 +55,7 @@ no diffraction, no transmission through walls.
 
 from __future__ import annotations
 
+import functools
 import inspect
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -791,7 +792,16 @@ def _headings(tx_heading_deg: Any, rx_heading_deg: Any) -> tuple[np.ndarray, np.
 
 
 def _takes_elevation(field: FieldPattern) -> bool:
-    """Whether ``field`` accepts a second (elevation) argument."""
+    """Whether ``field`` accepts a second (elevation) argument (remembered per callable: a
+    signature costs 0.1 ms, and every capture of a scan asks again for the same horns)."""
+    try:
+        return _binds_two_arguments(field)
+    except TypeError:  # an unhashable callable
+        return _binds_two_arguments.__wrapped__(field)
+
+
+@functools.lru_cache(maxsize=256)
+def _binds_two_arguments(field: FieldPattern) -> bool:
     try:
         inspect.signature(field).bind(0.0, 0.0)
     except (TypeError, ValueError):
