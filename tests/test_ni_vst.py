@@ -249,6 +249,36 @@ def test_a_cw_arrives_with_the_friis_power_in_analyzer_volts():
     assert _peak_frequency_hz(x, TONE_RATE_HZ) == pytest.approx(TONE_HZ, abs=1.0)
 
 
+@pytest.mark.parametrize("reference_level_dbm", [-20.0, -40.0])
+def test_a_cw_above_the_reference_level_is_clipped_at_full_scale(reference_level_dbm):
+    # the Friis CW of the test above arrives at about -27 dBm: under a -20 dBm reference level
+    # it is recorded as it is, over a -40 dBm one its envelope is held at the ADC full scale,
+    # so it reads as the reference level's power, still at the tone's frequency
+    world = World(Scenario(name="free"), carrier_hz=CARRIER_HZ, seed=1)
+    horn = HornAntenna()
+    world.add_node("tx", (0.0, 0.0), 0.0, antenna=horn)
+    world.add_node("rx", (2.0, 0.0), 180.0, antenna=horn)
+    lo = ni_sim.lo_from_mxg(_mxg_at(LO_HZ))
+    sim = ni_sim.register_vst(
+        "ClipVST", world=world, tx_node="tx", rx_node="rx", tx_lo=lo, rx_lo=lo
+    )
+    try:
+        with _open(resource="ClipVST") as vst:
+            x = _capture_tone(vst, reference_level_dbm=reference_level_dbm)
+    finally:
+        ni_sim.unregister_vst("ClipVST")
+    wavelength_m = SPEED_OF_LIGHT_M_S / CARRIER_HZ
+    friis_dbm = 0.0 + 20.0 + 20.0 + 20 * math.log10(wavelength_m / (4 * math.pi * 2.0))
+    full_scale_v = sim.full_scale_volts(reference_level_dbm)
+    lsb_v = full_scale_v / 2.0 ** (sim.adc_bits - 1)
+    assert np.abs(x).max() <= full_scale_v + lsb_v  # the envelope never exceeds full scale
+    if friis_dbm < reference_level_dbm:
+        assert iq_power_dbm(x) == pytest.approx(friis_dbm, abs=0.05)
+    else:
+        assert iq_power_dbm(x) == pytest.approx(reference_level_dbm, abs=0.05)
+    assert _peak_frequency_hz(x, TONE_RATE_HZ) == pytest.approx(TONE_HZ, abs=1.0)
+
+
 def test_a_mistuned_rx_lo_shows_as_a_frequency_offset(lab):
     _, _, _, lo_rx = lab
     bin_hz = TONE_RATE_HZ / 16384

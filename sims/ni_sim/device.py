@@ -438,12 +438,16 @@ class SimulatedVst:
         """Clip the envelope at full scale and quantise I and Q to ``adc_bits``, in place on
         ``volts`` (complex128, which it returns)."""
         full_scale = self.full_scale_volts(reference_level_dbm)
-        magnitude = np.abs(volts)
-        over = magnitude > full_scale
-        if np.any(over):
-            volts[over] *= full_scale / magnitude[over]
-        lsb = full_scale / 2.0 ** (self.adc_bits - 1)
         components = volts.view(np.float64)  # I and Q interleaved
+        # no envelope reaches full scale while every component is within full_scale/sqrt(2):
+        # two reductions then spare the magnitudes (a hypot per sample) of an unclipped record
+        bound = full_scale / math.sqrt(2.0)
+        if components.size and max(components.max(), -components.min()) > bound:
+            magnitude = np.abs(volts)
+            over = magnitude > full_scale
+            if np.any(over):
+                volts[over] *= full_scale / magnitude[over]
+        lsb = full_scale / 2.0 ** (self.adc_bits - 1)
         components /= lsb
         np.round(components, out=components)
         components *= lsb
