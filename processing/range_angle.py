@@ -1104,7 +1104,7 @@ def fista_chart(
     target, or after ``max_iter`` iterations in all. It starts from B = 0 unless ``init`` is
     given (F(0) = ||Z||^2 is far below F(B_LS) when the grid oversamples the resolution, as
     the paper's does: 0.30 against 1.9e4 in ``bench/range_angle.py``); an ``init`` with more
-    than 2048 non-zero cells, or a W that grows past that, continues on the full grid.
+    than 512 non-zero cells, or a W that grows past that, continues on the full grid.
     ``working_set=False`` iterates on the full grid from the LS chart (the reference path).
     """
     if not isinstance(model, RangeAngleModel):
@@ -1129,8 +1129,13 @@ def fista_chart(
 #: The working set starts with this many cells and at least doubles whenever it grows
 #: (a solver setting: it changes how fast the minimum is reached, not which minimum).
 _WORKING_SET_START = 64
-#: Past this many cells the explicit |W|^2 normal matrix (64 MB at 2048) stops paying off.
-_WORKING_SET_MAX = 2048
+#: Past this many cells the explicit |W|^2 normal matrix stops paying off: building it costs
+#: |W|^2 gathers and products (4 M at 2048), each product on it |W|^2, against about 1.5 M
+#: complex products of one structured full-grid product on the paper's grid. On the paper
+#: campaign's charts (10 000-27 000 non-zero cells at the noise lambda) stages of 1024 and
+#: 2048 cells cost more to build than they saved: 11 locations took 10.4 s of CPU with 2048,
+#: 9.3 s with 1024, 7.9 s with 512, 8.3 s with 256 (same minimum within the stopping rule).
+_WORKING_SET_MAX = 512
 #: The first solves on a working set stop at this relative change (or ``tol`` if larger); it
 #: tightens tenfold each time W holds every violator, down to ``tol``.
 _WORKING_SET_FIRST_TOL = 1e-2
