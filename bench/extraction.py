@@ -41,7 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from acquisition.config import load_config
 from acquisition.scenario import load_scenario
-from processing.bistatic import _orientation_std_deg
+from processing.bistatic import orientation_std_deg
 
 CLASSES = ("los", "o1", "o2", "near", "mirror", "other")
 REL_BINS_DB = ((-3.0, 0.1), (-10.0, -3.0), (-15.0, -10.0), (-20.0, -15.0), (-30.0, -20.0))
@@ -82,7 +82,7 @@ def analyse_run(run: Path, match_deg: float) -> dict:
     campaign = load_config(run / "config.yaml")
     bs_axes = sorted({float(o.bs_deg) for o in campaign.plan.orientations})
     ue_axes = sorted({float(o.ue_deg) for o in campaign.plan.orientations})
-    floor_deg = _orientation_std_deg(campaign)
+    floor_deg = orientation_std_deg(campaign)
     tracer = RayTracer(
         load_scenario(run / "truth" / "scenario.yaml"),
         carrier_hz=campaign.carrier_hz,

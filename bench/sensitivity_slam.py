@@ -48,10 +48,10 @@ from processing.angle_extract import (
     angle_extract,
 )
 from processing.bistatic import (
-    _orientation_std_deg,
     capture_jobs,
     load_bistatic,
     map_captures,
+    orientation_std_deg,
 )
 from processing.metrics import ospa, position_errors_m
 from processing.rsrp import group_rsrp_matrices
@@ -88,7 +88,7 @@ def load_scene(run: Path) -> dict[str, Any]:
         "truth_xy": np.array([(f["x"], f["y"]) for f in truth["features"]], float).reshape(-1, 2),
         "ue_cb": codebook_for(campaign.instruments.ue_array),
         "bs_cb": codebook_for(campaign.instruments.bs_array),
-        "floor_deg": _orientation_std_deg(campaign),
+        "floor_deg": orientation_std_deg(campaign),
     }
 
 

@@ -98,6 +98,7 @@ __all__ = [
     "finish_run",
     "load_bistatic",
     "map_captures",
+    "orientation_std_deg",
     "plan_run",
     "point_jobs",
     "process_bistatic_run",
@@ -517,7 +518,7 @@ def slam_tracks(
     params = SlamParams.from_processing(p, **overrides)
     tracks = [tr for tr in campaign.plan.ue_tracks if any(k[0] == tr.name for k in points)]
     inputs, steps_of = [], {}
-    floor_deg = _orientation_std_deg(campaign)
+    floor_deg = orientation_std_deg(campaign)
     for tr in tracks:
         steps = sorted(k[1] for k in points if k[0] == tr.name)
         steps_of[tr.name] = steps
@@ -655,7 +656,7 @@ def process_bistatic_run(
     return process(PIPELINE, plan, workers=workers, client=client)
 
 
-def _orientation_std_deg(campaign: BistaticCampaign) -> np.ndarray:
+def orientation_std_deg(campaign: BistaticCampaign) -> np.ndarray:
     """[AoD, AoA] std of the arrays' orientations: each rotator settles anywhere within its
     ``tolerance_deg`` (uniform, std tol / sqrt(3)); a node without a rotator adds nothing.
 
