@@ -36,7 +36,12 @@ single-bounce specular points and objects):
 * ``cov_ista``, ``cov_smooth``: fraction of the visible wall (the union over locations of the
   range-resolution wall cells the truth lists as seen, diffuse or specular) that lies within
   0.3 m of some point of the method's map (all locations' points together), and
-  ``wall_m``, the visible wall length.
+  ``wall_m``, the visible wall length;
+* what the smoothed map's false points are: ``false_on_plan``, the share of them within 0.3 m
+  of the floor plan (real diffuse wall returns, which the specular truth does not list), and
+  an oracle that removes every false smoothed point: ``ratio_no_false``, the GOSPA ratio it
+  would give, and ``cov_no_false``, the wall coverage left (rejecting clutter alone cannot
+  go below that ratio, and it costs that coverage).
 
 Bistatic figures (issue 12): ``ue_err``, the mean UE position error over every track step (m;
 ``processed/trajectory.csv`` against the plan's true points), ``ospa``, the map OSPA
@@ -299,17 +304,54 @@ def score_monostatic(run: Path) -> dict[str, Any]:
     segs, scat = plan_segments(scenario)
     smooth = _all(maps["imm_smoothed"])
     if len(smooth):
-        d = distance_to_segments_m(smooth, segs)
-        if len(scat):
-            d = np.minimum(d, np.min(np.linalg.norm(smooth[:, None] - scat[None], axis=2), axis=1))
-        out["on_plan"] = float(np.mean(d <= WALL_TOL_M))
+        out["on_plan"] = float(np.mean(_plan_distance_m(smooth, segs, scat) <= WALL_TOL_M))
     else:
         out["on_plan"] = math.nan
     cells = _visible_cells(scenario, truth)
     out["wall_m"] = float(sum(np.linalg.norm(c[1] - c[0]) for c in cells))
     for m, key in (("ista", "cov_ista"), ("imm_smoothed", "cov_smooth")):
         out[key] = _coverage(cells, _all(maps[m]))
+    out.update(_without_false_smoothed(truth, maps["imm_smoothed"], segs, scat, cells))
+    out["ratio_no_false"] /= out["ista"] if out["ista"] > 0 else math.nan
     return out
+
+
+def _plan_distance_m(points: np.ndarray, segs: np.ndarray, scat: np.ndarray) -> np.ndarray:
+    """Distance from each point to the nearest wall, object outline or point scatterer."""
+    d = distance_to_segments_m(points, segs)
+    if len(scat) and len(points):
+        d = np.minimum(d, np.min(np.linalg.norm(points[:, None] - scat[None], axis=2), axis=1))
+    return d
+
+
+def _without_false_smoothed(
+    truth: Sequence[dict[str, Any]],
+    smoothed: dict[int, np.ndarray],
+    segs: np.ndarray,
+    scat: np.ndarray,
+    cells: list[np.ndarray],
+) -> dict[str, float]:
+    """What the smoothed map's false points are and what they cost: the share of them on the
+    plan (within WALL_TOL_M: real diffuse returns that the specular truth does not list), and
+    the mean GOSPA and the wall coverage of the smoothed map with every false point removed
+    (an oracle, not a method: the bound that rejecting clutter alone can reach)."""
+    from processing.metrics import gospa, gospa_false_estimates
+
+    kept, false, gospa_kept = [], [], []
+    for rec in truth:
+        t = np.array([[p["x"], p["y"]] for p in rec["targets"]], float).reshape(-1, 2)
+        e = smoothed.get(int(rec["location"]), np.zeros((0, 2)))
+        is_false = gospa_false_estimates(t, e, c_m=GOSPA_C_M, p=GOSPA_P)
+        kept.append(e[~is_false])
+        false.append(e[is_false])
+        gospa_kept.append(gospa(t, e[~is_false], c_m=GOSPA_C_M, p=GOSPA_P).distance_m)
+    false_xy = np.concatenate([*false, np.zeros((0, 2))])
+    on_plan = _plan_distance_m(false_xy, segs, scat) <= WALL_TOL_M
+    return {
+        "false_on_plan": float(np.mean(on_plan)) if len(false_xy) else math.nan,
+        "ratio_no_false": float(np.mean(gospa_kept)) if gospa_kept else math.nan,
+        "cov_no_false": _coverage(cells, np.concatenate([*kept, np.zeros((0, 2))])),
+    }
 
 
 def _all(by_location: dict[int, np.ndarray]) -> np.ndarray:
@@ -406,6 +448,9 @@ COLUMNS = {
         ("cov_ista", "{:.2f}"),
         ("cov_smooth", "{:.2f}"),
         ("wall_m", "{:.0f}"),
+        ("false_on_plan", "{:.2f}"),
+        ("ratio_no_false", "{:.2f}"),
+        ("cov_no_false", "{:.2f}"),
     ],
     "bistatic": [
         ("ue_err", "{:.3f}"),

@@ -40,15 +40,36 @@ def _check_cp(c: float, p: float) -> None:
         raise ValueError(f"order p must be >= 1, got {p!r}")
 
 
-def _assigned_distances(truth: np.ndarray, est: np.ndarray, c: float, p: float) -> np.ndarray:
-    """Distances of the pairs of the optimal assignment on min(d, c)^p."""
+def _assignment(
+    truth: np.ndarray, est: np.ndarray, c: float, p: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(estimate index, distance) of each pair of the optimal assignment on min(d, c)^p."""
     if truth.shape[1] != est.shape[1]:
         raise ValueError(
             f"truth and estimates have different dimensions ({truth.shape[1]} vs {est.shape[1]})"
         )
     d = np.linalg.norm(truth[:, None, :] - est[None, :, :], axis=2)
     rows, cols = linear_sum_assignment(np.minimum(d, c) ** p)
-    return d[rows, cols]
+    return cols, d[rows, cols]
+
+
+def _assigned_distances(truth: np.ndarray, est: np.ndarray, c: float, p: float) -> np.ndarray:
+    """Distances of the pairs of the optimal assignment on min(d, c)^p."""
+    return _assignment(truth, est, c, p)[1]
+
+
+def gospa_false_estimates(
+    truth: ArrayLike, estimates: ArrayLike, *, c_m: float = 1.0, p: float = 2.0
+) -> np.ndarray:
+    """Which estimates GOSPA counts as false (bool per estimate): those its optimal
+    assignment leaves unpaired or pairs at c_m or more, as :func:`gospa` counts them."""
+    _check_cp(c_m, p)
+    x, y = _points("truth", truth), _points("estimates", estimates)
+    false = np.ones(len(y), dtype=bool)
+    if len(x) and len(y):
+        cols, dist = _assignment(x, y, c_m, p)
+        false[cols[dist < c_m]] = False
+    return false
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from processing.metrics import gospa, ospa, position_errors_m
+from processing.metrics import gospa, gospa_false_estimates, ospa, position_errors_m
 
 
 def test_gospa_empty_sets() -> None:
@@ -47,6 +47,18 @@ def test_gospa_optimal_assignment_beats_nearest_neighbour() -> None:
     assert g.n_assigned == 2
     assert g.distance_m**2 == pytest.approx(1.0 + 1.1**2)
     assert g.distance_m**2 < 0.8**2 + 2.9**2
+
+
+def test_gospa_false_estimates_are_those_gospa_counts_as_false() -> None:
+    # truth 0 and 1.8; estimates 0.9 (0.9 m from either: paired), 2.9 (1.1 m from 1.8 at
+    # best: beyond c = 1 m, so false) and 10 (unpaired)
+    truth = np.array([[0.0, 0.0], [1.8, 0.0]])
+    est = np.array([[0.9, 0.0], [2.9, 0.0], [10.0, 0.0]])
+    false = gospa_false_estimates(truth, est, c_m=1.0)
+    assert false.tolist() == [False, True, True]
+    assert int(false.sum()) == gospa(truth, est, c_m=1.0).n_false
+    assert gospa_false_estimates(np.zeros((0, 2)), est).tolist() == [True, True, True]
+    assert gospa_false_estimates(truth, np.zeros((0, 2))).size == 0
 
 
 def test_ospa_cases() -> None:
