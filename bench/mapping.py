@@ -13,9 +13,12 @@ captures, unless ``--config`` is given; smaller scale sizes, one synthetic locat
    timed with the process's user/system CPU and minor page faults. Floors measured in the same
    run: drawing the receiver noise of every capture (2n float32 Gaussians per capture, as
    ``sims.world`` draws them) and writing the run's bytes with a plain write loop
-   (``acquisition.disk_rate``). Then the run is processed with 1 worker and with N, beside the
-   read + FFT floor: reading every capture file and the FFTs of its OFDM symbols (measured on
-   every 10th capture and scaled to all).
+   (``acquisition.disk_rate``). Then the run's captures are verified as ``process`` verifies
+   them (``acquisition.integrity``, no verdict remembered), beside the SHA-512 of the run's
+   bytes at this process's hash rate over all cores, and the run is processed with 1 worker
+   and with N (each from no remembered verdict), beside the read + FFT floor: reading every
+   capture file and the FFTs of its OFDM symbols (measured on every 10th capture and scaled
+   to all).
 2. Scale (skipped with ``--no-scale``): charts per location on synthetic captures (the model of
    ``bench/range_angle.py``, no disk) for 4 sizes of locations x directions, measured on two
    locations and scaled to all of them (the locations are independent); and one monostatic
@@ -121,6 +124,31 @@ def processing_floor(run: Path) -> float:
     return (time.perf_counter() - t) * len(files) / max(len(sample), 1)
 
 
+def forget_verdicts() -> None:
+    """Drop the integrity verdicts this process remembers (a new process has none)."""
+    from acquisition import integrity
+
+    integrity._memo.clear()
+
+
+def verify_and_hash_floor(run: Path) -> tuple[float, float]:
+    """(seconds to verify every capture of the run as ``process`` does, from no remembered
+    verdicts; the SHA-512 of the same bytes at this process's one-core hash rate, over all
+    cores): how far verification is from the hashing it cannot avoid."""
+    import hashlib
+
+    from acquisition.integrity import verify_run
+    from acquisition.run_dir import RunDirectory
+
+    n_bytes = sum(p.stat().st_size for p in (run / "captures").glob("*.sigmf-data"))
+    block = np.random.default_rng(0).bytes(64 << 20)
+    per_byte_s = best_of(lambda: hashlib.sha512(block).digest()) / len(block)
+    forget_verdicts()
+    t = time.perf_counter()
+    verify_run(RunDirectory(run))
+    return time.perf_counter() - t, n_bytes * per_byte_s / (os.cpu_count() or 1)
+
+
 def campaign(args: argparse.Namespace) -> None:
     from acquisition import session
     from processing.monostatic import load_monostatic, process_run
@@ -148,9 +176,12 @@ def campaign(args: argparse.Namespace) -> None:
     else:
         path = Path(args.run_dir)
     floor = processing_floor(path)
+    verify_s, hash_floor_s = verify_and_hash_floor(path)
+    print(line("  verify every capture (integrity)", verify_s, hash_floor_s, "SHA-512, all cores"))
     cap = load_monostatic(path)[1].processing.ista_max_iter
     timings = {}
     for workers in sorted({1, args.workers}):
+        forget_verdicts()  # each run verifies the captures again, as a new process does
         t = time.perf_counter()
         metrics = process_run(path, workers=workers, figures=False)
         timings[workers] = time.perf_counter() - t
