@@ -245,6 +245,11 @@ def test_fc32_source_to_ci16_scales_rounds_and_saturates(captures: Path) -> None
 
     y, meta = read_capture(captures, "conv", check_hash=True)
     assert y.dtype == np.complex64 and meta["global"]["mmsense:full_scale"] == 32767
+    # the same samples and metadata as sigmf's own reader gives (read_capture reads the JSON
+    # and the components itself, for speed)
+    reference = sigmf.sigmffile.fromfile(captures / "conv.sigmf-meta", autoscale=False)
+    assert np.array_equal(y, reference.read_samples() / np.float32(32767))
+    assert meta == json.loads((captures / "conv.sigmf-meta").read_text())
     inside = np.s_[:m]
     # quantisation error of a 16-bit converter at full scale 32767: at most half an LSB
     assert np.max(np.abs(y[inside].real - x[inside].real)) <= 0.5 / 32767 + 1e-7
