@@ -681,7 +681,10 @@ class NiVst(Instrument):
                 command=command,
                 reply=repr(info),
             )
-        peak_w = float(np.max(np.abs(out) ** 2)) / (2.0 * LOAD_OHM)
+        # the largest |x|² is the square of the largest |x| (float32 squaring is monotonic),
+        # which spares squaring the whole record
+        peak_v = np.abs(out).max()
+        peak_w = float(peak_v * peak_v) / (2.0 * LOAD_OHM)
         result = AcquisitionInfo(
             t0_s=float(info.absolute_initial_x),
             relative_t0_s=float(info.relative_initial_x),

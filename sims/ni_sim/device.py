@@ -417,7 +417,9 @@ class SimulatedVst:
             f = 10.0 ** (self.rfsa_noise_figure_db / 10.0)
             y = self._noise(BOLTZMANN_J_K * NOISE_TEMPERATURE_K * fs * f * 1e3, n0, n, 99)
         else:
-            y *= dbm_to_sqrt_mw(self.rx_gain_db)
+            gain = dbm_to_sqrt_mw(self.rx_gain_db)
+            if gain != 1.0:  # 0 dB (the default) spares a pass over the record
+                y *= gain
         y *= VOLTS_PER_SQRT_MW
         return self._digitize(y, reference_level_dbm)
 
