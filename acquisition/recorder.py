@@ -1347,13 +1347,13 @@ def read_capture(
     components = np.fromfile(data_path, dtype=component, offset=offset)
     if components.size % 2:
         raise CaptureCorruptError(f"{data_path.name} ends in half a sample")
-    samples = components.astype(np.float32, copy=False).view(np.complex64)
     if g[sigmf.DATATYPE_KEY] == "ci16_le":
         full_scale = g.get(f"{EXTENSION_NAME}:full_scale")
         if not isinstance(full_scale, (int, float)) or not full_scale > 0:
             raise CaptureCorruptError(f"{meta_path.name}: bad mmsense:full_scale {full_scale!r}")
-        np.divide(samples, np.float32(full_scale), out=samples)
-    return samples, meta
+        # int16 -> float32, divided: one pass, the same correctly rounded quotients
+        components = np.divide(components, np.float32(full_scale), dtype=np.float32)
+    return components.view(np.complex64), meta
 
 
 def read_metadata(

@@ -142,9 +142,9 @@ def read_location(job: LocationJob) -> tuple[np.ndarray, np.ndarray]:
     """(y, X): every direction's demodulated record y (directions, M, N) in sqrt(mW) and the
     transmitted symbols X_m (M, N) of the run's reference.
 
-    Samples are scaled and demodulated in complex64, as they are read (sc16 on disk: a
-    relative step of 3e-5 of full scale, far above complex64's 6e-8 rounding), into a
-    complex128 y for the charts."""
+    Samples are demodulated in complex64, as they are read (sc16 on disk: a relative step of
+    3e-5 of full scale, far above complex64's 6e-8 rounding), and the grid is scaled to
+    sqrt(mW) into a complex128 y for the charts."""
     run, w = Path(job.run_dir), job.campaign.waveform
     _, symbols, _ = read_reference(run / "tx", "uplink_ofdm")
     numerology = Numerology(w.scs_khz, w.fft_size)
@@ -152,8 +152,8 @@ def read_location(job: LocationJob) -> tuple[np.ndarray, np.ndarray]:
     for d, cid in enumerate(job.capture_ids):
         samples, meta = read_samples(run / "captures", cid)
         full_scale_v = float(meta["captures"][0].get("mmsense:full_scale_v", 1.0))
-        samples *= np.float32(full_scale_v * _sqrt_mw_per_volt())
-        y[d] = ofdm_demodulate(samples, numerology, w.n_symbols, w.n_active)
+        grid = ofdm_demodulate(samples, numerology, w.n_symbols, w.n_active)  # linear: scale after
+        np.multiply(grid, full_scale_v * _sqrt_mw_per_volt(), out=y[d])
     return y, symbols
 
 

@@ -248,7 +248,8 @@ def test_fc32_source_to_ci16_scales_rounds_and_saturates(captures: Path) -> None
     # the same samples and metadata as sigmf's own reader gives (read_capture reads the JSON
     # and the components itself, for speed)
     reference = sigmf.sigmffile.fromfile(captures / "conv.sigmf-meta", autoscale=False)
-    assert np.array_equal(y, reference.read_samples() / np.float32(32767))
+    components = reference.read_samples().view(np.float32)  # sigmf's ints, as float32
+    assert np.array_equal(y.view(np.float32), components / np.float32(32767))
     assert meta == json.loads((captures / "conv.sigmf-meta").read_text())
     inside = np.s_[:m]
     # quantisation error of a 16-bit converter at full scale 32767: at most half an LSB

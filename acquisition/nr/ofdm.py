@@ -169,6 +169,16 @@ def ofdm_demodulate(
             f"{n_symbols} symbols from frame symbol {first_symbol} need {needed} samples, "
             f"got {x.size}"
         )
-    windows = x[(starts + cp)[:, None] + np.arange(fft_size)]  # a copy: transformed in place
-    spectrum = sp_fft.fft(windows, axis=1, overwrite_x=True)  # complex64 stays complex64
-    return spectrum[:, bins] * spectrum.real.dtype.type(np.sqrt(bins.size) / fft_size)
+    single = x.dtype in (np.float32, np.complex64)
+    windows = np.empty((n_symbols, fft_size), dtype=np.complex64 if single else np.complex128)
+    for m, first in enumerate((starts + cp).tolist()):  # each symbol's useful part, CP dropped
+        windows[m] = x[first : first + fft_size]
+    spectrum = sp_fft.fft(windows, axis=1, overwrite_x=True)
+    # the bins are one band wrapped around DC: at most two runs of consecutive bins, copied
+    # as slices (a fancy-index gather of every RE cost more than the FFT)
+    grid = np.empty((n_symbols, bins.size), dtype=spectrum.dtype)
+    cuts = np.flatnonzero(np.diff(bins) != 1) + 1
+    for lo, hi in zip([0, *cuts.tolist()], [*cuts.tolist(), bins.size], strict=True):
+        grid[:, lo:hi] = spectrum[:, bins[lo] : bins[lo] + hi - lo]
+    grid *= grid.real.dtype.type(np.sqrt(bins.size) / fft_size)
+    return grid
