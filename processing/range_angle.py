@@ -570,15 +570,30 @@ class RangeAngleModel:
         out_shape = (self.gram_range.shape[0], self.gram_pattern.shape[1])
         if rows.size == 0:
             return np.zeros(out_shape, dtype=complex)
+        toeplitz = (
+            self._range_spectrum is not None and rows.size > _TOEPLITZ_ROW_FRACTION * out_shape[0]
+        )
+        if toeplitz and 2 * self.n_directions < out_shape[1]:
+            # G G^H through its rank-I factors: (C^H C) (B[P, Q] G[Q, :]) G^H, the range
+            # product (by FFT) on I columns instead of C_phi: 2 C_R I C_phi products instead of
+            # C_R C_phi^2 (36 directions on 221 cells: a third; the paper's 101: 0.91)
+            inner = np.zeros((out_shape[0], self.n_directions), dtype=complex)
+            inner[rows] = chart[np.ix_(rows, cols)] @ self.pattern[cols]
+            return _toeplitz_apply(self._range_spectrum, inner) @ self._pattern_adjoint
         if cols.size == chart.shape[1]:
             right = chart[rows] @ self.gram_pattern
         else:
             right = chart[np.ix_(rows, cols)] @ self.gram_pattern[cols]  # B[P, Q] (G G^H)[Q, :]
-        if self._range_spectrum is not None and rows.size > _TOEPLITZ_ROW_FRACTION * out_shape[0]:
+        if toeplitz:
             full = np.zeros((out_shape[0], out_shape[1]), dtype=complex)
             full[rows] = right
             return _toeplitz_apply(self._range_spectrum, full)
         return self.gram_range[:, rows] @ right
+
+    @cached_property
+    def _pattern_adjoint(self) -> np.ndarray:
+        """G^H (I, C_phi), contiguous: the right factor of G G^H in :meth:`normal_operator_on`."""
+        return np.ascontiguousarray(self.pattern.conj().T)
 
     @cached_property
     def _range_czt(self) -> _ChirpZ | None:
