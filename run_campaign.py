@@ -19,8 +19,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
+
+# One BLAS thread per process unless the environment says otherwise. mmsense runs in parallel
+# over locations (Dask workers, one thread each) and the ray tracer's own thread; a second
+# OpenBLAS thread only spins in sched_yield between the mid-size products of the charts and the
+# simulator. Measured: charts of 11 paper-size locations in one process 3.4-4.2 s wall either
+# way, CPU 6.8-8.3 -> 3.6-3.9 s; a 5-location copy of the paper dry run 14.9 -> 12.3 s wall.
+# Set before numpy (which loads OpenBLAS) is imported.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 

@@ -47,6 +47,8 @@ import tempfile
 import time
 from pathlib import Path
 
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as run_campaign.py runs: see there
+
 import numpy as np
 import scipy.fft as sp_fft
 
