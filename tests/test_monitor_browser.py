@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import socket
 import subprocess
 import sys
 import threading
@@ -70,12 +69,6 @@ return {
   power: $("power").textContent,
 };
 """
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _browser():  # type: ignore[no-untyped-def]
@@ -152,8 +145,9 @@ def test_the_page_follows_a_dry_run_and_its_resume(tmp_path: Path) -> None:
     config = monitor_config(tmp_path, locations=3, directions=2, name="browser")
     run = tmp_path / "run"
     driver = _browser()
-    port = _free_port()
-    http = ("--http", f"127.0.0.1:{port}")
+    # port 0: each command's server binds a free port itself and prints its URL (a port
+    # picked here and bound later by the child can be taken in between: CI saw EADDRINUSE)
+    http = ("--http", "127.0.0.1:0")
     outcome: list = []
 
     def finished(readings: list[dict]) -> bool:
