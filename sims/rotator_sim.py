@@ -304,6 +304,38 @@ class _ServingLink:
         raise NotImplementedError
 
 
+#: The pty link's folder for ``port`` is ``<tmp>/mmsense-rotator-<owner pid>-<random>``.
+PORT_DIR_PREFIX = "mmsense-rotator-"
+
+
+def remove_stale_port_dirs(tmp_dir: str | None = None) -> list[str]:
+    """Remove the port folders of simulators whose process is gone; returns what was removed.
+
+    A simulator removes its folder when it stops; one whose process was killed (SIGKILL, as
+    the resume tests do on purpose) cannot, so every new pty link sweeps the folders whose
+    owner pid no longer runs. Folders of live processes, and names without an owner pid
+    (from older versions), are left alone.
+    """
+    base = tmp_dir or tempfile.gettempdir()
+    removed = []
+    try:
+        names = os.listdir(base)
+    except OSError:
+        return removed
+    for name in names:
+        owner, _, rest = name.removeprefix(PORT_DIR_PREFIX).partition("-")
+        if not name.startswith(PORT_DIR_PREFIX) or not owner.isdigit() or not rest:
+            continue
+        try:
+            os.kill(int(owner), 0)
+        except ProcessLookupError:  # no such process: the folder is stale
+            shutil.rmtree(os.path.join(base, name), ignore_errors=True)
+            removed.append(name)
+        except (PermissionError, OverflowError, ValueError):  # alive (another user's) or no pid
+            continue
+    return removed
+
+
 class _PtyLink(_ServingLink):
     """A pseudo-terminal: the simulator owns the master, the driver opens the slave.
 
@@ -316,7 +348,8 @@ class _PtyLink(_ServingLink):
     """
 
     def __init__(self, make_feed: Callable[[], Feed]):
-        self._dir = tempfile.mkdtemp(prefix="mmsense-rotator-")
+        remove_stale_port_dirs()
+        self._dir = tempfile.mkdtemp(prefix=f"{PORT_DIR_PREFIX}{os.getpid()}-")
         self.port = os.path.join(self._dir, "ttySIM")
         self._master = self._slave = -1
         super().__init__(make_feed, "pty")

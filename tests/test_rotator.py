@@ -9,9 +9,11 @@ own numbers (PTU positions = deg * 3600 / PR, GS-232B ``?>``, Hamlib ``RPRT -9``
 from __future__ import annotations
 
 import math
+import os
 import re
 import shutil
 import subprocess
+import sys
 import time
 from collections.abc import Callable, Iterator
 
@@ -38,11 +40,13 @@ from instruments.rotator import (
 )
 from instruments.serial_transport import SerialTransport
 from sims.rotator_sim import (
+    PORT_DIR_PREFIX,
     GS232Simulator,
     PTUSimulator,
     RotatorSimulator,
     RotctldSimulator,
     SimulatedRotor,
+    remove_stale_port_dirs,
 )
 
 pytestmark = pytest.mark.timeout(30)
@@ -583,3 +587,26 @@ def test_hamlib_rotctl_drives_the_gs232b_simulator(setting_reply):
         rotctl("S")
         assert sim.received[:2] == ["W090 000", "C2"]
         assert sim.received[-3:] == ["X2", "U", "S"]
+
+
+def test_port_folders_of_killed_simulators_are_swept_and_live_ones_kept(tmp_path):
+    """A pty simulator's port folder names its owner pid; a new link removes the folders whose
+    owner is gone (killed before it could clean up), never a live process's or an old name."""
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()  # its pid no longer runs
+    stale = tmp_path / f"{PORT_DIR_PREFIX}{gone.pid}-abc123"
+    live = tmp_path / f"{PORT_DIR_PREFIX}{os.getpid()}-def456"
+    old_style = tmp_path / f"{PORT_DIR_PREFIX}q1w2e3r4"
+    for d in (stale, live, old_style):
+        d.mkdir()
+        (d / "ttySIM").symlink_to("/dev/null")
+    assert remove_stale_port_dirs(str(tmp_path)) == [stale.name]
+    assert not stale.exists() and live.exists() and old_style.exists()
+
+    sim = GS232Simulator().start()
+    try:
+        folder = os.path.dirname(sim.port)
+        assert os.path.basename(folder).startswith(f"{PORT_DIR_PREFIX}{os.getpid()}-")
+    finally:
+        sim.stop()
+    assert not os.path.exists(folder)  # a simulator that stops removes its own
