@@ -245,7 +245,7 @@ def capture_jobs(run_dir: RunDirectory, campaign: BistaticCampaign) -> list[Capt
     ue_cb = codebook_for(campaign.instruments.ue_array)
     track_order = {t.name: i for i, t in enumerate(campaign.plan.ue_tracks)}
     keyed = []
-    for capture in intact_captures(run_dir):  # sha512 verified, read by sigmf
+    for capture in intact_captures(run_dir):  # sha512 and SigMF schema verified
         cap, cid = capture.segment, capture.capture_id
         try:
             track = str(cap["mmsense:track"])

@@ -1,10 +1,11 @@
 """The captures processing reads: a run's intact captures and their SigMF metadata.
 
 One reader for both pipelines. :func:`acquisition.integrity.intact_meta_paths` says which
-captures are intact (metadata valid, size, sha512); their metadata is then read by the
-``sigmf`` package (:func:`acquisition.recorder.read_metadata`, not validated a second time)
-and the samples by :func:`read_samples` (:func:`acquisition.recorder.read_capture`, again not
-validated: the plan's integrity check did it once). Where a capture was taken
+captures are intact (metadata valid against sigmf's schema, size, sha512); their metadata is
+then read as the JSON document it is (:func:`acquisition.recorder.read_metadata`, not
+validated a second time) and the samples with numpy by :func:`read_samples`
+(:func:`acquisition.recorder.read_capture`, again not validated: the plan's integrity check
+did it once). Where a capture was taken
 (location, direction, track, point, orientation pair) is in its first capture segment's
 ``mmsense:`` fields (ARCHITECTURE.md, "Run directory").
 """
@@ -49,5 +50,5 @@ def read_samples(
 ) -> tuple[np.ndarray, dict[str, Any]]:
     """(samples, metadata) of a capture that :func:`intact_captures` listed: its metadata was
     validated against the SigMF schema there, so it is read without a second validation
-    (0.25 of 2.25 ms a capture on the corridor dry run's files)."""
+    (0.35 ms a capture saved)."""
     return read_capture(directory, capture_id, validate=False)

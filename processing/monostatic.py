@@ -281,7 +281,7 @@ def process_location(job: LocationJob) -> LocationResult:
 def location_jobs(run_dir: RunDirectory, campaign: MonostaticCampaign) -> list[LocationJob]:
     """One job per location from the run's intact captures (their metadata says where)."""
     by_location: dict[int, list[tuple[int, str, Mapping[str, Any]]]] = defaultdict(list)
-    for capture in intact_captures(run_dir):  # sha512 verified, read by sigmf
+    for capture in intact_captures(run_dir):  # sha512 and SigMF schema verified
         cap = capture.segment
         by_location[int(cap["mmsense:location"])].append(
             (int(cap["mmsense:direction_index"]), capture.capture_id, cap)
