@@ -1337,7 +1337,8 @@ def read_capture(
     g = meta["global"]
     if check_hash and g.get(sigmf.SHA512_KEY) != _sha512_file(data_path):
         raise CaptureCorruptError(f"sha512 of {data_path} does not match {meta_path.name}")
-    component, _ = _DATATYPES[g[sigmf.DATATYPE_KEY]]  # checked by _load_metadata
+    _sample_bytes_of(meta)  # a datatype this recorder writes, else CaptureCorruptError
+    component, _ = _DATATYPES[g[sigmf.DATATYPE_KEY]]
     offset = g.get(sigmf.OFFSET_KEY, 0)
     if not isinstance(offset, int) or offset < 0 or g.get(sigmf.NUM_CHANNELS_KEY, 1) != 1:
         raise CaptureCorruptError(
