@@ -1381,10 +1381,15 @@ def _load_metadata(meta_path: Path, *, validate: bool = True) -> dict[str, Any]:
     except (ValueError, UnicodeDecodeError) as exc:
         raise CaptureCorruptError(f"{meta_path.name}: invalid SigMF metadata: {exc}") from None
     sections = ("global", "captures", "annotations")
-    if not isinstance(meta, dict) or not all(k in meta for k in sections):
+    if (
+        not isinstance(meta, dict)
+        or not all(k in meta for k in sections)
+        or not isinstance(meta["global"], dict)
+        or not all(isinstance(meta[k], list) for k in sections[1:])
+    ):
         raise CaptureCorruptError(
             f"{meta_path.name} is not a single SigMF recording (expected an object with "
-            f"{', '.join(sections)})"
+            f"{', '.join(sections)}: an object and two lists)"
         )
     if validate:
         try:

@@ -31,6 +31,7 @@ from sigmf.utils import parse_iso8601_datetime
 from acquisition.disk_rate import write_rate_bytes_per_s
 from acquisition.recorder import (
     Annotation,
+    CaptureCorruptError,
     CaptureExistsError,
     CaptureFields,
     CounterPatternSource,
@@ -486,6 +487,18 @@ def test_verify_catches_corruption_and_truncation(captures: Path) -> None:
     data.write_bytes(raw[:-4])
     check = verify_capture(captures, "c")
     assert not check and "bytes" in check.reason
+
+
+def test_metadata_of_the_wrong_shape_is_corrupt_not_a_traceback(captures: Path) -> None:
+    assert record_good(captures, "c").complete
+    meta_path = captures / "c.sigmf-meta"
+    good = json.loads(meta_path.read_text())
+    for broken in ({**good, "global": []}, {**good, "captures": {}}, [good], "{"):
+        meta_path.write_text(broken if isinstance(broken, str) else json.dumps(broken))
+        check = verify_capture(captures, "c")
+        assert not check and "c.sigmf-meta" in check.reason
+        with pytest.raises(CaptureCorruptError, match=r"c\.sigmf-meta"):
+            read_capture(captures, "c", validate=False)
 
 
 def test_complete_capture_is_never_overwritten(captures: Path) -> None:
