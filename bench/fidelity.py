@@ -46,8 +46,10 @@ single-bounce specular points and objects):
 Bistatic figures (issue 12): ``ue_err``, the mean UE position error over every track step (m;
 ``processed/trajectory.csv`` against the plan's true points), ``ospa``, the map OSPA
 (c = 5 m, p = 2) of ``processed/features.csv`` against the PA and the first-order VAs of
-``truth/features.json`` (the paper's map), ``ospa_all`` against all orders the channel
-produced, and the counts of true and estimated features.
+``truth/features.json`` (the paper's map), split as ``ospa**2 = ospa_loc**2 + ospa_card**2``
+into the features matched closer than c (``n_matched`` of them, their errors) and the rest
+(c for every feature missed, extra, or placed c or more away), ``ospa_all`` against all
+orders the channel produced, and the counts of true and estimated features.
 
 Time. Each scene reports its wall and CPU seconds, the suite its total (CPU seconds do not
 depend on what else the machine runs). Measured on 2 cores shared with other jobs (load
@@ -402,7 +404,7 @@ def score_bistatic(run: Path) -> dict[str, Any]:
 
     import yaml
 
-    from processing.metrics import ospa
+    from processing.metrics import ospa, ospa_parts
 
     config = yaml.safe_load((run / "config.yaml").read_text())
     true_tracks = {t["name"]: np.array(t["points_m"], float) for t in config["plan"]["ue_tracks"]}
@@ -419,10 +421,14 @@ def score_bistatic(run: Path) -> dict[str, Any]:
         [(f["x"], f["y"]) for f in truth["features"] + truth.get("higher_order_features", [])],
         float,
     ).reshape(-1, 2)
+    parts = ospa_parts(first, est, c_m=OSPA_C_M, p=OSPA_P)
     return {
         "ue_err": float(np.mean(errors)) if errors else math.nan,
         "ue_err_max": float(np.max(errors)) if errors else math.nan,
-        "ospa": ospa(first, est, c_m=OSPA_C_M, p=OSPA_P),
+        "ospa": parts.distance_m,
+        "ospa_loc": parts.localisation_m,
+        "ospa_card": parts.cardinality_m,
+        "n_matched": parts.n_matched,
         "ospa_all": ospa(every, est, c_m=OSPA_C_M, p=OSPA_P),
         "n_true": len(first),
         "n_true_all": len(every),
@@ -456,6 +462,9 @@ COLUMNS = {
         ("ue_err", "{:.3f}"),
         ("ue_err_max", "{:.2f}"),
         ("ospa", "{:.3f}"),
+        ("ospa_loc", "{:.3f}"),
+        ("ospa_card", "{:.3f}"),
+        ("n_matched", "{:d}"),
         ("ospa_all", "{:.3f}"),
         ("n_true", "{:d}"),
         ("n_true_all", "{:d}"),

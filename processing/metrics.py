@@ -124,22 +124,49 @@ def gospa(truth: ArrayLike, estimates: ArrayLike, *, c_m: float = 1.0, p: float 
     )
 
 
+@dataclass(frozen=True)
+class OspaParts:
+    """An OSPA value and its two parts, ``distance_m**p = localisation_m**p +
+    cardinality_m**p``: pairs closer than c (their distances) and the rest (c for every
+    point left without a partner or paired at c or more). ``n_matched``: pairs closer than c."""
+
+    distance_m: float
+    localisation_m: float
+    cardinality_m: float
+    n_matched: int
+
+
+def ospa_parts(
+    truth: ArrayLike, estimates: ArrayLike, *, c_m: float = 5.0, p: float = 2.0
+) -> OspaParts:
+    """:func:`ospa` split into its localisation and cardinality parts."""
+    _check_cp(c_m, p)
+    x, y = _points("truth", truth), _points("estimates", estimates)
+    m, n = len(x), len(y)
+    if m == 0 and n == 0:
+        return OspaParts(0.0, 0.0, 0.0, 0)
+    if m == 0 or n == 0:
+        return OspaParts(float(c_m), 0.0, float(c_m), 0)
+    dist = _assigned_distances(x, y, c_m, p)
+    near = dist < c_m
+    loc = float(np.sum(dist[near] ** p))
+    card = c_m**p * (abs(n - m) + int(np.count_nonzero(~near)))
+    size = max(m, n)
+    return OspaParts(
+        distance_m=((loc + card) / size) ** (1 / p),
+        localisation_m=(loc / size) ** (1 / p),
+        cardinality_m=(card / size) ** (1 / p),
+        n_matched=int(np.count_nonzero(near)),
+    )
+
+
 def ospa(truth: ArrayLike, estimates: ArrayLike, *, c_m: float = 5.0, p: float = 2.0) -> float:
     """OSPA distance of order p with cut-off c.
 
     For |X| = m <= |Y| = n: d = ( (1/n) (min_π Σ_i min(d(x_i, y_π(i)), c)^p + c^p (n − m)) )^{1/p};
     0 when both sets are empty and c when exactly one is.
     """
-    _check_cp(c_m, p)
-    x, y = _points("truth", truth), _points("estimates", estimates)
-    m, n = len(x), len(y)
-    if m == 0 and n == 0:
-        return 0.0
-    if m == 0 or n == 0:
-        return float(c_m)
-    dist = _assigned_distances(x, y, c_m, p)
-    total = float(np.sum(np.minimum(dist, c_m) ** p)) + c_m**p * abs(n - m)
-    return (total / max(m, n)) ** (1 / p)
+    return ospa_parts(truth, estimates, c_m=c_m, p=p).distance_m
 
 
 def position_errors_m(truth: ArrayLike, estimates: ArrayLike) -> np.ndarray:

@@ -7,7 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from processing.metrics import gospa, gospa_false_estimates, ospa, position_errors_m
+from processing.metrics import (
+    gospa,
+    gospa_false_estimates,
+    ospa,
+    ospa_parts,
+    position_errors_m,
+)
 
 
 def test_gospa_empty_sets() -> None:
@@ -59,6 +65,18 @@ def test_gospa_false_estimates_are_those_gospa_counts_as_false() -> None:
     assert int(false.sum()) == gospa(truth, est, c_m=1.0).n_false
     assert gospa_false_estimates(np.zeros((0, 2)), est).tolist() == [True, True, True]
     assert gospa_false_estimates(truth, np.zeros((0, 2))).size == 0
+
+
+def test_ospa_splits_into_localisation_and_cardinality() -> None:
+    # one pair at 0.5 m, one at 7 m (beyond c = 5: counts as cardinality), one estimate extra
+    truth = [[0.0, 0.0], [10.0, 0.0]]
+    est = [[0.3, 0.4], [10.0, 7.0], [50.0, 50.0]]
+    parts = ospa_parts(truth, est, c_m=5.0, p=2)
+    assert parts.n_matched == 1
+    assert parts.localisation_m == pytest.approx(math.sqrt(0.25 / 3))
+    assert parts.cardinality_m == pytest.approx(math.sqrt(50 / 3))
+    assert parts.distance_m == pytest.approx(ospa(truth, est, c_m=5.0, p=2))
+    assert parts.distance_m**2 == pytest.approx(parts.localisation_m**2 + parts.cardinality_m**2)
 
 
 def test_ospa_cases() -> None:
