@@ -17,7 +17,8 @@ the same azimuths (a 2-D angle pair cannot tell them apart). Printed, per run an
    the reported angle std.
 2. **Detection** of the first-order paths the world produced: the share of (point, wall or
    object) found within ``--match-deg`` of the path or of one of its floor/ceiling bounces, by
-   their summed power relative to the LOS.
+   their summed power relative to the LOS, and per run for each wall or object (a feature of
+   the map): at how many of the points its path reaches it was found.
 3. **Calibration** of the reported angle std: |error| / sqrt(std² + orientation std²) for
    LOS and first-order paths (median 0.67 and 90th percentile 1.64 for a calibrated Gaussian).
 
@@ -71,7 +72,7 @@ def _traced(
 def _empty_found() -> dict:
     """Per extracted path: class, RSRP relative to the point's strongest, reported std; per
     traced first-order path: found or not, power relative to the LOS; normalised errors."""
-    lists = {k: [] for k in ("class", "rel_db", "std_deg", "det", "det_rel_db")}
+    lists = {k: [] for k in ("class", "rel_db", "std_deg", "det", "det_rel_db", "det_surface")}
     return {**lists, "z": {"los": [], "o1": []}}
 
 
@@ -136,7 +137,7 @@ def analyse_run(run: Path, match_deg: float) -> dict:
         for cls, surface, aod, aoa, p_db in traced:
             if cls == "o1":
                 walls[surface].append((aod, aoa, p_db))
-        for variants in walls.values():
+        for surface, variants in walls.items():
             v = np.array(variants)
             d = [
                 np.min(np.hypot(wrap_deg(z[:, 0] - a), wrap_deg(z[:, 1] - b))) if len(z) else 99.0
@@ -144,6 +145,7 @@ def analyse_run(run: Path, match_deg: float) -> dict:
             ]
             found["det"].append(bool(min(d) <= match_deg))
             found["det_rel_db"].append(float(10 * np.log10(np.sum(10 ** (v[:, 2] / 10)))) - los_db)
+            found["det_surface"].append(surface)
     return found
 
 
@@ -157,6 +159,13 @@ def report(name: str, f: dict) -> None:
     det = np.array(f["det"], bool)
     if det.size:
         print(f"  first-order paths found: {det.sum()}/{det.size} ({100 * det.mean():.0f} %)")
+    surfaces, rel = np.array(f["det_surface"]), np.array(f["det_rel_db"])
+    for surface in sorted(set(surfaces.tolist())):  # each wall or object: at how many points
+        m = surfaces == surface
+        print(
+            f"    {surface}: found at {det[m].sum()} of the {m.sum()} points it reaches, "
+            f"median {np.median(rel[m]):+.1f} dB of the LOS"
+        )
 
 
 def report_totals(f: dict, match_deg: float) -> None:
