@@ -75,6 +75,12 @@ class CaptureVerdict:
         return {"capture_id": self.capture_id, "status": self.status, "reason": self.reason}
 
 
+def forget_verdicts() -> None:
+    """Drop the verdicts this process remembers: the next look hashes every file again, as a
+    new process would (benchmarks timing verification use it)."""
+    _memo.clear()
+
+
 def _stat_key(path: Path) -> tuple[int, int, int, int] | None:
     try:
         st = path.stat()

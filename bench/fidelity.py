@@ -313,8 +313,7 @@ def score_monostatic(run: Path) -> dict[str, Any]:
     out["wall_m"] = float(sum(np.linalg.norm(c[1] - c[0]) for c in cells))
     for m, key in (("ista", "cov_ista"), ("imm_smoothed", "cov_smooth")):
         out[key] = _coverage(cells, _all(maps[m]))
-    out.update(_without_false_smoothed(truth, maps["imm_smoothed"], segs, scat, cells))
-    out["ratio_no_false"] /= out["ista"] if out["ista"] > 0 else math.nan
+    out.update(_without_false_smoothed(truth, maps["imm_smoothed"], segs, scat, cells, out["ista"]))
     return out
 
 
@@ -332,11 +331,13 @@ def _without_false_smoothed(
     segs: np.ndarray,
     scat: np.ndarray,
     cells: list[np.ndarray],
+    ista_gospa_m: float,
 ) -> dict[str, float]:
     """What the smoothed map's false points are and what they cost: the share of them on the
     plan (within WALL_TOL_M: real diffuse returns that the specular truth does not list), and
-    the mean GOSPA and the wall coverage of the smoothed map with every false point removed
-    (an oracle, not a method: the bound that rejecting clutter alone can reach)."""
+    the GOSPA ratio to ISTA's (mean ``ista_gospa_m``) and the wall coverage of the smoothed
+    map with every false point removed (an oracle, not a method: the bound that rejecting
+    clutter alone can reach)."""
     from processing.metrics import gospa, gospa_false_estimates
 
     kept, false, gospa_kept = [], [], []
@@ -351,7 +352,11 @@ def _without_false_smoothed(
     on_plan = _plan_distance_m(false_xy, segs, scat) <= WALL_TOL_M
     return {
         "false_on_plan": float(np.mean(on_plan)) if len(false_xy) else math.nan,
-        "ratio_no_false": float(np.mean(gospa_kept)) if gospa_kept else math.nan,
+        "ratio_no_false": (
+            float(np.mean(gospa_kept)) / ista_gospa_m
+            if gospa_kept and ista_gospa_m > 0
+            else math.nan
+        ),
         "cov_no_false": _coverage(cells, np.concatenate([*kept, np.zeros((0, 2))])),
     }
 

@@ -126,20 +126,13 @@ def processing_floor(run: Path) -> float:
     return (time.perf_counter() - t) * len(files) / max(len(sample), 1)
 
 
-def forget_verdicts() -> None:
-    """Drop the integrity verdicts this process remembers (a new process has none)."""
-    from acquisition import integrity
-
-    integrity._memo.clear()
-
-
 def verify_and_hash_floor(run: Path) -> tuple[float, float]:
     """(seconds to verify every capture of the run as ``process`` does, from no remembered
     verdicts; the SHA-512 of the same bytes at this process's one-core hash rate, over all
     cores): how far verification is from the hashing it cannot avoid."""
     import hashlib
 
-    from acquisition.integrity import verify_run
+    from acquisition.integrity import forget_verdicts, verify_run
     from acquisition.run_dir import RunDirectory
 
     n_bytes = sum(p.stat().st_size for p in (run / "captures").glob("*.sigmf-data"))
@@ -182,6 +175,8 @@ def campaign(args: argparse.Namespace) -> None:
     print(line("  verify every capture (integrity)", verify_s, hash_floor_s, "SHA-512, all cores"))
     cap = load_monostatic(path)[1].processing.ista_max_iter
     timings = {}
+    from acquisition.integrity import forget_verdicts
+
     for workers in sorted({1, args.workers}):
         forget_verdicts()  # each run verifies the captures again, as a new process does
         t = time.perf_counter()

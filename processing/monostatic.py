@@ -124,9 +124,8 @@ class LocationResult:
     grid: RangeAngleGrid = field(repr=False, default_factory=RangeAngleGrid)
 
 
-def _sqrt_mw_per_volt() -> float:
-    """Analyzer I/Q in volts into 50 ohm (P = |x|^2 / 2R) as amplitudes with |x|^2 in mW."""
-    return math.sqrt(1e3 / (2 * LOAD_OHM))
+#: Analyzer I/Q in volts into 50 ohm (P = |x|^2 / 2R) as amplitudes with |x|^2 in mW.
+SQRT_MW_PER_VOLT = math.sqrt(1e3 / (2 * LOAD_OHM))
 
 
 def _sector(job: LocationJob) -> tuple[float, float]:
@@ -153,7 +152,7 @@ def read_location(job: LocationJob) -> tuple[np.ndarray, np.ndarray]:
         samples, meta = read_samples(run / "captures", cid)
         full_scale_v = float(meta["captures"][0].get("mmsense:full_scale_v", 1.0))
         grid = ofdm_demodulate(samples, numerology, w.n_symbols, w.n_active)  # linear: scale after
-        np.multiply(grid, full_scale_v * _sqrt_mw_per_volt(), out=y[d])
+        np.multiply(grid, full_scale_v * SQRT_MW_PER_VOLT, out=y[d])
     return y, symbols
 
 
