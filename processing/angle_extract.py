@@ -111,6 +111,22 @@ cancelled too. A support of fewer than four cells, or a fit that ends on the edg
 search window, falls back to the dictionary angle with the variance of a uniform error over
 one cell (cell² / 12).
 
+Cancellation by the fitted footprints (an addition to Algorithm 1, with
+``angle_method="fit"``). Eq. (11) zeroes a reported path's whole support box. The LOS's box
+spans most of its orientation block (half size 3 of 8 beams), so a wall 10 dB under it two or
+three beams away in the same block went with it, and what the box left of the LOS's skirt came
+out as ghost paths. With fitted angles the model of every path found so far, P A_i(φ) B_j(θ),
+is known over the whole matrix: a reported path is cancelled by subtracting the summed
+footprints from R (clipped at zero), and only its peak cell is zeroed (so the loop always moves
+on). A peak the footprints explain (the side-lobe rule above) still zeroes its box. On
+noiseless two-path matrices (tests/test_angle_fit.py, a path 10 dB weaker 20-45 deg away in
+both angles) box zeroing missed the weaker path (no report within 1.5 deg) in 6 of 20 draws and
+reported 14 ghosts; subtraction finds both in every draw and nothing else. On the eight
+raytrace suite runs: first-order paths found within 5 deg 55 -> 67 %; BP-SLAM at 1e5 particles,
+mean of 3 seeds, median UE error 0.49 -> 0.35 m, 90th percentile 0.97 -> 0.51 m; map OSPA 2.72
+-> 2.95 m, 90th percentile 3.68 -> 3.55 m (more weak paths reach the SLAM, and some become
+extra features).
+
 Each detected path reports its global AoD and AoA (degrees, wrapped to (-180, 180]), their
 standard deviations, its RSRP (the strongest element, as the paper's Fig. 7 quotes per path)
 and the energy of its support.
@@ -316,6 +332,11 @@ def _cancel(
     shape: tuple[int, int] = power.shape  # type: ignore[assignment]
     residual = power.copy()
     supports: list[SupportBox] = []
+    # with fitted footprints a reported path is cancelled by subtracting what the model of the
+    # paths found so far explains, not by zeroing its box (module docstring, "Cancellation");
+    # the cells of explained peaks' boxes and the reported peaks stay cancelled
+    subtract = isinstance(sidelobe, _ModelFootprints)
+    cancelled = np.zeros(shape, dtype=bool)
     while residual.sum() > eps_re and len(supports) < n_max:
         row, col = (int(i) for i in np.unravel_index(np.argmax(residual), shape))
         peak = float(residual[row, col])
@@ -329,13 +350,22 @@ def _cancel(
             if (eta_grown - eta) / eta <= eps_se:
                 break
             half, eta = half + 1, eta_grown
-        residual[_box(shape, row, col, half, bounds)] = 0.0  # eqs. (11)-(12): R̃ - M ⊙ R̃
+        box_cells = _box(shape, row, col, half, bounds)
         if sidelobe is not None and sidelobe.explains(row, col):
-            continue  # a side lobe of a path already found: cancelled, not reported
+            residual[box_cells] = 0.0  # a side lobe of a path already found: cancelled, not
+            cancelled[box_cells] = True  # reported
+            continue
         box = SupportBox(row, col, half, peak, eta, bounds)
         supports.append(box)
-        if sidelobe is not None:
-            sidelobe.add(box)
+        if sidelobe is None:
+            residual[box_cells] = 0.0  # eqs. (11)-(12): R̃ - M ⊙ R̃
+            continue
+        sidelobe.add(box)
+        if subtract:
+            cancelled[row, col] = True
+            residual = np.where(cancelled, 0.0, sidelobe.unexplained())  # type: ignore[union-attr]
+        else:
+            residual[box_cells] = 0.0  # eqs. (11)-(12)
     return supports
 
 
@@ -720,12 +750,14 @@ class _ModelFootprints:
         return sep._predicted
 
     def add(self, box: SupportBox) -> None:
-        explained = sum(self._prints, np.zeros_like(self._power))
-        residual = np.clip(self._power - explained, 0.0, None)
-        fit = fit_path_angles(residual, self._measured, box, self._gains)
+        fit = fit_path_angles(self.unexplained(), self._measured, box, self._gains)
         self.boxes.append(box)
         self.fits.append(fit)
         self._prints.append(self._print_of(box, fit))
+
+    def unexplained(self) -> np.ndarray:
+        """R minus the summed footprints of the paths found so far, clipped at zero."""
+        return np.clip(self._power - sum(self._prints, np.zeros_like(self._power)), 0.0, None)
 
     def explains(self, row: int, col: int) -> bool:
         predicted = sum(p[row, col] for p in self._prints)

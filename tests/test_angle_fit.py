@@ -177,3 +177,22 @@ def test_the_noise_stop_extracts_nothing_from_noise_alone() -> None:
     assert len(angle_extract(m, stop="energy")) >= 1  # ε_re keeps explaining the noise
     with pytest.raises(ValueError, match="stop"):
         angle_extract(m, stop="snr")
+
+
+def test_a_weaker_path_inside_a_stronger_ones_support_box_is_found() -> None:
+    # a wall 10 dB under the LOS, 20-45 deg away in both angles: inside the LOS's support box
+    # of the same orientation block. Zeroing that box (eq. (11)) wiped the wall in 6 of these
+    # 20 draws, and what the box left of the LOS's skirt came out as 14 ghost reports;
+    # subtracting the LOS's fitted footprint leaves the wall, and only the two are reported
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        aod, aoa = rng.uniform(-180.0, 180.0, 2)
+        d_aod, d_aoa = rng.uniform(20.0, 45.0, 2) * rng.choice([-1.0, 1.0], 2)
+        truth = [(aod, aoa, 1e-8), (aod + d_aod, aoa + d_aoa, 1e-9)]
+        found = angle_extract(noiseless_matrix(truth, noise_mw=1e-13))
+        assert len(found) == 2
+        for t_aod, t_aoa, _ in truth:
+            assert any(
+                abs(_wrap(p.aod_deg - t_aod)) < 1.5 and abs(_wrap(p.aoa_deg - t_aoa)) < 1.5
+                for p in found
+            )
