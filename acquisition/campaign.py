@@ -10,10 +10,14 @@ how to carry out one step on one kind of lab (:class:`MonostaticExecutor`); the
   safety refusal is safe to retry. When retries run out, ``faults.on_exhausted`` says
   whether to stop or to skip the step (a skipped capture stays missing and ``resume`` will
   measure it later).
-* **The manifest.** Every completed, verified capture and every fault is a fsynced line.
+* **The manifest.** Every completed, verified capture and every fault is a fsynced line, in
+  plan order; a capture's line only once it is durable on disk.
+* **Overlap.** A capture is saved on a background thread (:mod:`acquisition.capture_writer`,
+  one save in flight) while the next capture is acquired; see :class:`CampaignRunner`.
 * **Safety.** SIGINT and SIGTERM raise :class:`CampaignInterrupted` in the main thread; every
   exit path (normal, fault, interrupt) makes every instrument safe (RF off, motion stopped)
-  before closing it, and a capture in progress is discarded (it never got its metadata).
+  before closing it, a capture in progress is discarded (it never got its metadata) and the
+  capture being saved is finished and recorded.
 * **Resume.** Steps whose captures are all complete and verified on disk are skipped, so only
   what is missing is re-measured.
 """
@@ -29,10 +33,12 @@ import signal
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from typing import Any, Protocol
 
 import numpy as np
 
+from acquisition.capture_writer import CaptureWriter, PendingSave
 from acquisition.config import BistaticCampaign, Campaign, FaultPolicy, MonostaticCampaign
 from acquisition.lab import Lab
 from acquisition.monitor import events as monitor_events
@@ -93,15 +99,50 @@ def _gb(n: int) -> str:
 DISK_FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
 
 
+class _SignalHold:
+    """While ``depth`` > 0 the handler of :func:`stop_on_signals` notes a signal in ``held``
+    instead of raising (see :func:`signals_held`)."""
+
+    depth = 0
+    held: str | None = None
+
+
+_HOLD = _SignalHold()
+
+
+@contextlib.contextmanager
+def signals_held(*, reraise: bool = True) -> Iterator[None]:
+    """Hold SIGINT and SIGTERM for a block that must not be cut half-way (a capture's save
+    waited for, its manifest line and bookkeeping; the next save handed over): a signal met
+    inside raises :class:`CampaignInterrupted` when the block ends (with ``reraise``; without,
+    on a path that is ending the run anyway, or when the block raises, it is dropped). Only
+    :func:`stop_on_signals`'s handler holds; elsewhere this changes nothing."""
+    _HOLD.depth += 1
+    try:
+        yield
+    finally:
+        _HOLD.depth -= 1
+        name = _HOLD.held if _HOLD.depth == 0 else None
+        if name is not None:
+            _HOLD.held = None
+    if name is not None and reraise:
+        raise CampaignInterrupted(name)
+
+
 @contextlib.contextmanager
 def stop_on_signals() -> Iterator[None]:
-    """Turn SIGINT and SIGTERM into :class:`CampaignInterrupted` for the duration."""
+    """Turn SIGINT and SIGTERM into :class:`CampaignInterrupted` for the duration (held inside
+    :func:`signals_held`)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def handler(signum: int, frame: Any) -> None:
-        raise CampaignInterrupted(signal.Signals(signum).name)
+        name = signal.Signals(signum).name
+        if _HOLD.depth:
+            _HOLD.held = _HOLD.held or name
+            return
+        raise CampaignInterrupted(name)
 
     previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -143,11 +184,13 @@ class PromptPerson:
 
 
 class Executor(Protocol):
-    """Carries out steps on one lab. ``execute`` returns a manifest record for captures."""
+    """Carries out steps on one lab. ``execute`` returns, for a capture, its manifest record
+    (saved already) or a :class:`~acquisition.capture_writer.PendingSave` (acquired, to be
+    saved by the runner's writer while the next steps run)."""
 
     def prepare(self) -> None: ...
 
-    def execute(self, step: Step) -> dict[str, Any] | None: ...
+    def execute(self, step: Step) -> dict[str, Any] | PendingSave | None: ...
 
     def recover(self, step: Step | None, error: InstrumentError) -> None: ...
 
@@ -311,8 +354,23 @@ class CampaignRunner:
     """Executes ``plan`` with ``executor``, recording into ``run_dir``.
 
     Every capture record carries ``elapsed_s`` (lab time since this session started, on
-    ``clock``) and ``duration_s`` (lab time since the previous capture of this session, or the
-    start: the moves, settles and the capture that led to it).
+    ``clock``, when the capture was acquired) and ``duration_s`` (lab time since the previous
+    capture of this session was acquired, or the start: the moves, settles and the capture that
+    led to it).
+
+    With ``overlap_saves`` (the default) a capture the executor returns as a
+    :class:`~acquisition.capture_writer.PendingSave` is held until the next capture step
+    starts, then written on a background thread (and its manifest line appended there once it
+    is durable) while that capture is acquired: one save in flight, overlapping the
+    simulation or acquisition, not the rotators' serial round trips before it (which a busy
+    second thread would slow). The runner waits for it (*settles* it) before it records
+    anything after it: after the next capture was acquired, before a fault or skip line, at a
+    location's end, and on every exit path; then its ``capture`` event is told. So manifest
+    lines stay in plan order, each once its capture is durable. A save that failed raises its
+    error there, attributed to its own capture (``DiskFullError`` names it); a fault or an
+    interrupt met meanwhile first lets the capture held or in flight be written and recorded.
+    Without ``overlap_saves`` each capture is saved as soon as it is acquired (the synchronous
+    reference).
     """
 
     def __init__(
@@ -326,12 +384,20 @@ class CampaignRunner:
         live: bool | None = None,
         observer: monitor_events.Observer | None = None,
         clock: Clock = WALL_CLOCK,
+        overlap_saves: bool = True,
     ):
         self.plan, self.executor, self.run_dir = plan, executor, run_dir
         self.policy, self.hooks, self.live = policy, hooks, live
         self.clock = clock
         self.observer = observer  # a live monitor (acquisition.monitor); None costs nothing
+        self.overlap_saves = overlap_saves
         self._done_at_start = 0
+        self._writer = CaptureWriter(background=False)  # replaced by run()'s
+        self._held: PendingSave | None = None  # acquired, handed to the writer at the next capture
+        self._unannounced: list[tuple[str, dict[str, Any]]] = []  # recorded, not yet counted
+        self._last_capture_s = 0.0
+        self._completed: list[str] = []
+        self._failed_capture: str | None = None  # whose save (or record) raised
 
     def _emit(self, make: Callable[[], dict[str, Any]], progress: Progress) -> None:
         """Tell the observer; ``make`` builds the event only when there is one."""
@@ -422,7 +488,10 @@ class CampaignRunner:
         progress: Progress,
     ) -> None:
         """One fault line in the manifest (what failed, at which attempt, what was done about
-        it), told to the monitor too."""
+        it), told to the monitor too; after the capture being saved, in plan order (that
+        capture is told to the monitor once the step has run, when the instruments the
+        monitor shows are those of a capture again)."""
+        self._settle(progress, announce=False)
         record = self.run_dir.manifest.append(
             {
                 "type": "fault",
@@ -446,72 +515,155 @@ class CampaignRunner:
             done_captures=sum(1 for c in captures if c.capture_id in done),
             clock=self.clock,
         )
-        last_capture_s = 0.0
-        completed: list[str] = []
+        self._last_capture_s = 0.0
+        self._completed, self._failed_capture, self._held = [], None, None
+        self._unannounced = []
+        completed: list[str] = self._completed
         skipped: list[str] = []
         self._done_at_start = progress.done_captures
         self._emit(lambda: monitor_events.start_event(self.plan, self.run_dir.path), progress)
-        move: Step | None = None
-        with stop_on_signals(), ProgressView(progress, live=self.live) as view:
+        with (
+            stop_on_signals(),
+            ProgressView(progress, live=self.live) as view,
+            CaptureWriter(background=self.overlap_saves) as self._writer,
+        ):
             try:
-                self._attempt(None, None, self.executor.prepare, progress, view)
-                for i, step in enumerate(steps):
-                    if not needed[i]:
-                        continue
-                    if isinstance(step, MoveCart | MoveUe):
-                        if progress.location:
-                            view.location_done()
-                            self._location_done(move, progress)
-                        progress.location = step.describe().split(" at ")[0]
-                        move = step
-                    if self.hooks is not None:
-                        self.hooks.before_step(i, step)
-                    progress.current = getattr(step, "capture_id", "") or step.kind
-                    view.update()
-                    self._emit(lambda s=step, n=i: monitor_events.step_event(n, s), progress)
-                    ok, record = self._attempt(
-                        step, i, lambda s=step: self.executor.execute(s), progress, view
-                    )
-                    if ok and hasattr(self.executor, "instrument_state"):
-                        self._emit(self._instruments_event, progress)
-                    capture_id = getattr(step, "capture_id", None)
-                    if capture_id is None:
-                        continue
-                    if ok and record is not None:
-                        elapsed = progress.elapsed_s()
-                        record = {
-                            **record,
-                            "elapsed_s": round(elapsed, 6),
-                            "duration_s": round(elapsed - last_capture_s, 6),
-                        }
-                        last_capture_s = elapsed
-                        self.run_dir.manifest.append({"type": "capture", **record})
-                        completed.append(capture_id)
-                        progress.done_captures += 1
-                        progress.bytes_written += int(record.get("bytes", 0))
-                        self._emit(lambda r=record: {"type": "capture", **r}, progress)
-                    else:
-                        skipped.append(capture_id)
-                        progress.skipped_captures += 1
-                        self.run_dir.manifest.append(
-                            {"type": "skip", "capture_id": capture_id, "step_index": i}
-                        )
-                        self._emit(lambda c=capture_id: {"type": "skip", "capture_id": c}, progress)
-                    view.update()
-                if progress.location:
-                    view.location_done()
-                    self._location_done(move, progress)
+                try:
+                    self._run_steps(steps, needed, progress, view, skipped)
+                except BaseException:
+                    # the save in flight was acquired before whatever stopped the run: finish
+                    # and record it (its own error, if it failed, is the run's error)
+                    with signals_held(reraise=False):
+                        self._settle(progress)
+                    raise
             except CampaignInterrupted as exc:
-                view.note(f"interrupted by {exc.signal_name}: RF off, partial capture discarded")
+                view.note(
+                    f"interrupted by {exc.signal_name}: RF off, partial capture discarded, "
+                    "the capture being saved recorded"
+                )
                 self._emit(lambda: {"type": "end", "outcome": "interrupted"}, progress)
                 return RunOutcome(completed, skipped, progress.faults, exc.signal_name)
             except OSError as exc:
                 if exc.errno not in DISK_FULL_ERRNOS:
                     raise
                 left = [c for c in captures if c.capture_id not in done | set(completed)]
-                raise self._disk_full(exc, progress.current, left) from exc
+                current = self._failed_capture or progress.current
+                raise self._disk_full(exc, current, left) from exc
         self._emit(lambda: {"type": "end", "outcome": "finished", "skipped": skipped}, progress)
         return RunOutcome(completed, skipped, progress.faults)
+
+    def _run_steps(
+        self,
+        steps: Sequence[Step],
+        needed: Sequence[bool],
+        progress: Progress,
+        view: ProgressView,
+        skipped: list[str],
+    ) -> None:
+        move: Step | None = None
+        self._attempt(None, None, self.executor.prepare, progress, view)
+        for i, step in enumerate(steps):
+            if not needed[i]:
+                continue
+            if isinstance(step, MoveCart | MoveUe):
+                if progress.location:
+                    self._settle(progress)  # the location's last capture is in before its end
+                    view.location_done()
+                    self._location_done(move, progress)
+                progress.location = step.describe().split(" at ")[0]
+                move = step
+            if self.hooks is not None:
+                self.hooks.before_step(i, step)
+            progress.current = getattr(step, "capture_id", "") or step.kind
+            view.update()
+            self._emit(lambda s=step, n=i: monitor_events.step_event(n, s), progress)
+            capture_id = getattr(step, "capture_id", None)
+            if capture_id is not None and self._held is not None:
+                with signals_held():  # the last capture is written while this one is acquired
+                    self._writer.submit(self._held)
+                    self._held = None
+            ok, result = self._attempt(
+                step, i, lambda s=step: self.executor.execute(s), progress, view
+            )
+            if ok and hasattr(self.executor, "instrument_state"):
+                self._emit(self._instruments_event, progress)
+            if capture_id is None:
+                continue
+            if ok and result is not None:
+                elapsed = progress.elapsed_s()  # the lab time the capture was acquired at
+                timing = {
+                    "elapsed_s": round(elapsed, 6),
+                    "duration_s": round(elapsed - self._last_capture_s, 6),
+                }
+                self._last_capture_s = elapsed
+                with signals_held():  # the previous capture recorded, this one held
+                    self._settle(progress)
+                    self._held = PendingSave(capture_id, self._recording(result, timing))
+                if not self._writer.background:
+                    self._settle(progress)  # the synchronous reference: saved here
+            else:
+                self._settle(progress)
+                skipped.append(capture_id)
+                progress.skipped_captures += 1
+                self.run_dir.manifest.append(
+                    {"type": "skip", "capture_id": capture_id, "step_index": i}
+                )
+                self._emit(lambda c=capture_id: {"type": "skip", "capture_id": c}, progress)
+            view.update()
+        self._settle(progress)
+        if progress.location:
+            view.location_done()
+            self._location_done(move, progress)
+
+    def _recording(
+        self, result: dict[str, Any] | PendingSave, timing: dict[str, float]
+    ) -> Callable[[], dict[str, Any]]:
+        """The writer's job for one capture: save it (unless the executor did), then append
+        its manifest line (with ``timing``, taken when it was acquired), now that it is
+        durable. Returns the record. The writer runs one job at a time and the runner appends
+        nothing before it has waited for the job in flight, so lines stay in plan order."""
+        manifest = self.run_dir.manifest
+
+        def job() -> dict[str, Any]:
+            saved = result.save() if isinstance(result, PendingSave) else result
+            record = {**saved, **timing}
+            manifest.append({"type": "capture", **record})
+            return record
+
+        return job
+
+    def _settle(self, progress: Progress, *, announce: bool = True) -> None:
+        """Write the capture held (if any) and wait for the one in flight (saved and its
+        manifest line appended by the writer), then count it: the progress and its
+        ``capture`` event (without ``announce``, kept for the next settle that announces).
+        Signals are held meanwhile (a capture recorded is always counted). A save (or its
+        line) that raised is remembered as ``_failed_capture`` and its error re-raised."""
+        with signals_held():
+            while True:
+                if announce:
+                    for cid, record in self._unannounced:
+                        self._count(cid, record, progress)
+                    self._unannounced = []
+                if self._writer.in_flight is None:
+                    if self._held is None:
+                        return
+                    self._writer.submit(self._held)
+                    self._held = None
+                pending = self._writer.in_flight
+                assert pending is not None
+                try:
+                    _, record = self._writer.wait()  # type: ignore[misc]
+                except Exception:
+                    self._failed_capture = pending.capture_id
+                    raise
+                self._unannounced.append((pending.capture_id, record))
+
+    def _count(self, capture_id: str, record: dict[str, Any], progress: Progress) -> None:
+        """A capture recorded: in the outcome, the progress and the monitor's events."""
+        self._completed.append(capture_id)
+        progress.done_captures += 1
+        progress.bytes_written += int(record.get("bytes", 0))
+        self._emit(lambda: {"type": "capture", **record}, progress)
 
     def _disk_full(self, exc: OSError, current: str, left: Sequence[Any]) -> DiskFullError:
         """How much the captures ``left`` need: their samples at 4 bytes (ci16), plus metadata
@@ -650,7 +802,7 @@ class MonostaticExecutor:
         faults, self._recovery_faults = self._recovery_faults, []
         return faults
 
-    def execute(self, step: Step) -> dict[str, Any] | None:
+    def execute(self, step: Step) -> PendingSave | None:
         if isinstance(step, MoveCart):
             self.person.move_cart(step)
             self._heading_deg = step.heading_deg
@@ -677,8 +829,12 @@ class MonostaticExecutor:
             return self._capture(step)
         raise TypeError(f"the monostatic executor cannot run a {step.kind} step")
 
-    def _capture(self, step: Capture) -> dict[str, Any]:
+    def _capture(self, step: Capture) -> PendingSave:
+        """Acquire one record; return its save (the runner's writer runs it, possibly while
+        the next steps run). The save writes its own scaled copy of the record, so the
+        acquisition buffer is free for the next capture at once."""
         lab, inst = self.lab, self.c.instruments
+        acquired_utc = datetime.now(UTC)  # core:datetime: the acquisition, not the save
         info = lab.vst.acquire(self._buffer)
         fields = CaptureFields(
             location=step.location_index,
@@ -702,23 +858,30 @@ class MonostaticExecutor:
         # to full scale 1.0 as one real product of I and Q by the float32 reciprocal (the same
         # values numpy's complex-by-real division gives, 10x faster)
         scale = np.float32(1.0) / np.float32(self.full_scale_v)
-        samples = (self._buffer.view(np.float32) * scale).view(np.complex64)
-        result = save_capture(
-            self.run_dir.captures,
-            step.capture_id,
-            samples,
-            sample_rate_hz=self.waveform.sample_rate_hz,
-            frequency_hz=self.c.carrier_hz,
-            hw_time_s=info.t0_s,
-            capture=fields,
-            global_fields={"mmsense:campaign": self.c.name, "mmsense:kind": self.c.kind},
-        )
-        return capture_record(
-            step,
-            result.sha512,
-            location=step.location_index,
-            direction_index=step.direction_index,
-        )
+        samples = (self._buffer.view(np.float32) * scale).view(np.complex64)  # a new array
+        captures_dir, hw_time_s = self.run_dir.captures, info.t0_s
+        global_fields = {"mmsense:campaign": self.c.name, "mmsense:kind": self.c.kind}
+
+        def save() -> dict[str, Any]:
+            result = save_capture(
+                captures_dir,
+                step.capture_id,
+                samples,
+                sample_rate_hz=self.waveform.sample_rate_hz,
+                frequency_hz=self.c.carrier_hz,
+                hw_time_s=hw_time_s,
+                capture=fields,
+                global_fields=global_fields,
+                datetime_utc=acquired_utc,
+            )
+            return capture_record(
+                step,
+                result.sha512,
+                location=step.location_index,
+                direction_index=step.direction_index,
+            )
+
+        return PendingSave(step.capture_id, save)
 
 
 def executor_for(
