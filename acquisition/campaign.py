@@ -452,6 +452,7 @@ class CampaignRunner:
                     continue
                 if decision == "skip" and step is not None:
                     return False, None
+                self._settle(progress)  # the capture before this step: counted, told before the end
                 self._emit(
                     lambda e=exc: {"type": "end", "outcome": "aborted", "error": str(e)}, progress
                 )

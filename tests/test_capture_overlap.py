@@ -17,11 +17,13 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
 
 from acquisition import campaign, session
-from acquisition.campaign import CampaignRunner, DiskFullError
+from acquisition.campaign import CampaignAborted, CampaignRunner, DiskFullError
 from acquisition.capture_writer import CaptureWriter, PendingSave
 from acquisition.config import load_config
+from acquisition.monitor.events import EventLog
 from acquisition.plan import build_plan
 from acquisition.recorder import verify_capture
 from acquisition.run_dir import Manifest
@@ -224,3 +226,32 @@ def test_the_writer_holds_one_save_at_a_time_and_raises_its_error_at_wait() -> N
         with pytest.raises(ValueError, match="non-finite"):
             writer.wait()
         assert writer.in_flight is None and writer.wait() is None
+
+
+@pytest.mark.parametrize("overlap", [True, False], ids=["overlapped", "synchronous"])
+def test_an_abort_records_the_capture_before_it_and_tells_it_before_the_end(
+    small_config, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, overlap: bool
+) -> None:
+    config = small_config(
+        tmp_path, faults=[{"instrument": "vst", "fault": "overflow", "at_capture": 2}]
+    )
+    data = yaml.safe_load(config.read_text())
+    data["faults"] = {"max_retries": 0, "on_exhausted": "stop"}
+    config.write_text(yaml.safe_dump(data, sort_keys=False))
+    ids = planned_ids(config)
+    if not overlap:
+        synchronous(monkeypatch)
+    log = EventLog()
+    with pytest.raises(CampaignAborted, match=ids[2]):
+        session.start(config, tmp_path / "run", dry=True, live=False, observer=log)
+    reading = Manifest(tmp_path / "run" / "manifest.jsonl").read()
+    lines = [(r["type"], r.get("capture_id")) for r in reading.records if r["type"] != "run"]
+    assert lines[1:] == [("capture", ids[0]), ("capture", ids[1]), ("fault", ids[2])]
+    assert on_disk(tmp_path / "run") == set(ids[:2])
+    # the monitor hears of both captures, in order, and of the fault, all before the end (with
+    # overlap a capture is told once the next step has run, so after that step's fault)
+    told = [(e["type"], e.get("capture_id")) for e in log.events]
+    assert [t for t in told if t[0] == "capture"] == [("capture", ids[0]), ("capture", ids[1])]
+    assert told.index(("end", None)) > max(
+        told.index(("capture", ids[1])), told.index(("fault", ids[2]))
+    )
