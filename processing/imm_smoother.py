@@ -68,6 +68,19 @@ out its measurements, multi-bounce ghosts whose detections disagree with every s
 state model) and keeps a far scatterer that many detections agree on, where an absolute
 threshold would remove every point beyond a few metres (10 deg at 5 m is 0.87 m across the
 beam). ``max_position_std_m`` > 0 gives the absolute threshold instead (metres).
+
+One target per resolution cell (:func:`separate_per_location`; not in the paper). The detector
+reports at most one target within the paper's minimum separation, 2.3 m in range *and* 20 deg
+in angle of a stronger one (:mod:`processing.detection`, VI-A): closer than that the sensor
+cannot tell two scatterers apart. Tracks are not bound by that rule: a track coasting through
+a location where another track took the detection, or two tracks born on one scatterer from
+detections a step apart, give two smoothed points of one target at that location, and the map
+counts it twice. So at each location the smoothed points obey the detector's separation, seen
+from the cart centre as the detections' ranges and angles are: of two points closer than it in
+both, the one with the smaller position std is kept. The separation is the detector's own
+parameter, not a new one. Over the 24 raytrace monostatic suite scenes (``bench/fidelity.py
+--kind monostatic --channel raytrace``) the median GOSPA ratio smoothed/ISTA went 0.86 -> 0.80,
+scenes at or under 0.8 0.17 -> 0.50; with the separation scaled by 0.5 and 1.5: 0.84 and 0.76.
 """
 
 from __future__ import annotations
@@ -99,6 +112,7 @@ __all__ = [
     "rts_smooth",
     "rts_step",
     "scatterer_rows",
+    "separate_per_location",
     "single_detection_std_m",
     "smooth_imm",
     "smooth_track",
@@ -410,6 +424,45 @@ def smooth_tracks(
             reliability_factor=reliability_factor,
         )
     ]
+
+
+def separate_per_location(
+    estimates: Iterable[SmoothedEstimate],
+    sensor_xy_m: dict[int, tuple[float, float]],
+    *,
+    min_separation_m: float,
+    min_separation_deg: float,
+) -> list[SmoothedEstimate]:
+    """The smoothed points with the detector's target separation at every location (module
+    docstring, "One target per resolution cell"): most certain first (smallest
+    :attr:`SmoothedEstimate.position_std_m`), a point is dropped when a kept one of the same
+    location is within ``min_separation_m`` in range *and* ``min_separation_deg`` in angle of
+    it, both seen from ``sensor_xy_m[location]`` (the cart centre). Order is kept otherwise."""
+    sep_m, sep_deg = float(min_separation_m), float(min_separation_deg)
+    if not (sep_m >= 0.0 and sep_deg >= 0.0):
+        raise ValueError(
+            f"separations must be >= 0, got {min_separation_m} m, {min_separation_deg} deg"
+        )
+    items = list(estimates)
+    polar: list[tuple[float, float]] = []
+    for est in items:
+        if est.location not in sensor_xy_m:
+            raise ValueError(f"no sensor position for location {est.location}")
+        d = np.asarray(est.position_m, dtype=float) - np.asarray(sensor_xy_m[est.location], float)
+        polar.append((math.hypot(d[0], d[1]), math.degrees(math.atan2(d[1], d[0]))))
+    kept: dict[int, list[int]] = {}
+    keep = [False] * len(items)
+    for i in sorted(range(len(items)), key=lambda k: items[k].position_std_m):
+        same = kept.setdefault(items[i].location, [])
+        r_i, a_i = polar[i]
+        if not any(
+            abs(r_i - polar[j][0]) < sep_m
+            and abs((a_i - polar[j][1] + 180.0) % 360.0 - 180.0) < sep_deg
+            for j in same
+        ):
+            same.append(i)
+            keep[i] = True
+    return [est for est, k in zip(items, keep, strict=True) if k]
 
 
 def scatterer_rows(

@@ -57,7 +57,12 @@ from processing.detection import (
 from processing.figures import chart_figure, gospa_figure, maps_figure
 from processing.floorplan import FloorPlan
 from processing.imm import ImmParams, ImmTracker, TrackEstimate
-from processing.imm_smoother import SmoothedEstimate, scatterer_rows, smooth_tracks
+from processing.imm_smoother import (
+    SmoothedEstimate,
+    scatterer_rows,
+    separate_per_location,
+    smooth_tracks,
+)
 from processing.metrics import gospa
 from processing.outputs import write_csv
 from processing.pipeline import Pipeline, PlannedRun, load_run, process, run_floor_plan
@@ -419,6 +424,12 @@ def map_by_tracking(
         tracker.histories,
         max_position_std_m=p.smoother_max_std_m,
         reliability_factor=reliability_factor,
+    )
+    smoothed = separate_per_location(
+        smoothed,
+        {s.location: s.ue_xy_m for s in scans},
+        min_separation_m=p.min_separation_m,
+        min_separation_deg=p.min_separation_deg,
     )
     return TrackingResult(selected, tracker, filtered, smoothed)
 

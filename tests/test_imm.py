@@ -42,9 +42,11 @@ from processing.imm import (
     specular_point_velocity,
 )
 from processing.imm_smoother import (
+    SmoothedEstimate,
     rts_smooth,
     rts_step,
     scatterer_rows,
+    separate_per_location,
     single_detection_std_m,
     smooth_imm,
     smooth_track,
@@ -680,3 +682,37 @@ def test_a_track_is_born_confirmed_at_its_third_detection_and_deleted_after_its_
         )
         literal.step(_scan(loc, float(loc), ue, dets))
     assert literal.histories[0].terminated and len(literal.histories[0]) == 3
+
+
+def _smoothed_at(
+    location: int, xy: tuple[float, float], std_m: float, track: int
+) -> SmoothedEstimate:
+    state = ImmState((np.zeros(4),), (np.eye(4),), np.array([1.0]))
+    cov = np.diag([std_m**2, (std_m / 2) ** 2])
+    return SmoothedEstimate(track, location, float(location), np.array(xy), cov, np.ones(1), state)
+
+
+def test_smoothed_points_keep_the_detectors_target_separation_per_location():
+    # seen from the cart at the origin: a and b are 1 m apart in range and 10 deg apart in angle
+    # (inside 2.3 m and 20 deg: one target for the detector), c is 35 deg off a; at the next
+    # location the same two positions as a and b are both kept only if they are resolved there
+    sensor = {0: (0.0, 0.0), 1: (0.0, 0.0), 2: (2.0, 1.0)}
+    a = _smoothed_at(0, (3.0, 0.0), 0.3, 1)
+    b = _smoothed_at(
+        0, (4.0 * math.cos(math.radians(10)), 4.0 * math.sin(math.radians(10))), 0.2, 2
+    )
+    c = _smoothed_at(
+        0, (3.0 * math.cos(math.radians(35)), 3.0 * math.sin(math.radians(35))), 0.5, 3
+    )
+    # across the angle branch cut: 179 and -179 deg are 2 deg apart
+    d = _smoothed_at(1, (-5.0, 5.0 * math.tan(math.radians(1))), 0.4, 4)
+    e = _smoothed_at(1, (-5.5, -5.5 * math.tan(math.radians(1))), 0.1, 5)
+    # from (2, 1) the positions of a and b are 36 deg apart: both kept
+    f = _smoothed_at(2, (3.0, 0.0), 0.3, 6)
+    g = _smoothed_at(2, b.position_m, 0.2, 7)
+    kept = separate_per_location(
+        [a, b, c, d, e, f, g], sensor, min_separation_m=2.3, min_separation_deg=20.0
+    )
+    assert [k.track_id for k in kept] == [2, 3, 5, 6, 7]  # the more certain of each pair, in order
+    with pytest.raises(ValueError, match="location 0"):
+        separate_per_location([a], {}, min_separation_m=2.3, min_separation_deg=20.0)
