@@ -155,9 +155,10 @@ def test_a_point_is_a_stage_that_runs_alone(small_run) -> None:
     ]
 
 
-#: Suite scenes of the slow test (sims.scene_suite seeds): the two shortest single-UE tracks
-#: (8 and 9 points, nine orientation pairs each), none of them the hall the pipeline was built on.
-SLOW_SCENE_SEEDS = (101, 102)
+#: Suite scenes of the slow test (sims.scene_suite seeds): short single-UE tracks (8, 9 and 8
+#: points, nine orientation pairs each) in a two-walled, a three-walled and a closed room, none
+#: of them the hall the pipeline was built on; the median of three is not one scene's figure.
+SLOW_SCENE_SEEDS = (101, 102, 112)
 
 
 @pytest.mark.slow
@@ -193,9 +194,11 @@ def test_suite_scenes_slam_figures(tmp_path: Path) -> None:
     assert np.median(ospas) < SLOW_MEDIAN_OSPA_M
 
 
-#: Bounds of the slow test: these scenes gave mean UE errors 0.36 and 0.37 m (median 0.37) and
-#: map OSPA 2.89 and 1.31 m (median 2.10; 226 s on 2 loaded cores), bounded here with margin
-#: for floating-point differences between machines (particle resampling). Not yet the paper's
-#: 0.6 m for the map (issue 12 is open).
-SLOW_MEDIAN_UE_ERROR_M = 0.6
-SLOW_MEDIAN_OSPA_M = 2.6
+#: Bounds of the slow test: issue 12's suite targets,
+#: median UE error <= 0.5 m and map OSPA <= 0.6 m.
+#: These scenes gave mean UE errors 0.24 and 0.19 m and map OSPA 0.31 and 0.34 m (117 s on 2
+#: loaded cores; before Angle-Extract cancelled paths by their fitted footprints: 0.36 and
+#: 0.37 m, 2.89 and 1.31 m), so the bounds leave room for floating-point differences between
+#: machines (particle resampling). On the raytrace backend the map is not there yet (README).
+SLOW_MEDIAN_UE_ERROR_M = 0.5
+SLOW_MEDIAN_OSPA_M = 0.6
