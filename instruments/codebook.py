@@ -324,6 +324,11 @@ class DftCodebook:
         """The angle dictionary Theta of eq. (7): :meth:`directions_deg` sorted ascending."""
         return np.sort(self.directions_deg())
 
+    def dictionary_cell_deg(self) -> float:
+        """The widest gap between neighbouring dictionary angles (degrees): the coarsest
+        angle step the codebook's beams resolve."""
+        return float(np.max(np.diff(self.dictionary_deg())))
+
     def dictionary_beam_order(self) -> np.ndarray:
         """Beam index of each dictionary entry (eq. (8) column order: 5, 6, 7, 0, 1, 2, 3, 4)."""
         return np.argsort(self.directions_deg(), kind="stable")

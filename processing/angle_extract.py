@@ -436,8 +436,8 @@ class _BeamGains:
         self.power = matrix.power_mw
         self.measured = matrix.measured
         self.cell_deg = {
-            "ue": float(np.max(np.diff(ue_codebook.dictionary_deg()))),
-            "bs": float(np.max(np.diff(bs_codebook.dictionary_deg()))),
+            "ue": ue_codebook.dictionary_cell_deg(),
+            "bs": bs_codebook.dictionary_cell_deg(),
         }
 
         self._lobes = {"ue": _lobe_centres_deg(ue_codebook), "bs": _lobe_centres_deg(bs_codebook)}

@@ -74,10 +74,12 @@ from processing.rsrp import (
     rsrp_matrix,
 )
 from processing.slam import (
+    FeatureEstimate,
     SlamParams,
     TrackResult,
     UeTrack,
     crowdsourced_map,
+    distinct_features,
     run_crowdsourced,
 )
 
@@ -496,12 +498,13 @@ def _feature_scores(
 @dataclass(frozen=True)
 class SlamRun:
     """What :func:`slam_tracks` made of the points: the tracks it ran, in order, their steps,
-    the parameters and a result per track."""
+    the parameters, a result per track and the final map (:func:`final_map`)."""
 
     tracks: list[Any]
     steps_of: dict[str, list[int]]
     params: SlamParams
     results: list[TrackResult]
+    final: list[FeatureEstimate]
 
 
 def slam_tracks(
@@ -535,7 +538,20 @@ def slam_tracks(
             )
         )
     results = run_crowdsourced(params, campaign.plan.bs_position_m, inputs)
-    return SlamRun(tracks, steps_of, params, results)
+    return SlamRun(tracks, steps_of, params, results, final_map(campaign, results))
+
+
+def final_map(campaign: BistaticCampaign, results: Sequence[TrackResult]) -> list[FeatureEstimate]:
+    """The run's map: every feature some UE had confirmed at the end of its track
+    (:func:`processing.slam.crowdsourced_map`), one per resolution cell of the codebooks along
+    the estimated tracks (:func:`processing.slam.distinct_features`)."""
+    ue_xy = np.concatenate([np.asarray(r.ue_xy_m, dtype=float).reshape(-1, 2) for r in results])
+    return distinct_features(
+        crowdsourced_map(results),
+        ue_xy,
+        aod_cell_deg=codebook_for(campaign.instruments.bs_array).dictionary_cell_deg(),
+        aoa_cell_deg=codebook_for(campaign.instruments.ue_array).dictionary_cell_deg(),
+    )
 
 
 def ssb_metrics(results: Sequence[CaptureResult]) -> dict[str, Any]:
@@ -584,7 +600,7 @@ def finish_run(
         ANGLES_CSV_COLUMNS,
     )
     slam = clock.run("slam_s", slam_tracks, campaign, points, n_particles=plan.n_particles)
-    _write_slam_csvs(out, slam.tracks, slam.steps_of, slam.results)
+    _write_slam_csvs(out, slam)
     metrics: dict[str, Any] = {
         "kind": "bistatic_ssb",
         "captures": len(results),
@@ -598,7 +614,7 @@ def finish_run(
     metrics["position_error"], errors_of = position_scores(slam)
     if errors_of:
         metrics["mean_position_error_m"] = float(np.mean(np.concatenate(list(errors_of.values()))))
-    final = crowdsourced_map(slam.results)
+    final = slam.final
     final_xy = np.array([f.xy for f in final], dtype=float).reshape(-1, 2)
     metrics["map"] = {
         "n_pa": sum(f.kind == "pa" for f in final),
@@ -673,15 +689,10 @@ def _track_rank(campaign: BistaticCampaign, name: str) -> int:
     return names.index(name) if name in names else len(names)
 
 
-def _write_slam_csvs(
-    out: Path,
-    tracks: Sequence[Any],
-    steps_of: Mapping[str, Sequence[int]],
-    slam_results: Sequence[TrackResult],
-) -> None:
+def _write_slam_csvs(out: Path, slam: SlamRun) -> None:
     rows = []
-    for tr, res in zip(tracks, slam_results, strict=True):
-        for s, xy, cov in zip(steps_of[tr.name], res.ue_xy_m, res.ue_cov_m2, strict=True):
+    for tr, res in zip(slam.tracks, slam.results, strict=True):
+        for s, xy, cov in zip(slam.steps_of[tr.name], res.ue_xy_m, res.ue_cov_m2, strict=True):
             rows.append(
                 {
                     "ue": tr.name,
@@ -693,12 +704,11 @@ def _write_slam_csvs(
                 }
             )
     write_csv(out / "trajectory.csv", rows, TRAJECTORY_CSV_COLUMNS)
-    final = crowdsourced_map(slam_results)
     write_csv(
         out / "features.csv",
         [
             {"id": f.id, "kind": f.kind, "x": f.xy[0], "y": f.xy[1], "existence": f.existence}
-            for f in final
+            for f in slam.final
         ],
         FEATURES_CSV_COLUMNS,
     )
@@ -788,9 +798,8 @@ def _figures(
         true_xy = np.asarray(tr.points_m, dtype=float)
         ax.plot(true_xy[:, 0], true_xy[:, 1], "k--", lw=1, label=f"true track {tr.name}")
         ax.plot(res.ue_xy_m[:, 0], res.ue_xy_m[:, 1], ".-", lw=1.5, label=f"estimated {tr.name}")
-    final = crowdsourced_map(slam_results)
     for kind, colour in (("pa", "tab:red"), ("va", "tab:blue")):
-        pts = np.array([f.xy for f in final if f.kind == kind]).reshape(-1, 2)
+        pts = np.array([f.xy for f in slam.final if f.kind == kind]).reshape(-1, 2)
         ax.plot(pts[:, 0], pts[:, 1], "x", color=colour, ms=9, mew=2, label=f"estimated {kind}")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m)")

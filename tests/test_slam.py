@@ -26,12 +26,14 @@ from processing.imu import (
 from processing.metrics import ospa, position_errors_m
 from processing.slam import (
     AngleSlam,
+    FeatureEstimate,
     FeatureMap,
     SlamParams,
     UeTrack,
     associate_bp,
     associate_exact,
     crowdsourced_map,
+    distinct_features,
     pa_path_angles_deg,
     reflection_point_xy_m,
     run_crowdsourced,
@@ -580,3 +582,26 @@ def test_per_measurement_angle_std_is_checked() -> None:
         slam.step(np.zeros((2, 2)), angle_std_deg=np.ones((3, 2)))
     with pytest.raises(ValueError, match="angle_std_floor_deg"):
         slam.step(np.zeros((1, 2)), angle_std_deg=np.zeros((1, 2)))
+
+
+def test_a_copy_of_a_feature_that_was_never_measured_apart_is_dropped() -> None:
+    # PA at the origin, a wall at y = -2 (VA at (0, -4)) and a copy of its VA 0.3 m off, a wall
+    # at x = 5 (VA at (10, 0)); the UE walks from (2, 1) to (4, 1). The copy's path stays
+    # within one dictionary cell of the first VA's in both angles at every point: one of the
+    # two goes, the less probable; the other wall's VA and the PA stay
+    ue = np.column_stack([np.linspace(2.0, 4.0, 5), np.ones(5)])
+    pa = FeatureEstimate(0, "pa", (0.0, 0.0), 1.0)
+    va = FeatureEstimate(1, "va", (0.0, -4.0), 0.99)
+    copy = FeatureEstimate(2, "va", (0.3, -4.2), 0.9)
+    other = FeatureEstimate(3, "va", (10.0, 0.0), 0.8)
+    kept = distinct_features([pa, va, copy, other], ue, aod_cell_deg=18.6, aoa_cell_deg=18.6)
+    assert [f.id for f in kept] == [0, 1, 3]
+    more_probable_copy = copy._replace(existence=0.999)
+    kept = distinct_features(
+        [pa, va, more_probable_copy, other], ue, aod_cell_deg=18.6, aoa_cell_deg=18.6
+    )
+    assert [f.id for f in kept] == [0, 2, 3]
+    # a finer codebook resolves them: all four stay
+    assert len(distinct_features([pa, va, copy, other], ue, aod_cell_deg=1, aoa_cell_deg=1)) == 4
+    with pytest.raises(ValueError, match="aod_cell_deg"):
+        distinct_features([pa], ue, aod_cell_deg=0.0, aoa_cell_deg=18.6)
