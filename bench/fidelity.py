@@ -49,7 +49,10 @@ Bistatic figures (issue 12): ``ue_err``, the mean UE position error over every t
 ``truth/features.json`` (the paper's map), split as ``ospa**2 = ospa_loc**2 + ospa_card**2``
 into the features matched closer than c (``n_matched`` of them, their errors) and the rest
 (c for every feature missed, extra, or placed c or more away), ``ospa_all`` against all
-orders the channel produced, and the counts of true and estimated features.
+orders the channel produced, and the counts of true and estimated features. For a scene with
+several UEs, ``ospa_1ue`` is the median over its UEs of the map OSPA each UE's track gives
+alone (its own ``processed/angles.csv`` paths through the same SLAM), and the summary prints
+the share of those scenes whose crowdsourced map is no worse (issue 12).
 
 Time. Each scene reports its wall and CPU seconds, the suite its total (CPU seconds do not
 depend on what else the machine runs). Measured on 2 cores shared with other jobs (load
@@ -428,6 +431,7 @@ def score_bistatic(run: Path) -> dict[str, Any]:
     ).reshape(-1, 2)
     parts = ospa_parts(first, est, c_m=OSPA_C_M, p=OSPA_P)
     return {
+        "ospa_1ue": _single_ue_ospa(run, first) if len(true_tracks) > 1 else math.nan,
         "ue_err": float(np.mean(errors)) if errors else math.nan,
         "ue_err_max": float(np.max(errors)) if errors else math.nan,
         "ospa": parts.distance_m,
@@ -440,6 +444,52 @@ def score_bistatic(run: Path) -> dict[str, Any]:
         "n_est": len(est),
         "steps": len(errors),
     }
+
+
+class _AnglesOfPoint:
+    """One point's paths as ``processed/angles.csv`` holds them, for the SLAM stage."""
+
+    def __init__(self, rows: list[dict[str, str]]):
+        keys = (("aod_deg", "aoa_deg"), ("aod_std_deg", "aoa_std_deg"))
+        self._z, self._std = (
+            np.array([[float(r[a]), float(r[b])] for r in rows], float).reshape(-1, 2)
+            for a, b in keys
+        )
+
+    def measurements_deg(self) -> np.ndarray:
+        return self._z
+
+    def angle_std_deg(self) -> np.ndarray:
+        return self._std
+
+
+def _single_ue_ospa(run: Path, truth_xy: np.ndarray) -> float:
+    """Median over the run's UEs of the map OSPA that UE's track alone gives (the same
+    Angle-Extract paths, ``processed/angles.csv``, and SLAM as the pipeline), to compare
+    with the crowdsourced map of all UEs (issue 12: multi-UE no worse than single-UE)."""
+    import csv
+
+    from acquisition.config import load_config
+    from processing.bistatic import slam_tracks
+    from processing.metrics import ospa
+
+    campaign = load_config(run / "config.yaml")
+    rows: dict[tuple[str, int], list[dict[str, str]]] = {}
+    with open(run / "processed" / "angles.csv", newline="") as f:
+        for r in csv.DictReader(f):
+            rows.setdefault((r["ue"], int(r["step"])), []).append(r)
+    values = []
+    for tr in campaign.plan.ue_tracks:
+        alone = campaign.model_copy(
+            update={"plan": campaign.plan.model_copy(update={"ue_tracks": [tr]})}
+        )
+        points = {
+            (tr.name, k): _AnglesOfPoint(rows.get((tr.name, k), []))
+            for k in range(len(tr.points_m))
+        }
+        est = np.array([f.xy for f in slam_tracks(alone, points).final], float).reshape(-1, 2)  # type: ignore[arg-type]
+        values.append(ospa(truth_xy, est, c_m=OSPA_C_M, p=OSPA_P))
+    return float(np.median(values))
 
 
 # ------------------------------------------------------------------------------ the suite
@@ -474,6 +524,7 @@ COLUMNS = {
         ("n_true", "{:d}"),
         ("n_true_all", "{:d}"),
         ("n_est", "{:d}"),
+        ("ospa_1ue", "{:.3f}"),
     ],
 }
 
@@ -495,6 +546,13 @@ def summarize(kind: str, results: list[dict[str, Any]]) -> dict[str, dict[str, f
         v = v[np.isfinite(v)]
         stats["median"][key] = float(np.median(v)) if len(v) else math.nan
         stats["p90"][key] = float(np.percentile(v, 90)) if len(v) else math.nan
+    if kind == "bistatic":
+        multi = [r for r in ok if math.isfinite(r.get("ospa_1ue", math.nan))]
+        stats["share"] = {
+            "multi_ue_ospa_le_single_ue": float(
+                np.mean([r["ospa"] <= r["ospa_1ue"] for r in multi] or [math.nan])
+            ),
+        }
     if kind == "monostatic":
         ratios = np.array([r["ratio"] for r in ok if math.isfinite(r.get("ratio", math.nan))])
         stats["share"] = {
