@@ -67,6 +67,9 @@ NOISE_TEMPERATURE_K = 290.0
 CHANNELS = ("image", "raytrace")
 DEFAULT_RETENTION_S = 5.0  # transmissions that ended this long before a new one are dropped
 BEAM_TIME_TOLERANCE_SAMPLES = 1e-3  # a beam change counts from the sample it is within
+#: Records at least this long have their noise drawn on the world's noise thread, in parallel
+#: with the channel (a 2^15-sample draw takes about 0.5 ms, well above a thread hand-off).
+NOISE_THREAD_MIN_SAMPLES = 1 << 15
 
 
 __all__ = ["Node", "SimulationError", "Transmission", "World", "cart_antenna_positions"]
@@ -146,6 +149,27 @@ def _convolve(
     return sp_fft.ifft(spectrum, overwrite_x=True)[: x.size + h.size - 1]
 
 
+def _add_period(out: np.ndarray, rows: np.ndarray, period: int, phase: int) -> None:
+    """out[i] += c[(phase + i) mod period] for c the rows of ``rows`` laid end to end (its
+    first ``period`` samples), without laying them out: whole rows are added through a
+    (rows, hop) view of ``out``, the partial ones as slices."""
+    n, hop = len(out), rows.shape[1]
+    pos, q = 0, phase
+    while pos < n:
+        b, j = divmod(q, hop)
+        whole = 0 if j else min(period - q, n - pos) // hop
+        if whole:
+            take = whole * hop
+            view = out[pos : pos + take].reshape(whole, hop)
+            view += rows[b : b + whole]
+        else:
+            take = min(hop - j, period - q, n - pos)
+            out[pos : pos + take] += rows[b, j : j + take]
+        pos, q = pos + take, q + take
+        if q == period:
+            q = 0
+
+
 @dataclass
 class Node:
     """One antenna (a horn, or a phased array whose beam follows its timeline) at one pose."""
@@ -211,6 +235,7 @@ class Transmission:
     until_s: float | None = None
     _blocks: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
     _blocks_taps: int = field(default=0, init=False, repr=False, compare=False)
+    _products: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
     _support: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     def circular_response(self, h: np.ndarray) -> np.ndarray:
@@ -227,7 +252,9 @@ class Transmission:
         (whose own length may have large prime factors). In complex64: the transforms are over
         twice as fast, and their relative error (about 1e-7 of the strongest sample) is far
         below the receiver noise and the sc16 grid (3e-5 of full scale) the samples are
-        quantised to. Returns complex64.
+        quantised to. Returns the output blocks as a (blocks, hop) complex64 view, c being
+        its rows laid end to end (``_add_period`` adds them); valid until the next call (the
+        block products are formed in a buffer kept with the block spectra).
         """
         n, taps = len(self.samples), len(h)
         if taps > n:  # taps longer than the period wrap around it
@@ -242,9 +269,10 @@ class Transmission:
             segments = period[(starts[:, None] + np.arange(length)) % n]
             blocks = self._blocks = sp_fft.fft(segments, axis=-1, overwrite_x=True)
             self._blocks_taps = taps
-        spectra = blocks * sp_fft.fft(h.astype(np.complex64), length)
-        valid = sp_fft.ifft(spectra, axis=-1, overwrite_x=True)[:, taps - 1 :]
-        return valid.reshape(-1)[:n]
+            self._products = np.empty_like(blocks)
+        h_spectrum = sp_fft.fft(h.astype(np.complex64), length)
+        spectra = np.multiply(blocks, h_spectrum, out=self._products)
+        return sp_fft.ifft(spectra, axis=-1, overwrite_x=True)[:, taps - 1 :]
 
     @property
     def end_s(self) -> float:
@@ -358,6 +386,7 @@ class World:
         self._paths_cache: dict[tuple, Paths] = {}
         self._traces: dict[tuple, Future[Paths]] = {}  # ray traces asked for, not yet collected
         self._tracer_thread: ThreadPoolExecutor | None = None
+        self._noise_executor: ThreadPoolExecutor | None = None
         self._t_start = time.monotonic()
         self._virtual_s = 0.0
 
@@ -541,13 +570,16 @@ class World:
         return future
 
     def close(self) -> None:
-        """Stop the tracing thread (traces not started are dropped). The world stays usable:
-        a later trace starts a new thread."""
+        """Stop the tracing thread (traces not started are dropped) and the noise thread. The
+        world stays usable: a later trace or long record starts a new thread."""
         with self._lock:
             executor, self._tracer_thread = self._tracer_thread, None
+            noise, self._noise_executor = self._noise_executor, None
             self._traces.clear()
         if executor is not None:
             executor.shutdown(wait=True, cancel_futures=True)
+        if noise is not None:
+            noise.shutdown(wait=True)
 
     def _raytrace(self, tx_xy_m: np.ndarray, rx_xy_m: np.ndarray) -> Paths:
         """Paths of the ray-traced backend; its 3-D scene is built on first use and kept."""
@@ -618,15 +650,36 @@ class World:
         if n <= 0:
             raise SimulationError(f"node {name!r}: n_samples must be positive, got {n}")
         n0 = round(t0_s * fs)  # first output sample on the fs grid
-        y = self._noise(name, n0, n, fs) if noise else np.zeros(n, dtype=complex)
+        # A long record's noise is drawn on the world's noise thread while this one works out
+        # the channel (both release the GIL in their numerical kernels); the transmissions are
+        # added to it in the same order as ever, so the samples are the same bits.
+        drawing = noise and n >= NOISE_THREAD_MIN_SAMPLES
+        if drawing:
+            y_future = self._noise_thread().submit(self._noise, name, n0, n, fs)
+        else:
+            y = self._noise(name, n0, n, fs) if noise else np.zeros(n, dtype=complex)
         with self._lock:
             rx = self.node(name)
             rx_runs = rx.beam_runs(n0 / fs, n, fs)
+            adds = []
             for tr in self.transmissions:
                 if tr.node == name:
                     continue
-                self._contribution(tr, rx, n0, n, fs, float(rf_center_hz), rx_runs, y)
+                add = self._contribution(tr, rx, n0, n, fs, float(rf_center_hz), rx_runs)
+                if add is not None:
+                    adds.append(add)
+            if drawing:
+                y = y_future.result()
+            for add in adds:
+                add(y)
         return y
+
+    def _noise_thread(self) -> ThreadPoolExecutor:
+        """The world's one noise-drawing thread (started on first use)."""
+        with self._lock:
+            if self._noise_executor is None:
+                self._noise_executor = ThreadPoolExecutor(1, thread_name_prefix="world-noise")
+            return self._noise_executor
 
     def _noise(self, name: str, n0: int, n: int, fs: float) -> np.ndarray:
         """n samples of node ``name``'s receiver noise from sample n0 (complex128, sqrt(mW)).
@@ -657,19 +710,21 @@ class World:
         fs: float,
         f_rx: float,
         rx_runs: list[tuple[int, int, int]],
-        acc: np.ndarray,
-    ) -> None:
-        """Add what this transmission puts on the receiver's n samples from n0 to ``acc``."""
+    ) -> Callable[[np.ndarray], None] | None:
+        """What this transmission puts on the receiver's n samples from n0, as a function that
+        adds it to the record (None when it puts nothing there). Called and applied under
+        ``_lock``; whatever needs no record (a looped waveform's circular response) is done
+        before the function is returned, so it overlaps the noise draw."""
         df = tr.rf_center_hz - f_rx
         if abs(df) >= fs / 2:
-            return  # outside the receiver's band
+            return None  # outside the receiver's band
         paths = self.paths(tr.node, rx.name)
         if len(paths) == 0:
-            return
+            return None
         k_lo = math.floor(paths.delay_s.min() * fs) - SINC_HALF_TAPS
         k_hi = math.ceil(paths.delay_s.max() * fs) + SINC_HALF_TAPS
         if tr.t0_s * fs > n0 + n - k_lo or tr.end_s * fs < n0 - k_hi:
-            return  # not in flight during this window
+            return None  # not in flight during this window
         if not math.isclose(tr.sample_rate_hz, fs, rel_tol=1e-12):
             raise SimulationError(
                 f"node {rx.name!r} samples at {fs:g} S/s but {tr.node!r} transmits at "
@@ -678,9 +733,9 @@ class World:
         tx = self.node(tr.node)
         link = _Link(tr, tx, rx, paths, fs, k_lo, k_hi)
         i0, i1 = n0 - k_hi, n0 + n - k_lo  # transmit samples that can reach this window
-        out = acc if df == 0 else np.zeros(n, dtype=complex)
         tx_runs = tx.beam_runs(i0 / fs, i1 - i0, fs)
         a0 = round(tr.t0_s * fs)
+        c: np.ndarray | None = None
         if (
             tr.periodic
             and len(tx_runs) == 1
@@ -692,18 +747,20 @@ class World:
             # samples are a circular convolution over one period, y[m] = c[(m - k_lo - a0) mod N]
             h = self._impulse_response(link, tx_runs[0][2], rx_runs[0][2])
             c = tr.circular_response(h)
-            period = len(c)
-            pos, phase = 0, (n0 - k_lo - a0) % period
-            while pos < n:
-                take = min(period - phase, n - pos)
-                out[pos : pos + take] += c[phase : phase + take]
-                pos, phase = pos + take, 0
-        else:
-            self._convolve_runs(link, i0, n0, tx_runs, rx_runs, out)
-        if df:
-            m = np.arange(n0, n0 + n, dtype=float)
-            out *= np.exp(2j * np.pi * df * m / fs)
-            acc += out
+
+        def add(acc: np.ndarray) -> None:
+            out = acc if df == 0 else np.zeros(n, dtype=complex)
+            if c is not None:
+                period = len(tr.samples)
+                _add_period(out, c, period, (n0 - k_lo - a0) % period)
+            else:
+                self._convolve_runs(link, i0, n0, tx_runs, rx_runs, out)
+            if df:
+                m = np.arange(n0, n0 + n, dtype=float)
+                out *= np.exp(2j * np.pi * df * m / fs)
+                acc += out
+
+        return add
 
     def _convolve_runs(
         self,
