@@ -731,11 +731,10 @@ class _ModelFootprints:
         self._measured = measured
         self._gains = gains
         self._ratio = ratio
-        m = gains.matrix
-        self._separable = _SidelobeModel(power, m.ue_orientation_deg, m.bs_orientation_deg, 1.0)
         self.boxes: list[SupportBox] = []
         self.fits: list[PathFit] = []
         self._prints: list[np.ndarray] = []
+        self._explained = np.zeros_like(power)  # the sum of _prints, kept as paths are added
 
     def _print_of(self, box: SupportBox, fit: PathFit) -> np.ndarray:
         if fit.fitted:
@@ -754,14 +753,14 @@ class _ModelFootprints:
         self.boxes.append(box)
         self.fits.append(fit)
         self._prints.append(self._print_of(box, fit))
+        self._explained = self._explained + self._prints[-1]
 
     def unexplained(self) -> np.ndarray:
         """R minus the summed footprints of the paths found so far, clipped at zero."""
-        return np.clip(self._power - sum(self._prints, np.zeros_like(self._power)), 0.0, None)
+        return np.clip(self._power - self._explained, 0.0, None)
 
     def explains(self, row: int, col: int) -> bool:
-        predicted = sum(p[row, col] for p in self._prints)
-        return bool(self._power[row, col] <= self._ratio * predicted)
+        return bool(self._power[row, col] <= self._ratio * self._explained[row, col])
 
     def refine(self, passes: int) -> list[PathFit]:
         """Refit each path on R minus all the others' latest footprints, ``passes`` times.
@@ -788,6 +787,7 @@ class _ModelFootprints:
                 new = self._print_of(box, fit)
                 total += new - self._prints[k]
                 self.fits[k], self._prints[k] = fit, new
+            self._explained = total
         return self.fits
 
 
