@@ -88,6 +88,7 @@ __all__ = [
     "full_circle_sector_deg",
     "is_full_circle",
     "noise_lambda",
+    "suppress_non_maxima",
 ]
 
 #: Columns of ``processed/detections.csv`` for monostatic runs (ARCHITECTURE.md, "Run directory").
@@ -262,7 +263,7 @@ def detect_targets(
     p_all, q_all = np.unravel_index(cand, grid.shape)
     cand_range = cell_range[p_all, q_all]
     cand_angle = grid.angles_deg[q_all]
-    accepted = _suppress_non_maxima(
+    accepted = suppress_non_maxima(
         magnitude[p_all, q_all], cand_range, cand_angle, sep_m, sep_deg, max_targets
     )
     return [
@@ -359,7 +360,7 @@ def _local_maxima(magnitude: np.ndarray, valid: np.ndarray, circular: bool) -> n
     return np.flatnonzero(valid & local_max)
 
 
-def _suppress_non_maxima(
+def suppress_non_maxima(
     strength: np.ndarray,
     range_m: np.ndarray,
     angle_deg: np.ndarray,

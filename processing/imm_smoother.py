@@ -78,9 +78,11 @@ detections a step apart, give two smoothed points of one target at that location
 counts it twice. So at each location the smoothed points obey the detector's separation, seen
 from the cart centre as the detections' ranges and angles are: of two points closer than it in
 both, the one with the smaller position std is kept. The separation is the detector's own
-parameter, not a new one. Over the 24 raytrace monostatic suite scenes (``bench/fidelity.py
---kind monostatic --channel raytrace``) the median GOSPA ratio smoothed/ISTA went 0.86 -> 0.80,
-scenes at or under 0.8 0.17 -> 0.50; with the separation scaled by 0.5 and 1.5: 0.84 and 0.76.
+parameter, not a new one. Over the 24 raytrace monostatic suite scenes, re-tracking the same
+detections (``bench/fidelity.py --kind monostatic --channel raytrace`` dry runs, their detections
+cached by ``bench/sensitivity_monostatic.py --cache``): median GOSPA ratio smoothed/ISTA 0.85
+without the separation -> 0.80 with it, scenes at or under 0.8 0.08 -> 0.50; with the separation
+scaled by 0.5 and 1.5: 0.85 and 0.74.
 """
 
 from __future__ import annotations
@@ -94,6 +96,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
+from processing.detection import suppress_non_maxima
 from processing.imm import (
     ImmEstimator,
     ImmState,
@@ -444,25 +447,26 @@ def separate_per_location(
             f"separations must be >= 0, got {min_separation_m} m, {min_separation_deg} deg"
         )
     items = list(estimates)
-    polar: list[tuple[float, float]] = []
-    for est in items:
-        if est.location not in sensor_xy_m:
-            raise ValueError(f"no sensor position for location {est.location}")
-        d = np.asarray(est.position_m, dtype=float) - np.asarray(sensor_xy_m[est.location], float)
-        polar.append((math.hypot(d[0], d[1]), math.degrees(math.atan2(d[1], d[0]))))
-    kept: dict[int, list[int]] = {}
-    keep = [False] * len(items)
-    for i in sorted(range(len(items)), key=lambda k: items[k].position_std_m):
-        same = kept.setdefault(items[i].location, [])
-        r_i, a_i = polar[i]
-        if not any(
-            abs(r_i - polar[j][0]) < sep_m
-            and abs((a_i - polar[j][1] + 180.0) % 360.0 - 180.0) < sep_deg
-            for j in same
-        ):
-            same.append(i)
-            keep[i] = True
-    return [est for est, k in zip(items, keep, strict=True) if k]
+    at: dict[int, list[int]] = {}
+    for k, est in enumerate(items):
+        at.setdefault(est.location, []).append(k)
+    keep: set[int] = set()
+    for location, idx in at.items():
+        if location not in sensor_xy_m:
+            raise ValueError(f"no sensor position for location {location}")
+        d = np.array([items[k].position_m for k in idx], dtype=float).reshape(-1, 2)
+        d -= np.asarray(sensor_xy_m[location], dtype=float)
+        std = np.array([items[k].position_std_m for k in idx])
+        accepted = suppress_non_maxima(  # the detector's own rule, most certain first
+            1.0 / np.maximum(std, 1e-300),
+            np.hypot(d[:, 0], d[:, 1]),
+            np.degrees(np.arctan2(d[:, 1], d[:, 0])),
+            sep_m,
+            sep_deg,
+            len(idx),
+        )
+        keep.update(idx[a] for a in accepted)
+    return [est for k, est in enumerate(items) if k in keep]
 
 
 def scatterer_rows(
