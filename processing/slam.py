@@ -123,6 +123,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.special import i0e
 
+from instruments.antennas import wrap_angle_deg
 from processing.imu import predict_states
 
 __all__ = [
@@ -1257,8 +1258,6 @@ def distinct_features(
     ]
     kept: list[int] = []
     for i in sorted(range(len(items)), key=lambda k: -items[k].existence):
-        if not any(
-            np.all(np.abs((angles[i] - angles[j] + 180.0) % 360.0 - 180.0) < cell) for j in kept
-        ):
+        if not any(np.all(np.abs(wrap_angle_deg(angles[i] - angles[j])) < cell) for j in kept):
             kept.append(i)
     return [items[i] for i in sorted(kept)]
