@@ -91,6 +91,10 @@ Lipschitz constant of the gradient of (*) is L = 2 lambda_max(C^H C) lambda_max(
 eta = 2 beta / L. ISTA converges for beta in (0, 1) (step below 2/L) and decreases F
 monotonically for beta <= 1/2; FISTA (Beck & Teboulle 2009) needs a step <= 1/L, i.e.
 beta <= 1/2. The default beta = 1/2 is valid for both, so they are compared at equal steps.
+
+Precision. Everything is float64 except the full-grid continuation of :func:`fista_chart`
+(when a chart's support outgrows the working set), which iterates in complex64 and then
+polishes in float64 until the float64 stopping rule holds (see ``mixed_precision`` there).
 """
 
 from __future__ import annotations
@@ -454,6 +458,53 @@ def _toeplitz_apply(spectrum: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True, eq=False)
+class _NormalFactors:
+    """C^H C, G G^H, G, G^H and the Toeplitz spectrum of C^H C in one precision: the factors of
+    the normal operator H(B) = C^H C B G G^H (:meth:`RangeAngleModel.normal_operator`). The
+    products keep the dtype of the factors and of the chart (complex128 or complex64)."""
+
+    gram_range: np.ndarray  # C^H C (C_R, C_R)
+    gram_pattern: np.ndarray  # G G^H (C_phi, C_phi)
+    pattern: np.ndarray  # G (C_phi, I)
+    pattern_adjoint: np.ndarray  # G^H (I, C_phi), contiguous
+    range_spectrum: np.ndarray | None  # FFT of the circulant embedding of C^H C, or None
+
+    def apply(self, chart: np.ndarray) -> np.ndarray:
+        """H(B) on the rows and columns where B has a non-zero."""
+        occupied = chart != 0
+        rows = np.flatnonzero(np.any(occupied, axis=1))
+        cols = np.flatnonzero(np.any(occupied, axis=0))
+        return self.apply_on(chart, rows, cols)
+
+    def apply_on(self, chart: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """H(B) of a chart that is zero off rows x cols (sorted, unique)."""
+        out_shape = (self.gram_range.shape[0], self.gram_pattern.shape[1])
+        dtype = np.result_type(chart.dtype, self.pattern.dtype)
+        if rows.size == 0:
+            return np.zeros(out_shape, dtype=dtype)
+        n_directions = self.pattern.shape[1]
+        toeplitz = (
+            self.range_spectrum is not None and rows.size > _TOEPLITZ_ROW_FRACTION * out_shape[0]
+        )
+        if toeplitz and 2 * n_directions < out_shape[1]:
+            # G G^H through its rank-I factors: (C^H C) (B[P, Q] G[Q, :]) G^H, the range
+            # product (by FFT) on I columns instead of C_phi: 2 C_R I C_phi products instead of
+            # C_R C_phi^2 (36 directions on 221 cells: a third; the paper's 101: 0.91)
+            inner = np.zeros((out_shape[0], n_directions), dtype=dtype)
+            inner[rows] = chart[np.ix_(rows, cols)] @ self.pattern[cols]
+            return _toeplitz_apply(self.range_spectrum, inner) @ self.pattern_adjoint
+        if cols.size == chart.shape[1]:
+            right = chart[rows] @ self.gram_pattern
+        else:
+            right = chart[np.ix_(rows, cols)] @ self.gram_pattern[cols]  # B[P, Q] (G G^H)[Q, :]
+        if toeplitz:
+            full = np.zeros((out_shape[0], out_shape[1]), dtype=dtype)
+            full[rows] = right
+            return _toeplitz_apply(self.range_spectrum, full)
+        return self.gram_range[:, rows] @ right
+
+
+@dataclass(frozen=True, eq=False)
 class RangeAngleModel:
     """C, G and their Gram matrices for one grid, subcarrier set and scan (reuse per location).
 
@@ -558,42 +609,43 @@ class RangeAngleModel:
         whatever the subcarriers): an FFT of length >= 2 C_R - 1 per column. Exact up to
         rounding (float64); equal to ``gram_range @ chart @ gram_pattern``.
         """
-        occupied = chart != 0
-        rows = np.flatnonzero(np.any(occupied, axis=1))
-        cols = np.flatnonzero(np.any(occupied, axis=0))
-        return self.normal_operator_on(chart, rows, cols)
+        return self._factors.apply(chart)
 
     def normal_operator_on(
         self, chart: np.ndarray, rows: np.ndarray, cols: np.ndarray
     ) -> np.ndarray:
         """:meth:`normal_operator` of a chart that is zero off rows x cols (sorted, unique)."""
-        out_shape = (self.gram_range.shape[0], self.gram_pattern.shape[1])
-        if rows.size == 0:
-            return np.zeros(out_shape, dtype=complex)
-        toeplitz = (
-            self._range_spectrum is not None and rows.size > _TOEPLITZ_ROW_FRACTION * out_shape[0]
-        )
-        if toeplitz and 2 * self.n_directions < out_shape[1]:
-            # G G^H through its rank-I factors: (C^H C) (B[P, Q] G[Q, :]) G^H, the range
-            # product (by FFT) on I columns instead of C_phi: 2 C_R I C_phi products instead of
-            # C_R C_phi^2 (36 directions on 221 cells: a third; the paper's 101: 0.91)
-            inner = np.zeros((out_shape[0], self.n_directions), dtype=complex)
-            inner[rows] = chart[np.ix_(rows, cols)] @ self.pattern[cols]
-            return _toeplitz_apply(self._range_spectrum, inner) @ self._pattern_adjoint
-        if cols.size == chart.shape[1]:
-            right = chart[rows] @ self.gram_pattern
-        else:
-            right = chart[np.ix_(rows, cols)] @ self.gram_pattern[cols]  # B[P, Q] (G G^H)[Q, :]
-        if toeplitz:
-            full = np.zeros((out_shape[0], out_shape[1]), dtype=complex)
-            full[rows] = right
-            return _toeplitz_apply(self._range_spectrum, full)
-        return self.gram_range[:, rows] @ right
+        return self._factors.apply_on(chart, rows, cols)
 
     @cached_property
-    def _pattern_adjoint(self) -> np.ndarray:
-        """G^H (I, C_phi), contiguous: the right factor of G G^H in :meth:`normal_operator_on`."""
-        return np.ascontiguousarray(self.pattern.conj().T)
+    def _factors(self) -> _NormalFactors:
+        """The factors of :meth:`normal_operator` in float64 (G^H made contiguous)."""
+        return _NormalFactors(
+            self.gram_range,
+            self.gram_pattern,
+            self.pattern,
+            np.ascontiguousarray(self.pattern.conj().T),
+            self._range_spectrum,
+        )
+
+    @cached_property
+    def _factors_single(self) -> _NormalFactors:
+        """The same factors rounded to complex64, for the single-precision iterations of
+        :func:`fista_chart` (``mixed_precision``); computed once per model, like the float64
+        ones, and never used by :meth:`normal_operator`."""
+        f = self._factors
+        spectrum = f.range_spectrum
+
+        def single(a: np.ndarray) -> np.ndarray:
+            return a.astype(np.complex64)
+
+        return _NormalFactors(
+            single(f.gram_range),
+            single(f.gram_pattern),
+            single(f.pattern),
+            single(f.pattern_adjoint),
+            None if spectrum is None else single(spectrum),
+        )
 
     @cached_property
     def _range_czt(self) -> _ChirpZ | None:
@@ -962,7 +1014,10 @@ class SparseChart:
     """A solver's result: the chart, what it took and the objective (*) along the way.
 
     ``objective_history[k]`` is F at the k-th iterate (index 0: the initial chart);
-    ``lam`` is the absolute lambda used and ``step`` the step size eta.
+    ``lam`` is the absolute lambda used and ``step`` the step size eta. ``float32_iterations``
+    of the ``iterations`` ran in single precision (:func:`fista_chart`'s ``mixed_precision``;
+    their entries of the history are F evaluated with single-precision products, every other
+    entry, the last one always, is F in float64).
     """
 
     chart: np.ndarray
@@ -971,6 +1026,7 @@ class SparseChart:
     objective_history: np.ndarray
     lam: float
     step: float
+    float32_iterations: int = 0
 
     @property
     def final_objective(self) -> float:
@@ -1096,6 +1152,7 @@ def fista_chart(
     restart: bool = True,
     target_objective: float | None = None,
     working_set: bool = True,
+    mixed_precision: bool = True,
 ) -> SparseChart:
     """FISTA (Beck & Teboulle 2009) for the same objective (*), same step and threshold.
 
@@ -1121,6 +1178,29 @@ def fista_chart(
     the paper's does: 0.30 against 1.9e4 in ``bench/range_angle.py``); an ``init`` with more
     than 512 non-zero cells, or a W that grows past that, continues on the full grid.
     ``working_set=False`` iterates on the full grid from the LS chart (the reference path).
+
+    ``mixed_precision`` (default) runs that full-grid continuation in single precision and
+    then polishes it in float64. In complex64: copies of G, G^H and the Toeplitz spectrum of
+    C^H C (cached on the model; :meth:`RangeAngleModel.normal_operator` itself stays float64)
+    and of Q = C^H Z G^H, the iterates, their normal-operator products, the proximal step and
+    the dot products of F (so the history entries of these iterations are off by about 6e-7
+    of F on the paper campaign, where F still drops 2e-4 an iteration at the stop). In
+    float64: Q, lambda, eta and ||Z||^2 themselves (computed once from the float64 capture),
+    the working-set iterations and the polish. The objective allows it: the stopping rule's
+    relative change (1e-3 in the pipeline) is four orders above complex64's 6e-8 rounding,
+    and the data carry less than that: the sc16 captures are quantised to 3e-5 of full
+    scale. The single-precision loop stops on the same rule (at a relative change of at
+    least 1.2e-4, ``_FLOAT32_TOL_FLOOR``, which rounding alone cannot meet), on the target,
+    or early when the objective stalls (an ISTA step from a restart point raises F, which
+    exact arithmetic forbids). The polish takes its last step again in float64 from the same
+    point and iterates in float64 until the float64 stopping rule holds (same ``tol``, same
+    objective (*)), so the result obeys exactly the stopping rule of the float64 path, and
+    the last history entry is F in float64; ``float32_iterations`` says how many of
+    ``iterations`` ran in single precision. On six locations of the paper campaign
+    (``configs/corridor_paper.yaml``, 7 300-9 500 non-zero cells) it stopped at the same
+    iteration as the float64 path, F within 1e-7 of it, the same detections, in 0.7x the
+    chart time.
+    ``mixed_precision=False`` keeps the continuation in float64 throughout (the reference).
     """
     if not isinstance(model, RangeAngleModel):
         raise TypeError(f"model must be a RangeAngleModel, got {type(model).__name__}")
@@ -1131,7 +1211,7 @@ def fista_chart(
     hx = model.normal_operator(x)
     history = [prob.value(x, hx)]
     if working_set:
-        return _fista_working_set(prob, x, hx, history, restart, target_objective)
+        return _fista_working_set(prob, x, hx, history, restart, target_objective, mixed_precision)
     state = _fista_loop(
         model.normal_operator, prob.q, x, hx, prob, history, prob.max_iter, restart,
         target_objective, prob.tol, prob.eta,
@@ -1154,6 +1234,12 @@ _WORKING_SET_MAX = 512
 #: The first solves on a working set stop at this relative change (or ``tol`` if larger); it
 #: tightens tenfold each time W holds every violator, down to ``tol``.
 _WORKING_SET_FIRST_TOL = 1e-2
+#: The single-precision iterations of the full-grid continuation stop at this relative change
+#: (or ``tol`` if larger): 1000 complex64 roundings (eps 1.19e-7), far above the relative
+#: rounding of one iteration (about sqrt(C_phi) eps ~ 2e-6 for the 221-term sums of the
+#: pattern products), so float32 rounding alone cannot meet it; a smaller ``tol`` is left to
+#: the float64 polish.
+_FLOAT32_TOL_FLOOR = 1e3 * float(np.finfo(np.float32).eps)
 
 
 @dataclass
@@ -1163,6 +1249,8 @@ class _LoopState:
     iterations: int
     stopped: bool  # by the relative-change rule or the target
     hit_target: bool
+    stalled: bool = False  # by the stall guard (a step from a restart raised F)
+    start: np.ndarray | None = None  # the point y the last step was taken from
 
 
 def _fista_loop(
@@ -1177,6 +1265,7 @@ def _fista_loop(
     target_objective: float | None,
     tol: float,
     eta: float,
+    stall_guard: bool = False,
 ) -> _LoopState:
     """FISTA iterations x -> T(y - 2 eta (H y - q)) from x (momentum reset), appending F.
 
@@ -1184,9 +1273,15 @@ def _fista_loop(
     Algorithm 1's test of the step T(B - 2 eta grad) - B, taken at the point the gradient is
     evaluated (y_k, which is x_k for ISTA). Testing x_{k+1} - x_k instead would measure the
     momentum, which keeps it above 1e-3 for hundreds of iterations on the paper's grid.
+
+    ``stall_guard`` (for iterations in single precision) also stops, with ``stalled``, when a
+    step taken from a (re)start point, y = x, raises F: that step is an ISTA step of size
+    <= 1/L, which cannot raise F in exact arithmetic (Beck & Teboulle 2009, Lemma 2.3), so
+    the objective has stalled at the rounding of the arithmetic, not at the minimum.
     """
     y, hy = x, hx
     t = 1.0
+    mu = 0.0
     iterations = 0
     while iterations < budget:
         iterations += 1
@@ -1195,6 +1290,10 @@ def _fista_loop(
         quad = prob.z_energy - 2.0 * np.real(np.vdot(q, x_new)) + np.real(np.vdot(x_new, hx_new))
         value = float(quad + prob.lam * l1)
         change = _relative_change(x_new, y)
+        start = y
+        if stall_guard and mu == 0.0 and value > history[-1]:
+            history.append(value)
+            return _LoopState(x_new, hx_new, iterations, False, False, True, start)
         if restart and value > history[-1]:
             t_new, mu = 1.0, 0.0
         else:
@@ -1212,8 +1311,8 @@ def _fista_loop(
         history.append(value)
         hit = target_objective is not None and value <= target_objective
         if change < tol or hit:
-            return _LoopState(x, hx, iterations, True, hit)
-    return _LoopState(x, hx, iterations, False, False)
+            return _LoopState(x, hx, iterations, True, hit, False, start)
+    return _LoopState(x, hx, iterations, False, False, False, start)
 
 
 def _prox_step(
@@ -1230,7 +1329,7 @@ def _prox_step(
     np.maximum(shrink, 0.0, out=shrink)
     ratio = np.divide(shrink, magnitude, out=np.zeros_like(shrink), where=shrink > 0.0)
     x *= ratio
-    return x, float(np.sum(shrink))
+    return x, float(np.sum(shrink, dtype=float))
 
 
 def _fista_working_set(
@@ -1240,9 +1339,11 @@ def _fista_working_set(
     history: list[float],
     restart: bool,
     target_objective: float | None,
+    mixed_precision: bool,
 ) -> SparseChart:
     """FISTA on a growing working set of cells (see :func:`fista_chart`)."""
     model = prob.model
+    float32_iterations = 0
     n_angle = model.grid.n_angle
     q_flat = prob.q.ravel()
     members = np.flatnonzero(b.ravel())
@@ -1272,9 +1373,9 @@ def _fista_working_set(
             worst = violators[np.argsort(grad[violators])[::-1][:grow]]
             members = np.union1d(members, worst)
         if members.size > _WORKING_SET_MAX:
-            state = _fista_loop(
-                model.normal_operator, prob.q, b, hb, prob, history,
-                prob.max_iter - iterations, restart, target_objective, prob.tol, prob.eta,
+            state, float32_iterations = _full_grid_continuation(
+                prob, b, hb, history, prob.max_iter - iterations, restart, target_objective,
+                mixed_precision,
             )  # fmt: skip
             iterations += state.iterations
             b, converged = state.x, state.stopped
@@ -1297,4 +1398,45 @@ def _fista_working_set(
         members = members[state.x != 0]  # cells back at zero return only if they violate
         rows, cols = np.divmod(members, n_angle)
         hb = model.normal_operator_on(b, np.unique(rows), np.unique(cols))
-    return SparseChart(b, iterations, converged, np.asarray(history), prob.lam, prob.eta)
+    return SparseChart(
+        b, iterations, converged, np.asarray(history), prob.lam, prob.eta, float32_iterations
+    )
+
+
+def _full_grid_continuation(
+    prob: _Problem,
+    x: np.ndarray,
+    hx: np.ndarray,
+    history: list[float],
+    budget: int,
+    restart: bool,
+    target_objective: float | None,
+    mixed_precision: bool,
+) -> tuple[_LoopState, int]:
+    """FISTA on the full grid from x (H x given), within ``budget`` iterations; with
+    ``mixed_precision`` first in complex64, then polished in float64 (see :func:`fista_chart`).
+    Returns the final state (its iterations counting both) and the single-precision count."""
+    model = prob.model
+    single = 0
+    if mixed_precision and budget > 0:
+        factors = model._factors_single
+        state = _fista_loop(
+            factors.apply, prob.q.astype(np.complex64), x.astype(np.complex64),
+            hx.astype(np.complex64), prob, history, budget, restart, target_objective,
+            max(prob.tol, _FLOAT32_TOL_FLOOR), prob.eta, stall_guard=True,
+        )  # fmt: skip
+        # the polish: the last single-precision step is taken again in float64 from the same
+        # point (exact: every complex64 is a complex128), and the float64 iteration goes on
+        # from there until its own stopping rule holds
+        single = state.iterations - 1
+        budget -= single
+        history.pop()
+        if single > 0:  # else the step was taken from x itself: keep x in float64
+            x = state.start.astype(complex)
+            hx = model.normal_operator(x)
+    state = _fista_loop(
+        model.normal_operator, prob.q, x, hx, prob, history, budget, restart,
+        target_objective, prob.tol, prob.eta,
+    )  # fmt: skip
+    state.iterations += single
+    return state, single

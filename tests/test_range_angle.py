@@ -23,6 +23,7 @@ from processing.detection import (
     DETECTIONS_CSV_COLUMNS,
     detect_targets,
     detections_to_rows,
+    noise_lambda,
 )
 from processing.range_angle import (
     SPEED_OF_LIGHT_M_S,
@@ -39,6 +40,7 @@ from processing.range_angle import (
     ls_noise_std,
     objective,
     objective_eq14,
+    pattern_matrix,
     range_from_delay,
     soft_threshold,
     stack_observations,
@@ -410,6 +412,13 @@ def test_structured_normal_operator_equals_the_dense_gram_product() -> None:
     assert odd._range_spectrum is None
     ref = odd.gram_range @ dense @ odd.gram_pattern
     np.testing.assert_allclose(odd.normal_operator(dense), ref, rtol=1e-12)
+    # the single-precision copy of the factors (the mixed-precision FISTA's) computes the same
+    # product in complex64, to complex64 rounding; the model's own operator stays complex128
+    for m in (model, odd):
+        ref = m.gram_range @ dense @ m.gram_pattern
+        single = m._factors_single.apply(dense.astype(np.complex64))
+        assert single.dtype == np.complex64 and m.normal_operator(dense).dtype == np.complex128
+        np.testing.assert_allclose(single, ref, rtol=0, atol=1e-5 * np.max(np.abs(ref)))
     # the chirp-z back-projection is the matrix product C^H Z G^H
     z = rng.standard_normal((f.size, SCAN_DEG.size)) + 0j
     uniform = RangeAngleModel.build(TEST_GRID, f, SCAN_DEG)
@@ -610,3 +619,91 @@ def test_working_set_solver_returns_the_empty_chart_when_lambda_empties_it(
     # just below it, the strongest cell enters and the chart is no longer empty
     below = fista_chart(z, model, lam=0.9 * bound, lam_scale="absolute", tol=1e-3, max_iter=50)
     assert np.any(below.chart)
+
+
+def diffuse_wall_capture(noise_variance: float, seed: int = 5):
+    """Z (N, I) of a diffuse wall 6 m ahead across the sector (400 Rayleigh scatterers off
+    the grid) plus white noise of ``noise_variance`` per entry, on TEST_GRID's model: a
+    physically dense chart, as the paper campaign's ray-traced diffuse returns are."""
+    wf = UplinkRadarWaveform(n_active=3168, fft_size=4096, n_symbols=4, seed=7)
+    model = RangeAngleModel.build(TEST_GRID, wf.subcarrier_offsets_hz, SCAN_DEG)
+    rng = np.random.default_rng(seed)
+    phi = rng.uniform(-45.0, 45.0, 400)
+    rho = 6.0 / np.cos(np.deg2rad(phi))
+    phi, rho = phi[rho < 11.5], rho[rho < 11.5]
+    tau = delay_from_range(rho, phi, D_ANT_M)
+    amp = 1e-4 * (rng.standard_normal(phi.size) + 1j * rng.standard_normal(phi.size))
+    f = np.asarray(wf.subcarrier_offsets_hz)
+    h = np.exp(-2j * np.pi * f[:, None] * tau[None, :]) @ (
+        amp[:, None] * pattern_matrix(phi, SCAN_DEG)
+    )
+    noise = rng.standard_normal((2, *h.shape))
+    return model, h + math.sqrt(noise_variance / 2) * (noise[0] + 1j * noise[1])
+
+
+def test_mixed_precision_full_grid_gives_the_float64_result() -> None:
+    # a dense chart (support far past the 512-cell working set): the full-grid continuation
+    # runs in complex64 and is polished in float64; at the pipeline's settings (noise lambda,
+    # tol 1e-3, at most 150 iterations) it must stop where the float64 path stops
+    sigma2 = 1e-3
+    model, z = diffuse_wall_capture(sigma2)
+    x = np.ones((1, model.n_subcarriers))  # Z is one symbol's worth: per-entry noise sigma2
+    lam = noise_lambda(model, sigma2, x)
+    kw = {"lam": lam, "lam_scale": "absolute", "tol": 1e-3, "max_iter": 150}
+    fast = fista_chart(z, model, **kw)
+    ref = fista_chart(z, model, mixed_precision=False, **kw)
+    assert fast.converged and ref.converged
+    assert np.count_nonzero(ref.chart) > 512 and np.count_nonzero(fast.chart) > 512
+    # the single-precision path was taken, and the float64 polish after it
+    assert ref.float32_iterations == 0
+    assert 0 < fast.float32_iterations < fast.iterations
+    assert fast.chart.dtype == np.complex128
+    assert fast.final_objective == pytest.approx(ref.final_objective, rel=1e-6)
+    # the last history entry is F in float64 (the direct evaluation, not the Gram form)
+    assert fast.final_objective == pytest.approx(objective(fast.chart, z, model, lam), rel=1e-10)
+    ls = ls_chart(z, model)
+    noise_std = ls_noise_std(model, sigma2, x)
+    found = [
+        [(d.range_index, d.angle_index) for d in detect_targets(
+            c.chart, TEST_GRID, d_ant_m=D_ANT_M, reference_chart=ls, noise_std=noise_std
+        )]
+        for c in (fast, ref)
+    ]  # fmt: skip
+    assert len(found[0]) >= 2 and found[0] == found[1]
+
+
+def test_single_precision_loop_stops_when_its_objective_stalls() -> None:
+    # a LASSO at its minimum, iterated with an operator carrying relative errors of 1e-4 (far
+    # coarser than complex64, to make the stall certain): a step from a restart point then
+    # raises F, which exact arithmetic cannot; the guard stops there instead of spending the
+    # budget (tol 0 never stops it). Far from the minimum (from B = 0) the exact operator
+    # decreases F at every restart and the guard never fires.
+    from processing import range_angle as ra
+
+    n, scan = 128, np.arange(-20.0, 20.1, 5.0)
+    model = small_model(n, 24, scan.size, scan, 0.5 / (n * SCS_HZ))
+    b = np.zeros(model.grid.shape, dtype=complex)
+    b[8, 3], b[15, 6] = 1e-3, 5e-4j
+    z = model.synthesize(b)
+    best = fista_chart(z, model, tol=1e-13, max_iter=5000, working_set=False)
+    assert best.converged
+    prob = ra._Problem(z, model, 0.08, "relative", 0.5, 0.5, 0.0, 200, best.chart)
+    rng = np.random.default_rng(1)
+
+    def rounded(chart: np.ndarray) -> np.ndarray:
+        out = model.normal_operator(chart)
+        return out * (1.0 + 1e-4 * rng.standard_normal(out.shape))
+
+    exact = model.normal_operator
+    zero = np.zeros_like(best.chart)
+    cases = ((rounded, True, best.chart), (rounded, False, best.chart), (exact, True, zero))
+    for apply_h, guard, x in cases:
+        history = [prob.value(x, model.normal_operator(x))]
+        state = ra._fista_loop(
+            apply_h, prob.q, x, apply_h(x), prob, history, 40, True, None, 0.0, prob.eta,
+            stall_guard=guard,
+        )  # fmt: skip
+        stalls = apply_h is rounded and guard
+        assert state.stalled == stalls
+        assert (state.iterations < 40) == stalls
+        assert len(history) == state.iterations + 1
