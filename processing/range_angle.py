@@ -491,7 +491,10 @@ class _NormalFactors:
             # product (by FFT) on I columns instead of C_phi: 2 C_R I C_phi products instead of
             # C_R C_phi^2 (36 directions on 221 cells: a third; the paper's 101: 0.91)
             inner = np.zeros((out_shape[0], n_directions), dtype=dtype)
-            inner[rows] = chart[np.ix_(rows, cols)] @ self.pattern[cols]
+            if cols.size == chart.shape[1]:  # whole rows: a row gather, not an element gather
+                inner[rows] = chart[rows] @ self.pattern
+            else:
+                inner[rows] = chart[np.ix_(rows, cols)] @ self.pattern[cols]
             return _toeplitz_apply(self.range_spectrum, inner) @ self.pattern_adjoint
         if cols.size == chart.shape[1]:
             right = chart[rows] @ self.gram_pattern
@@ -1370,8 +1373,10 @@ def _fista_working_set(
             break
         if violators.size:
             grow = max(_WORKING_SET_START, members.size)
-            worst = violators[np.argsort(grad[violators])[::-1][:grow]]
-            members = np.union1d(members, worst)
+            if violators.size > grow:  # the grow worst: a partition, not a sort (O(n))
+                cut = violators.size - grow
+                violators = violators[np.argpartition(grad[violators], cut)[cut:]]
+            members = np.union1d(members, violators)
         if members.size > _WORKING_SET_MAX:
             state, float32_iterations = _full_grid_continuation(
                 prob, b, hb, history, prob.max_iter - iterations, restart, target_objective,
