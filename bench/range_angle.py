@@ -19,7 +19,15 @@ Timed, each beside its floor measured in the same run:
   working set (the default) and on the full grid, both stopped as soon as they reach ISTA's
   final objective (equal objective), and the working-set FISTA by its own stopping rule at
   the pipeline's settings (tol 1e-3, at most 150 iterations). The floor of any solver is the
-  back-projection C^H Z G^H (one adjoint of the model), timed alone.
+  back-projection C^H Z G^H (one adjoint of the model), timed alone;
+* the full-grid continuation in float64 beside the mixed-precision one (complex64 iterations
+  polished in float64, fista_chart's default) where the working set outgrows its 512 cells:
+  at the noise-derived lambda (processing.detection.noise_lambda, the pipeline's
+  ``ista_lambda_policy: noise``) on the same capture, and on a dense scene, the four
+  targets plus the diffuse returns of two corridor side walls (Rayleigh scatterers 2 m to
+  either side: ray-traced diffuse returns make the campaign's charts dense). Each:
+  iterations (of which in complex64), time, F, the relative difference of F, non-zero
+  cells, whether the detections are the same, and the time ratio.
 
 Times are best of a few repeats where cheap; the machine may be shared, so read the ratios.
 
@@ -41,7 +49,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from acquisition.nr import UplinkRadarWaveform
 from instruments.antennas import HornAntenna, combined_pattern
-from processing.detection import detect_targets
+from processing.detection import detect_targets, noise_lambda
 from processing.range_angle import (
     RangeAngleGrid,
     RangeAngleModel,
@@ -62,18 +70,49 @@ NOISE_PER_SAMPLE_MW = 1.380649e-23 * 290.0 * 491.52e6 * 10**0.8 * 1e3
 TARGETS = [(4.2, -31.0, 5.0), (7.9, 12.4, 10.0), (12.6, 35.5, 0.0), (21.3, -8.7, 10.0)]
 TOL = 1e-3
 MAX_ITER = 2000
+#: The diffuse side walls of the dense scene: scatterers per wall, their RCS (dBsm, each with a
+#: Rayleigh amplitude), the walls' distance either side of the cart and how far they run.
+WALL_SCATTERERS = 200
+WALL_RCS_DBSM = -10.0
+WALL_OFFSET_M = 2.0
+WALL_LENGTH_M = (1.0, 28.0)
 
 
-def synthesize_capture(wf: UplinkRadarWaveform, scan_deg: np.ndarray, seed: int = 1):
-    """Y (D, M, N): X_m ⊙ sum_k a_k g(phi_k - phi_i) exp(-j 2 pi f_n tau_k) + noise."""
+def wall_scatterers(seed: int = 2) -> tuple[list[tuple[float, float, float]], np.ndarray]:
+    """(range m, angle deg, RCS dBsm) of the diffuse side walls inside the chart, and their
+    complex Rayleigh amplitudes (unit mean power)."""
+    rng = np.random.default_rng(seed)
+    along = rng.uniform(*WALL_LENGTH_M, 2 * WALL_SCATTERERS)
+    side = np.repeat([WALL_OFFSET_M, -WALL_OFFSET_M], WALL_SCATTERERS)
+    range_m, angle_deg = np.hypot(along, side), np.rad2deg(np.arctan2(side, along))
+    inside = (np.abs(angle_deg) < 50.0) & (range_m < 29.5)
+    walls = [
+        (float(r), float(a), WALL_RCS_DBSM)
+        for r, a in zip(range_m[inside], angle_deg[inside], strict=True)
+    ]
+    fading = rng.standard_normal((2, len(walls)))
+    return walls, (fading[0] + 1j * fading[1]) / math.sqrt(2.0)
+
+
+def synthesize_capture(
+    wf: UplinkRadarWaveform,
+    scan_deg: np.ndarray,
+    seed: int = 1,
+    targets: list[tuple[float, float, float]] = TARGETS,
+    fading: np.ndarray | None = None,
+):
+    """Y (D, M, N): X_m ⊙ sum_k a_k g(phi_k - phi_i) exp(-j 2 pi f_n tau_k) + noise; ``fading``
+    multiplies the amplitudes of the last targets (diffuse scatterers)."""
     horn = HornAntenna(20.0, 17.0)
     f_hz = np.asarray(wf.subcarrier_offsets_hz)
-    rng_m = np.array([t[0] for t in TARGETS])
-    ang_deg = np.array([t[1] for t in TARGETS])
-    rcs_m2 = 10 ** (np.array([t[2] for t in TARGETS]) / 10)
+    rng_m = np.array([t[0] for t in targets])
+    ang_deg = np.array([t[1] for t in targets])
+    rcs_m2 = 10 ** (np.array([t[2] for t in targets]) / 10)
     tau_s = delay_from_range(rng_m, ang_deg, D_ANT_M)
     amp = np.sqrt(rcs_m2) * WAVELENGTH_M / ((4 * np.pi) ** 1.5 * rng_m**2)
     amp = amp * np.exp(-2j * np.pi * CARRIER_HZ * tau_s)  # carrier phase of eq. (2)
+    if fading is not None:
+        amp[amp.size - fading.size :] *= fading
     g = combined_pattern(horn, horn, ang_deg[None, :] - scan_deg[:, None])  # (I, K)
     h = (g * amp[None, :]) @ np.exp(-2j * np.pi * tau_s[:, None] * f_hz[None, :])  # (I, N)
     sigma = np.sqrt(NOISE_PER_SAMPLE_MW * wf.n_active / wf.fft_size / 2)
@@ -226,12 +265,53 @@ def _detections(
     print(f"{'truth:':<30} {truth}")
 
 
+def _mixed_precision(
+    name: str, y: np.ndarray, wf: UplinkRadarWaveform, grid: RangeAngleGrid, model: RangeAngleModel
+) -> None:
+    """Float64 and mixed-precision full-grid continuation at the noise lambda, side by side."""
+    x = wf.symbols_freq
+    z = coherent_integration(y, x)
+    ls = ls_chart(z, model)
+    noise_variance = estimate_noise_variance(y, x)
+    noise_std = ls_noise_std(model, noise_variance, x)
+    lam = noise_lambda(model, noise_variance, x)
+    kw = {"lam": lam, "lam_scale": "absolute", "tol": TOL, "max_iter": 150}
+    relative = lam / (2 * np.max(np.abs(model.back_projection(z))))
+    print(f"{name}: noise lambda = {lam:.3g} (relative {relative:.2g})")
+    runs = {}
+    for label, mixed in (("float64", False), ("mixed", True)):
+        res, t = timed(lambda mixed=mixed: fista_chart(z, model, mixed_precision=mixed, **kw), 3)
+        dets = detect_targets(
+            res.chart, grid, d_ant_m=D_ANT_M, reference_chart=ls, noise_std=noise_std,
+            rss_offset_db=20 * np.log10(model.boresight_gain),
+        )  # fmt: skip
+        runs[label] = (res, t, [(d.range_index, d.angle_index) for d in dets])
+    (ref, t_ref, d_ref) = runs["float64"]
+    for label, (res, t, dets) in runs.items():
+        rel = (res.final_objective - ref.final_objective) / ref.final_objective
+        print(
+            f"  {label:<8} {res.iterations:4d} it ({res.float32_iterations:3d} in complex64) "
+            f"{'(conv.)' if res.converged else '(limit)'} {t * 1e3:7.1f} ms  "
+            f"F = {res.final_objective:.9e} ({rel:+.1e})  {np.count_nonzero(res.chart):6d} "
+            f"non-zero cells  {len(dets):2d} detections{', same' if dets == d_ref else ', DIFFER'}"
+        )
+    print(f"  mixed / float64 time: {runs['mixed'][1] / t_ref:.2f}")
+
+
 def main() -> None:
     wf, scan, grid, y, model = _problem()
     z, ls, t_bp = _integration(wf, scan, y, model)
     runs = _solvers(z, model, ls)
     _report(runs, t_bp)
     _detections(y, wf, grid, model, ls, runs)
+    print("full-grid continuation, float64 vs mixed precision (noise lambda, tol 1e-3, <=150):")
+    _mixed_precision("the four targets", y, wf, grid, model)
+    walls, fading = wall_scatterers()
+    y = synthesize_capture(wf, scan, targets=TARGETS + walls, fading=fading)
+    _mixed_precision(
+        f"the four targets + {len(walls)} diffuse wall scatterers ({WALL_RCS_DBSM:g} dBsm)",
+        y, wf, grid, model,
+    )  # fmt: skip
 
 
 if __name__ == "__main__":
