@@ -30,9 +30,12 @@ single-bounce specular points and objects):
 
 * ``ista``, ``filt``, ``smooth``: mean GOSPA (m) of the ISTA detections, the IMM filtered
   and the IMM smoothed points (``processed/scatterers.csv``), ``ratio`` = smooth / ista;
+  ``smooth`` scores the smoothed map's point targets (its static and specular points), the
+  points the paper's truth describes; ``ratio_all`` the same ratio over every smoothed point,
+  the diffuse wall patches too (``processing.point_kinds``);
 * ``miss``/``false`` per method: GOSPA's missed and false counts summed over the locations;
-* ``on_plan``: fraction of smoothed points within 0.3 m of a wall, a point scatterer or a 3-D
-  object outline of the floor plan;
+* ``on_plan``: fraction of smoothed points (all kinds) within 0.3 m of a wall, a point
+  scatterer or a 3-D object outline of the floor plan;
 * ``cov_ista``, ``cov_smooth``: fraction of the visible wall (the union over locations of the
   range-resolution wall cells the truth lists as seen, diffuse or specular) that lies within
   0.3 m of some point of the method's map (all locations' points together), and
@@ -94,8 +97,16 @@ GOSPA_C_M, GOSPA_P = 1.0, 2.0
 OSPA_C_M, OSPA_P = 5.0, 2.0
 #: Issue 11's wall tolerance.
 WALL_TOL_M = 0.3
-METHODS = ("ista", "imm_filtered", "imm_smoothed")
-SHORT = {"ista": "ista", "imm_filtered": "filt", "imm_smoothed": "smooth"}
+#: ``imm_smoothed`` is the smoothed map's point targets (static and specular points), the
+#: points the paper's GOSPA scores; ``imm_smoothed_all`` adds its diffuse wall patches
+#: (``processing.point_kinds``), which the wall figures use.
+METHODS = ("ista", "imm_filtered", "imm_smoothed", "imm_smoothed_all")
+SHORT = {
+    "ista": "ista",
+    "imm_filtered": "filt",
+    "imm_smoothed": "smooth",
+    "imm_smoothed_all": "all",
+}
 
 
 # ------------------------------------------------------------------------------ one scene
@@ -237,11 +248,15 @@ def _map_points(run: Path) -> dict[str, dict[int, np.ndarray]]:
     by: dict[str, dict[int, list[tuple[float, float]]]] = {m: {} for m in METHODS}
     with open(run / "processed" / "scatterers.csv", newline="") as f:
         for row in csv.DictReader(f):
-            m = row["method"]
-            if m in by and row["location"] != "":
-                by[m].setdefault(int(row["location"]), []).append(
-                    (float(row["x"]), float(row["y"]))
-                )
+            m, loc = row["method"], row["location"]
+            if m not in by or loc == "":
+                continue
+            xy = (float(row["x"]), float(row["y"]))
+            if m == "imm_smoothed":
+                by["imm_smoothed_all"].setdefault(int(loc), []).append(xy)
+                if row.get("kind") == "diffuse":
+                    continue
+            by[m].setdefault(int(loc), []).append(xy)
     return {m: {k: np.array(v).reshape(-1, 2) for k, v in d.items()} for m, d in by.items()}
 
 
@@ -304,17 +319,18 @@ def score_monostatic(run: Path) -> dict[str, Any]:
         out[f"false_{SHORT[m]}"] = false
     out["truth_points"] = int(sum(len(r["targets"]) for r in truth))
     out["ratio"] = out["smooth"] / out["ista"] if out["ista"] > 0 else math.nan
+    out["ratio_all"] = out["all"] / out["ista"] if out["ista"] > 0 else math.nan
 
     scenario = load_scenario(run / "truth" / "scenario.yaml")
     segs, scat = plan_segments(scenario)
-    smooth = _all(maps["imm_smoothed"])
+    smooth = _all(maps["imm_smoothed_all"])  # the wall figures: every point of the map
     if len(smooth):
         out["on_plan"] = float(np.mean(_plan_distance_m(smooth, segs, scat) <= WALL_TOL_M))
     else:
         out["on_plan"] = math.nan
     cells = _visible_cells(scenario, truth)
     out["wall_m"] = float(sum(np.linalg.norm(c[1] - c[0]) for c in cells))
-    for m, key in (("ista", "cov_ista"), ("imm_smoothed", "cov_smooth")):
+    for m, key in (("ista", "cov_ista"), ("imm_smoothed_all", "cov_smooth")):
         out[key] = _coverage(cells, _all(maps[m]))
     out.update(_without_false_smoothed(truth, maps["imm_smoothed"], segs, scat, cells, out["ista"]))
     return out
@@ -500,6 +516,7 @@ COLUMNS = {
         ("filt", "{:.3f}"),
         ("smooth", "{:.3f}"),
         ("ratio", "{:.2f}"),
+        ("ratio_all", "{:.2f}"),
         ("miss_ista", "{:d}"),
         ("false_ista", "{:d}"),
         ("miss_smooth", "{:d}"),

@@ -79,8 +79,10 @@ def _by_location(estimates: Any) -> dict[int, np.ndarray]:
     return {k: np.array(v).reshape(-1, 2) for k, v in by.items()}
 
 
-def score(run: Path, scans: list[Any], smoothed: list[Any]) -> dict[str, float]:
-    """Issue 11's figures of one run, as bench/fidelity.py computes them."""
+def score(run: Path, scans: list[Any], tracking: Any) -> dict[str, float]:
+    """Issue 11's figures of one run, as bench/fidelity.py computes them: GOSPA of the
+    smoothed map's point targets, the wall figures of all its points (``tracking``: a
+    ``processing.monostatic.TrackingResult``)."""
     import fidelity as fid
 
     from acquisition.scenario import load_scenario
@@ -89,7 +91,7 @@ def score(run: Path, scans: list[Any], smoothed: list[Any]) -> dict[str, float]:
     truth = fid._targets(run)
     maps = {
         "ista": {s.location: np.array([[d.x, d.y] for d in s.detections]) for s in scans},
-        "smooth": _by_location(smoothed),
+        "smooth": _by_location(tracking.point_targets),
     }
     out: dict[str, float] = {}
     for m, by in maps.items():
@@ -104,7 +106,7 @@ def score(run: Path, scans: list[Any], smoothed: list[Any]) -> dict[str, float]:
     out["ratio"] = out["smooth"] / out["ista"] if out["ista"] > 0 else math.nan
     scenario = load_scenario(run / "truth" / "scenario.yaml")
     segs, scat = fid.plan_segments(scenario)
-    pts = fid._all(maps["smooth"])
+    pts = fid._all(_by_location(tracking.smoothed))
     if len(pts):
         d = fid.distance_to_segments_m(pts, segs)
         if len(scat):
@@ -140,7 +142,7 @@ def run_setting(runs: list[tuple[Path, list[Any], Any]], name: str, value: float
         else:
             p = p.model_copy(update={name: int(value)})
         result = map_by_tracking(scans, p, reliability_factor=factor)
-        rows.append(score(run, scans, result.smoothed))
+        rows.append(score(run, scans, result))
     return rows
 
 

@@ -85,8 +85,11 @@ def maps_figure(
     *,
     truth_m: np.ndarray | None = None,
     title: str = "",
+    wall_points_m: Mapping[str, np.ndarray] | None = None,
 ) -> Path:
-    """One panel per mapping method: its points over the floor plan and the trajectory."""
+    """One panel per mapping method: its points over the floor plan and the trajectory;
+    ``wall_points_m`` adds, in grey, a method's points that are wall evidence and not point
+    targets (the smoothed map's diffuse patches, :mod:`processing.point_kinds`)."""
     n = max(len(maps), 1)
     cols = 2 if n > 1 else 1
     rows = (n + cols - 1) // cols
@@ -100,6 +103,9 @@ def maps_figure(
         if truth_m is not None and len(truth_m):
             t = np.asarray(truth_m).reshape(-1, 2)
             ax.plot(t[:, 0], t[:, 1], "x", color="k", ms=6, label="truth")
+        wall = np.asarray((wall_points_m or {}).get(method, np.zeros((0, 2))), float).reshape(-1, 2)
+        if len(wall):
+            ax.plot(wall[:, 0], wall[:, 1], ".", ms=3, color="0.6", label=f"diffuse ({len(wall)})")
         ax.plot(pts[:, 0], pts[:, 1], ".", ms=3, color="tab:red", label=f"{method} ({len(pts)})")
         ax.plot(traj[:, 0], traj[:, 1], "-", color="tab:green", lw=1.5, label="trajectory")
         ax.set_title(method, fontsize=9)

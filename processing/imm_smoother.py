@@ -470,16 +470,25 @@ def separate_per_location(
 
 
 def scatterer_rows(
-    estimates: Iterable[TrackEstimate | SmoothedEstimate], method: str
+    estimates: Iterable[TrackEstimate | SmoothedEstimate],
+    method: str,
+    *,
+    kinds: Sequence[str] | None = None,
 ) -> list[dict[str, float | int | str]]:
-    """Rows of ``processed/scatterers.csv``: method,location,x,y,var_x,var_y,cov_xy,track.
+    """Rows of ``processed/scatterers.csv``: method,location,x,y,var_x,var_y,cov_xy,track,kind.
 
-    ``method`` is ``"imm_filtered"`` or ``"imm_smoothed"`` (ARCHITECTURE.md, "Run directory").
+    ``method`` is ``"imm_filtered"`` or ``"imm_smoothed"`` (ARCHITECTURE.md, "Run directory");
+    ``kinds`` one kind per estimate (:mod:`processing.point_kinds`) or None (empty cells).
     """
     if method not in ("imm_filtered", "imm_smoothed"):
         raise ValueError(f"method must be 'imm_filtered' or 'imm_smoothed', got {method!r}")
+    estimates = list(estimates)
+    if kinds is not None and len(kinds) != len(estimates):
+        raise ValueError(
+            f"kinds must give one kind per estimate ({len(estimates)}), got {len(kinds)}"
+        )
     rows: list[dict[str, float | int | str]] = []
-    for est in estimates:
+    for k, est in enumerate(estimates):
         if not isinstance(est, TrackEstimate | SmoothedEstimate):
             raise TypeError(
                 f"estimates must be TrackEstimate or SmoothedEstimate, got {type(est).__name__}"
@@ -495,6 +504,7 @@ def scatterer_rows(
                 "var_y": float(cov[1, 1]),
                 "cov_xy": float(cov[0, 1]),
                 "track": int(est.track_id),
+                "kind": "" if kinds is None else str(kinds[k]),
             }
         )
     return rows

@@ -15,7 +15,9 @@ charts + detections    :func:`process_location`: LocationJob ->        per locat
 static maps            :func:`static_maps`: results -> StaticMaps      in ``finish``, one task
                        (ISTA and grid-based maps)                      per run
 tracking               :func:`map_by_tracking`: scans -> selection     in ``finish``
-                       (eqs. 18-19), IMM-EKF, IMM smoothing (IV-B..D)
+                       (eqs. 18-19), IMM-EKF, IMM smoothing (IV-B..D),
+                       the kind of each smoothed point
+                       (:mod:`processing.point_kinds`)
 scores                 :func:`gospa_scores`, :func:`wall_distance`     in ``finish``
 outputs                :func:`write_tables`, :func:`write_figures`     in ``finish``
 =====================  =============================================  ========================
@@ -66,6 +68,7 @@ from processing.imm_smoother import (
 from processing.metrics import gospa
 from processing.outputs import write_csv
 from processing.pipeline import Pipeline, PlannedRun, load_run, process, run_floor_plan
+from processing.point_kinds import POINT_KINDS, PointKind, classify_points, is_point_target
 from processing.range_angle import (
     RangeAngleGrid,
     RangeAngleModel,
@@ -78,6 +81,7 @@ from processing.range_angle import (
 )
 from processing.selection import MeasurementSelector
 from processing.static_map import (
+    SCATTERERS_CSV_COLUMNS,
     GridMap,
     IstaMapPoints,
     grid_static_map,
@@ -92,7 +96,6 @@ LOAD_OHM = 50.0
 LOCATION_PERIOD_S = 1.0  # nominal time between sensing locations (the tracking time step)
 
 DETECTION_COLUMNS = ("location", "range_m", "angle_deg", "x", "y", "rss_db")
-SCATTERER_COLUMNS = ("method", "location", "x", "y", "var_x", "var_y", "cov_xy", "track")
 
 
 class ProcessingError(ValueError):
@@ -395,12 +398,20 @@ class TrackingResult(NamedTuple):
     tracker: ImmTracker
     filtered: list[TrackEstimate]
     smoothed: list[SmoothedEstimate]
+    kinds: list[PointKind]  # of each smoothed point (processing.point_kinds)
+
+    @property
+    def point_targets(self) -> list[SmoothedEstimate]:
+        """The smoothed points the map calls point targets (static and specular): what the
+        paper's GOSPA scores; the diffuse wall patches stay on the map beside them."""
+        return [e for e, k in zip(self.smoothed, self.kinds, strict=True) if is_point_target(k)]
 
 
 def map_by_tracking(
     scans: Sequence[LocationScan], p: Any, *, reliability_factor: float = 1.0
 ) -> TrackingResult:
-    """Measurement selection (eqs. 18-19), IMM-EKF tracking and IMM smoothing (IV-B..D).
+    """Measurement selection (eqs. 18-19), IMM-EKF tracking and IMM smoothing (IV-B..D),
+    and the kind of every smoothed point (:func:`processing.point_kinds.classify_points`).
 
     ``p`` is the config's ``processing`` section; ``reliability_factor`` scales the smoother's
     relative reliability test (1 by its definition; ``bench/sensitivity_monostatic.py``
@@ -431,7 +442,13 @@ def map_by_tracking(
         min_separation_m=p.min_separation_m,
         min_separation_deg=p.min_separation_deg,
     )
-    return TrackingResult(selected, tracker, filtered, smoothed)
+    kinds = classify_points(
+        smoothed,
+        {s.location: s.ue_xy_m for s in scans},
+        angle_std_deg=p.angle_std_deg,
+        gate_probability=p.gate_probability,
+    )
+    return TrackingResult(selected, tracker, filtered, smoothed, kinds)
 
 
 def write_tables(
@@ -449,19 +466,22 @@ def write_tables(
         rows += map_rows("ista", loc, ista.xy_m[ista.location == loc])
     rows += map_rows("grid", None, maps.grid.points())
     rows += scatterer_rows(tracking.filtered, "imm_filtered")
-    rows += scatterer_rows(tracking.smoothed, "imm_smoothed")
-    write_csv(out / "scatterers.csv", rows, SCATTERER_COLUMNS)
+    rows += scatterer_rows(tracking.smoothed, "imm_smoothed", kinds=tracking.kinds)
+    write_csv(out / "scatterers.csv", rows, SCATTERERS_CSV_COLUMNS)
 
 
 def method_points(
     scans: Sequence[LocationScan], maps: StaticMaps, tracking: TrackingResult
 ) -> dict[str, dict[int, np.ndarray]]:
-    """Per mapping method, the points it put at each location (what GOSPA scores)."""
+    """Per mapping method, the points it put at each location (what GOSPA scores):
+    ``imm_smoothed`` the smoothed map's point targets (static and specular, the paper's
+    VI-B truth definition), ``imm_smoothed_all`` every smoothed point, diffuse patches too."""
     ista = maps.ista
     return {
         "ista": {loc: ista.xy_m[ista.location == loc] for loc in range(len(scans))},
         "imm_filtered": _by_location(tracking.filtered),
-        "imm_smoothed": _by_location(tracking.smoothed),
+        "imm_smoothed": _by_location(tracking.point_targets),
+        "imm_smoothed_all": _by_location(tracking.smoothed),
     }
 
 
@@ -549,11 +569,12 @@ def write_figures(
             "ISTA static map": maps.ista.xy_m,
             "grid-based static map": maps.grid.points(),
             "IMM filtered": np.array([e.position_m for e in tracking.filtered]),
-            "IMM smoothed": np.array([e.position_m for e in tracking.smoothed]),
+            "IMM smoothed": np.array([e.position_m for e in tracking.point_targets]),
         },
         trajectory,
         fig_dir / "maps.png",
         truth_m=truth_all,
+        wall_points_m={"IMM smoothed": _diffuse_points(tracking)},
         title=campaign.name,
     )
     if truth is not None:
@@ -584,6 +605,7 @@ def finish_run(
         "tracks": len(tracking.tracker.histories),
         "confirmed_tracks": sum(1 for h in tracking.tracker.histories if h.confirmed),
         "smoothed_points": len(tracking.smoothed),
+        "smoothed_point_kinds": {k: tracking.kinds.count(k) for k in POINT_KINDS},
         "grid_map_points": len(maps.grid.points()),
         "sparse_iterations": [r.iterations for r in results],
         "seconds": {**clock.seconds, "per_location_s": [round(r.seconds, 3) for r in results]},
@@ -602,6 +624,12 @@ def finish_run(
             out / "figures", campaign, results, maps, tracking, floor_plan, truth, per_location
         )
     return metrics
+
+
+def _diffuse_points(tracking: TrackingResult) -> np.ndarray:
+    kinds = zip(tracking.smoothed, tracking.kinds, strict=True)
+    pts = [e.position_m for e, k in kinds if k == "diffuse"]
+    return np.array(pts, dtype=float).reshape(-1, 2)
 
 
 def _by_location(estimates: Sequence[Any]) -> dict[int, np.ndarray]:

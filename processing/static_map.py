@@ -89,6 +89,7 @@ SCATTERERS_CSV_COLUMNS: tuple[str, ...] = (
     "var_y",
     "cov_xy",
     "track",
+    "kind",  # smoothed points: static, specular or diffuse (processing.point_kinds)
 )
 
 #: Values of the ``method`` column (ARCHITECTURE.md).
@@ -553,7 +554,7 @@ def map_rows(
     cov: ArrayLike | None = None,
     track: ArrayLike | None = None,
 ) -> list[dict[str, str | int | float]]:
-    """Rows of ``processed/scatterers.csv``: method,location,x,y,var_x,var_y,cov_xy,track.
+    """Rows of ``processed/scatterers.csv``: method,location,x,y,var_x,var_y,cov_xy,track,kind.
 
     ``method`` one of :data:`MAP_METHODS` (``"ista"``, ``"grid"`` for the static maps);
     ``location`` one int for all points, one per point, or None (the grid map belongs to no
@@ -609,6 +610,7 @@ def map_rows(
             "var_y": var_y[n],
             "cov_xy": cov_xy[n],
             "track": tracks[n],
+            "kind": "",  # a static map's points have no kind (processing.point_kinds)
         }
         for n in range(k)
     ]

@@ -54,6 +54,7 @@ from processing.imm_smoother import (
     switch_transition,
 )
 from processing.range_angle import SPEED_OF_LIGHT_M_S, range_from_delay
+from processing.static_map import SCATTERERS_CSV_COLUMNS
 from sims.channel import trace_paths
 from sims.world import cart_antenna_positions
 
@@ -585,9 +586,14 @@ def test_pairwise_backward_step_handles_the_start_of_a_wall_track(corridor_run):
 
 def test_scatterer_rows_have_the_run_directory_columns(corridor_run):
     tracker, label, _, _ = corridor_run
-    rows = scatterer_rows(smooth_track(_main_track(tracker, label, "locker")), "imm_smoothed")
-    assert list(rows[0]) == ["method", "location", "x", "y", "var_x", "var_y", "cov_xy", "track"]
+    smoothed = smooth_track(_main_track(tracker, label, "locker"))
+    rows = scatterer_rows(smoothed, "imm_smoothed", kinds=["static"] * len(smoothed))
+    assert list(rows[0]) == list(SCATTERERS_CSV_COLUMNS)
     assert rows[0]["var_x"] > 0 and rows[0]["method"] == "imm_smoothed"
+    assert rows[0]["kind"] == "static"
+    assert scatterer_rows(smoothed, "imm_smoothed")[0]["kind"] == ""
+    with pytest.raises(ValueError, match="one kind per estimate"):
+        scatterer_rows(smoothed, "imm_smoothed", kinds=["static"])
 
 
 # ---------------------------------------------------------------------------------------

@@ -279,11 +279,13 @@ def test_map_rows_have_the_design_columns_and_empty_undefined_fields() -> None:
         "var_y",
         "cov_xy",
         "track",
+        "kind",
     )
     rows = map_rows("ista", [3, 4], [[1.0, 2.0], [3.0, 4.0]])
     assert [tuple(r) for r in rows] == [SCATTERERS_CSV_COLUMNS] * 2
     assert rows[1]["location"] == 4 and rows[1]["x"] == 3.0 and rows[1]["y"] == 4.0
     assert rows[0]["var_x"] == rows[0]["var_y"] == rows[0]["cov_xy"] == rows[0]["track"] == ""
+    assert rows[0]["kind"] == ""
     grid_rows = map_rows("grid", None, np.zeros((0, 2)))
     assert grid_rows == []
     cov = np.array([[[0.04, 0.01], [0.01, 0.09]]])
