@@ -1191,19 +1191,20 @@ def fista_chart(
     float64: Q, lambda, eta and ||Z||^2 themselves (computed once from the float64 capture),
     the working-set iterations and the polish. The objective allows it: the stopping rule's
     relative change (1e-3 in the pipeline) is four orders above complex64's 6e-8 rounding,
-    and the data carry less than that: the sc16 captures are quantised to 3e-5 of full
-    scale. The single-precision loop stops on the same rule (at a relative change of at
+    and the data are far coarser than that rounding: the sc16 captures are quantised to 3e-5
+    of full scale. The single-precision loop stops on the same rule (at a relative change of at
     least 1.2e-4, ``_FLOAT32_TOL_FLOOR``, which rounding alone cannot meet), on the target,
     or early when the objective stalls (an ISTA step from a restart point raises F, which
     exact arithmetic forbids). The polish takes its last step again in float64 from the same
-    point and iterates in float64 until the float64 stopping rule holds (same ``tol``, same
-    objective (*)), so the result obeys exactly the stopping rule of the float64 path, and
-    the last history entry is F in float64; ``float32_iterations`` says how many of
-    ``iterations`` ran in single precision. On six locations of the paper campaign
-    (``configs/corridor_paper.yaml``, 7 300-9 500 non-zero cells) it stopped at the same
-    iteration as the float64 path, F within 1e-7 of it, the same detections, in 0.7x the
-    chart time.
-    ``mixed_precision=False`` keeps the continuation in float64 throughout (the reference).
+    point (momentum reset, as at a restart) and iterates in float64 until the float64
+    stopping rule holds (same ``tol``, same objective (*)), so the result obeys exactly the
+    stopping rule of the float64 path, and the last history entry is F in float64;
+    ``float32_iterations`` says how many of ``iterations`` ran in single precision. On six
+    locations of the paper campaign (``configs/corridor_paper.yaml``, 7 300-9 500 non-zero
+    cells) it stopped at the same iteration as the float64 path, F within 1e-7 of it, the
+    same detections, in 0.7x the chart time.
+    ``mixed_precision=False`` keeps the continuation in float64 throughout (the reference);
+    ``working_set=False`` is float64 throughout whatever ``mixed_precision`` says.
     """
     if not isinstance(model, RangeAngleModel):
         raise TypeError(f"model must be a RangeAngleModel, got {type(model).__name__}")
