@@ -413,8 +413,11 @@ def test_structured_normal_operator_equals_the_dense_gram_product() -> None:
     ref = odd.gram_range @ dense @ odd.gram_pattern
     np.testing.assert_allclose(odd.normal_operator(dense), ref, rtol=1e-12)
     # the single-precision copy of the factors (the mixed-precision FISTA's) computes the same
-    # product in complex64, to complex64 rounding; the model's own operator stays complex128
-    for m in (model, odd):
+    # product in complex64, to complex64 rounding, by each of the three routes (G's rank-I
+    # factors; the Toeplitz product on C_phi columns when I >= C_phi / 2; the dense C^H C);
+    # the model's own operator stays complex128
+    wide = RangeAngleModel.build(TEST_GRID, f, np.linspace(-50.0, 50.0, 60))
+    for m in (model, wide, odd):
         ref = m.gram_range @ dense @ m.gram_pattern
         single = m._factors_single.apply(dense.astype(np.complex64))
         assert single.dtype == np.complex64 and m.normal_operator(dense).dtype == np.complex128
