@@ -35,6 +35,7 @@ if present, wins (a lab calibration). Angles do not depend on this level; RSRP v
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import math
@@ -663,7 +664,8 @@ def process_bistatic_run(
 
     Options as :func:`plan_run`; where it runs as :func:`processing.monostatic.process_run`.
     """
-    plan = plan_run(
+    plan = functools.partial(
+        plan_run,
         run_path,
         figures=figures,
         n_particles=n_particles,

@@ -23,8 +23,9 @@ from __future__ import annotations
 
 import logging
 import os
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+import threading
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -76,6 +77,40 @@ def local_client(workers: int | None = None) -> Iterator[Any]:
         Client(cluster, set_as_default=False) as client,
     ):
         yield client
+
+
+@contextmanager
+def client_in_background(
+    scheduler: str | None = None, workers: int | None = None
+) -> Iterator[Callable[[], Any]]:
+    """:func:`open_client` on a background thread, so that the caller verifies and plans its
+    runs while the cluster starts (a local cluster of 2 workers takes about 3 s to start,
+    verifying the paper campaign's 6161 captures about 6 s). Yields a function that waits for
+    the client and returns it (or raises what starting it raised); the client and its cluster
+    are closed on exit, also when the function was never called."""
+    box: dict[str, Any] = {}
+    stack = ExitStack()
+
+    def start() -> None:
+        try:
+            box["client"] = stack.enter_context(open_client(scheduler, workers))
+        except BaseException as exc:  # re-raised by get() on the caller's thread
+            box["error"] = exc
+
+    thread = threading.Thread(target=start, name="mmsense-cluster-start", daemon=True)
+    thread.start()
+
+    def get() -> Any:
+        thread.join()
+        if "error" in box:
+            raise box["error"]
+        return box["client"]
+
+    try:
+        yield get
+    finally:
+        thread.join()
+        stack.close()
 
 
 @contextmanager

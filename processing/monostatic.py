@@ -666,4 +666,5 @@ def process_run(
     In this process for ``workers=1``; on ``client`` (a ``dask.distributed.Client``) if given;
     otherwise on a local Dask cluster of ``workers`` processes (``processing.pipeline.process``).
     """
-    return process(PIPELINE, plan_run(run_path, figures=figures), workers=workers, client=client)
+    plan = functools.partial(plan_run, run_path, figures=figures)
+    return process(PIPELINE, plan, workers=workers, client=client)

@@ -139,16 +139,31 @@ def run_in_process(pipeline: Pipeline, plan: RunPlan) -> dict[str, Any]:
 
 
 def process(
-    pipeline: Pipeline, plan: RunPlan, *, workers: int | None = None, client: Any = None
+    pipeline: Pipeline,
+    plan: RunPlan | Callable[[], RunPlan],
+    *,
+    workers: int | None = None,
+    client: Any = None,
 ) -> dict[str, Any]:
     """One run: on ``client`` (a ``dask.distributed.Client``) if given; in this process for
     ``workers == 1`` or a single part; otherwise on a local Dask cluster of ``workers``
-    processes (default: one per core) made for this call."""
-    if client is None and (workers == 1 or len(plan.parts) <= 1):
-        return run_in_process(pipeline, plan)
-    from processing.cluster import local_client, submit
+    processes (default: one per core) made for this call.
 
-    if client is not None:
-        return submit(client, pipeline, plan).result.result()
-    with local_client(workers) as local:
-        return submit(local, pipeline, plan).result.result()
+    ``plan`` is the run's plan or a function that makes it (``pipeline.plan`` with its
+    arguments bound): given a function and a local cluster to make, the cluster starts on a
+    background thread while the plan verifies the captures
+    (:func:`processing.cluster.client_in_background`)."""
+    from processing.cluster import client_in_background, submit
+
+    if client is not None or workers == 1 or not callable(plan):
+        planned = plan() if callable(plan) else plan
+        if client is None and (workers == 1 or len(planned.parts) <= 1):
+            return run_in_process(pipeline, planned)
+        if client is not None:
+            return submit(client, pipeline, planned).result.result()
+        plan = planned
+    with client_in_background(None, workers) as local:
+        planned = plan() if callable(plan) else plan
+        if len(planned.parts) <= 1:
+            return run_in_process(pipeline, planned)
+        return submit(local(), pipeline, planned).result.result()

@@ -14,6 +14,7 @@ import json
 import os
 import shutil
 import signal
+import threading
 import time
 from pathlib import Path
 
@@ -144,3 +145,16 @@ def test_local_workers_keep_glibc_malloc_defaults(monkeypatch: pytest.MonkeyPatc
 
     with local_client(1) as client:
         assert set(client.run(_malloc_trim_threshold).values()) == {None}
+
+
+def test_a_local_cluster_started_while_planning_gives_the_same_files(runs, tmp_path) -> None:
+    """process_run(workers=2) plans (verifying every capture) while its local cluster starts on
+    a background thread (processing.cluster.client_in_background): same bytes as one process;
+    a run that cannot be planned is its pipeline's error, and the cluster is closed."""
+    run, reference = runs["a"]
+    metrics = monostatic.process_run(_fresh(run), workers=2)
+    assert metrics["workers"] == 2
+    assert _outputs(run) == reference
+    with pytest.raises(monostatic.ProcessingError, match="not a run directory"):
+        monostatic.process_run(tmp_path / "nothing-here", workers=2)
+    assert "mmsense-cluster-start" not in {t.name for t in threading.enumerate()}
