@@ -86,8 +86,9 @@ def test_suite_dry_runs_capture_and_write_every_output(suite_runs) -> None:
 def test_tracking_and_smoothing_improve_on_the_ista_detections_over_the_suite(
     suite_runs,
 ) -> None:
-    """Over the scenes, the smoothed map scores better than the ISTA detections at the median
-    (measured 0.85: ratios 0.85, 0.99, 0.79 on these three scenes) and holds fewer false points
+    """Over the scenes, the smoothed map's point targets score better than the ISTA detections
+    at the median (measured 0.78: ratios 0.63, 0.99, 0.78 on these three scenes; over every
+    smoothed point, diffuse patches too, 0.78, 0.99, 0.80) and hold fewer false points
     than the ISTA map in every scene (what confirmation, deletion and the reliability test
     remove); every scene's tracker confirmed some tracks and left tentative ones out."""
     ratios = [m["gospa_smoothed_over_ista"] for _, m in suite_runs]
