@@ -66,6 +66,7 @@ __all__ = [
     "HornAntenna",
     "as_angles_deg",
     "combined_pattern",
+    "horn_pair_field",
     "wrap_angle_deg",
 ]
 
@@ -196,6 +197,22 @@ class HornAntenna:
     def field(self, theta_deg: ArrayLike, elevation_deg: ArrayLike | None = None) -> np.ndarray:
         """Real, non-negative amplitude pattern sqrt(G(theta, e)) (a horn has no phase steering)."""
         return np.sqrt(self.gain_linear(theta_deg, elevation_deg))
+
+    def floor_sector(self) -> tuple[float, float, float] | None:
+        """(azimuth half-width deg, elevation half-width deg, floor dBi) of the model's main
+        lobe: the gain is above its side-lobe floor G0 + sidelobe_floor_db only inside the
+        ellipse (theta / a)**2 + (e / b)**2 < 1, a = theta_3dB sqrt(-floor_db / 12) and b the
+        same of the elevation beamwidth (where the parabolic law of the module docstring
+        meets the floor), and is the floor everywhere else. None for a measured table (it may
+        touch its floor anywhere) and for a main lobe wider than the circle."""
+        if self._table is not None:
+            return None
+        depth = math.sqrt(-self.sidelobe_floor_db / _PARABOLIC_MAIN_LOBE_DB)
+        azimuth_deg = self._beamwidth_3db_deg * depth
+        if azimuth_deg >= 180.0:
+            return None
+        elevation_deg = self.elevation_beamwidth_3db_deg * depth
+        return azimuth_deg, elevation_deg, self.peak_gain_dbi + self.sidelobe_floor_db
 
     @property
     def beamwidth_3db_deg(self) -> float:
@@ -397,6 +414,23 @@ def combined_pattern(
     theta_tx = as_angles_deg(theta_deg)
     theta_rx = theta_tx if theta_rx_deg is None else as_angles_deg(theta_rx_deg, "theta_rx_deg")
     return np.asarray(tx.field(theta_tx)) * np.asarray(rx.field(theta_rx))
+
+
+def horn_pair_field(
+    tx: HornAntenna,
+    theta_tx_deg: ArrayLike,
+    rx: HornAntenna,
+    theta_rx_deg: ArrayLike,
+    elevation_tx_deg: ArrayLike | None = None,
+    elevation_rx_deg: ArrayLike | None = None,
+) -> np.ndarray:
+    """field_tx(theta_tx, e_tx) field_rx(theta_rx, e_rx) of two horns, as one power:
+    10**((G_tx + G_rx) / 20) (a horn's field is the real sqrt(G), so the product of the two
+    square roots of two powers is one power of the summed gains in dB; equal to rounding)."""
+    gain_db = tx.gain_dbi(theta_tx_deg, elevation_tx_deg) + rx.gain_dbi(
+        theta_rx_deg, elevation_rx_deg
+    )
+    return 10.0 ** (gain_db / 20.0)
 
 
 def cart_antenna_positions(

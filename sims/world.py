@@ -51,13 +51,14 @@ from scipy import sparse, special
 
 from acquisition.fft_length import fast_fft_length
 from acquisition.scenario import Scenario
-from instruments.antennas import Antenna, cart_antenna_positions
+from instruments.antennas import Antenna, HornAntenna, cart_antenna_positions, horn_pair_field
 from instruments.codebook import DftCodebook
 from sims.channel import (
     BOLTZMANN_J_K,
     Paths,
     path_amplitudes,
     trace_paths,
+    wrap_deg,
 )
 
 SINC_HALF_TAPS = 24  # one-sided length of the windowed-sinc fractional delay, in samples
@@ -83,7 +84,7 @@ def _isotropic(theta_deg: np.ndarray) -> np.ndarray:
     return np.ones_like(np.asarray(theta_deg, dtype=float), dtype=complex)
 
 
-@dataclass(frozen=True)
+@dataclass
 class _TapKernel:
     """The (T, P) tap kernel of one set of paths on one tap span, as a sparse matrix: path p's
     windowed sinc is non-zero only within SINC_HALF_TAPS + 1 samples of its delay, so each
@@ -94,6 +95,11 @@ class _TapKernel:
     matrix: sparse.csr_array  # taps x paths, real
     rf_hz: float  # the transmit RF centre the phases are for
     phase: np.ndarray  # e^{-j2π f_tx τ_p}, (P,)
+    # for the side-lobe-floor split (horn_taps): the kernel by columns, a · phase and its
+    # taps, made on first use
+    _columns: sparse.csc_array | None = field(default=None, init=False, repr=False)
+    _gain_phase: np.ndarray | None = field(default=None, init=False, repr=False)
+    _gain_taps: np.ndarray | None = field(default=None, init=False, repr=False)
 
     def taps(self, amplitudes: np.ndarray) -> np.ndarray:
         """h[k] = sum_p w_p kernel[k, p] for w = amplitudes · phase: two real sparse products
@@ -103,6 +109,73 @@ class _TapKernel:
         h.real = self.matrix @ np.ascontiguousarray(w.real)
         h.imag = self.matrix @ np.ascontiguousarray(w.imag)
         return h
+
+    def horn_taps(self, tx: tuple[HornAntenna, float], rx: tuple[HornAntenna, float]) -> np.ndarray:
+        """The taps of :meth:`taps` (path_amplitudes of both fields) between two horns, each
+        given as (horn, heading deg), without evaluating their patterns on every path: a
+        horn's gain is its side-lobe floor outside its main-lobe ellipse
+        (``HornAntenna.floor_sector``). With f0 = field_tx field_rx on both floors, the
+        amplitude of path p is a_p f0 + a_p (g_p - f0) for g_p = g_tx g_rx, and g_p = f0
+        exactly unless p leaves or arrives inside a main lobe, so
+
+            h = f0 K(a · phase) + K_S((a g - a f0) · phase)|_S,
+
+        S those paths (about a tenth of the ray-traced corridor's 8000 at any heading of the
+        paper's horns): the first product is the same at every heading (made once per
+        kernel), the patterns are evaluated (``horn_pair_field``: one power for both horns)
+        and the kernel multiplied on S alone. The same sums as :meth:`taps` in another order:
+        equal to rounding (a relative 1e-15)."""
+        (tx_horn, tx_deg), (rx_horn, rx_deg) = tx, rx
+        tx_sector, rx_sector = tx_horn.floor_sector(), rx_horn.floor_sector()
+        if tx_sector is None or rx_sector is None:
+            raise ValueError("horn_taps needs two horns with a side-lobe floor")
+        paths = self.paths
+        if self._gain_taps is None:
+            self._gain_phase = paths.gain * self.phase
+            self._gain_taps = self.taps(paths.gain)
+            self._columns = self.matrix.tocsc()
+        f0 = 10.0 ** ((tx_sector[2] + rx_sector[2]) / 20.0)
+        near = _in_main_lobe(paths.aod_deg, paths.zod_deg, tx_deg, tx_sector)
+        near |= _in_main_lobe(paths.aoa_deg, paths.zoa_deg, rx_deg, rx_sector)
+        which = np.flatnonzero(near)
+        h = self._gain_taps * f0
+        if which.size:
+            three_d = bool(np.any(paths.zod_deg != 0.0) or np.any(paths.zoa_deg != 0.0))
+            g = horn_pair_field(
+                tx_horn,
+                wrap_deg(paths.aod_deg[which] - tx_deg),
+                rx_horn,
+                wrap_deg(paths.aoa_deg[which] - rx_deg),
+                paths.zod_deg[which] if three_d else None,
+                paths.zoa_deg[which] if three_d else None,
+            )
+            g -= f0
+            w = self._gain_phase[which] * g
+            columns = self._columns[:, which]
+            h.real += columns @ np.ascontiguousarray(w.real)
+            h.imag += columns @ np.ascontiguousarray(w.imag)
+        return h
+
+
+def _in_main_lobe(
+    azimuth_deg: np.ndarray,
+    elevation_deg: np.ndarray,
+    heading_deg: float,
+    sector: tuple[float, float, float],
+) -> np.ndarray:
+    """Whether each direction (azimuth in (-180, 180], elevation) lies inside the main-lobe
+    ellipse ``sector`` (``HornAntenna.floor_sector``) of a horn at ``heading_deg``: with
+    the heading wrapped too, the azimuth offset on the circle is |a - h| or 360 - |a - h|
+    (no modulo over the paths)."""
+    half_az, half_el, _ = sector
+    gap = np.abs(azimuth_deg - wrap_deg(float(heading_deg)))
+    np.minimum(gap, 360.0 - gap, out=gap)
+    gap *= 1.0 / half_az
+    gap *= gap
+    el = elevation_deg * (1.0 / half_el)
+    el *= el
+    gap += el
+    return gap < 1.0
 
 
 def _tap_matrix(delay_samples: np.ndarray, k_lo: int, k_hi: int) -> sparse.csr_array:
@@ -194,6 +267,15 @@ class Node:
         if self.antenna is not None:
             return self.antenna.field
         return _isotropic
+
+    def floor_horn(self) -> bool:
+        """Whether the node is a horn model with a side-lobe floor (``HornAntenna.floor_sector``
+        not None): a phased array, a measured table or an isotropic node is not."""
+        return (
+            self.codebook is None
+            and isinstance(self.antenna, HornAntenna)
+            and self.antenna.floor_sector() is not None
+        )
 
     def beam_runs(self, t0_s: float, n: int, fs: float) -> list[tuple[int, int, int]]:
         """Runs (start, stop, beam) of sample indices 0..n-1 at t0_s + i/fs holding one beam.
@@ -605,14 +687,6 @@ class World:
         """
         paths, tx, rx, fs, k_lo, k_hi = link.paths, link.tx, link.rx, link.fs, link.k_lo, link.k_hi
         f_tx = link.tr.rf_center_hz
-        if amplitudes is None:
-            amplitudes = path_amplitudes(
-                paths,
-                tx_field=tx.field_for_beam(tx_beam),
-                rx_field=rx.field_for_beam(rx_beam),
-                tx_heading_deg=tx.heading_deg(),
-                rx_heading_deg=rx.heading_deg(),
-            )
         # The tap kernel and the paths' carrier phases do not depend on the beams: kept for the
         # last paths, so a scan over many beam pairs at one pose (10^4 ray-traced paths)
         # computes them once.
@@ -623,6 +697,17 @@ class World:
             matrix = kernel.matrix if same_taps else _tap_matrix(paths.delay_s * fs, k_lo, k_hi)
             phase = np.exp(-2j * np.pi * f_tx * paths.delay_s)
             kernel = self._tap_kernel = _TapKernel(paths, span, matrix, f_tx, phase)
+        if amplitudes is None:
+            tx_deg, rx_deg = tx.heading_deg(), rx.heading_deg()
+            if tx.floor_horn() and rx.floor_horn():  # most paths on both side-lobe floors
+                return kernel.horn_taps((tx.antenna, tx_deg), (rx.antenna, rx_deg))
+            amplitudes = path_amplitudes(
+                paths,
+                tx_field=tx.field_for_beam(tx_beam),
+                rx_field=rx.field_for_beam(rx_beam),
+                tx_heading_deg=tx_deg,
+                rx_heading_deg=rx_deg,
+            )
         return kernel.taps(amplitudes)
 
     def noise_power_mw(self, name: str, sample_rate_hz: float) -> float:

@@ -12,6 +12,7 @@ from instruments.antennas import (
     AntennaPatternError,
     HornAntenna,
     combined_pattern,
+    horn_pair_field,
     wrap_angle_deg,
 )
 from instruments.codebook import (
@@ -102,6 +103,47 @@ def test_combined_pattern_is_product_of_fields():
     assert two_way_db[1] == pytest.approx(17.0 + 18.0 - 12.0 * (8.5 / 20.0) ** 2, abs=1e-9)
     sep = combined_pattern(tx, rx, [8.5], theta_rx_deg=[0.0])
     assert 20 * np.log10(np.abs(sep[0])) == pytest.approx(17.0 + 18.0, abs=0.01)
+
+
+@pytest.mark.parametrize(
+    ("beamwidth_deg", "floor_db", "elevation_bw_deg"), [(17.0, -30.0, None), (40.0, -20.0, 25.0)]
+)
+def test_floor_sector_is_where_the_gain_leaves_its_floor(beamwidth_deg, floor_db, elevation_bw_deg):
+    horn = HornAntenna(20.0, beamwidth_deg, floor_db, elevation_bw_deg)
+    half_az, half_el, floor_dbi = horn.floor_sector()
+    assert floor_dbi == 20.0 + floor_db
+    theta, el = np.meshgrid(np.linspace(-180.0, 180.0, 721), np.linspace(-90.0, 90.0, 361))
+    g = horn.gain_dbi(theta, el)
+    radius = (theta / half_az) ** 2 + (el / half_el) ** 2
+    assert np.all(g[radius > 1.0 + 1e-9] == floor_dbi)  # outside the ellipse: the floor, exactly
+    np.testing.assert_allclose(g[radius >= 1.0], floor_dbi, rtol=0, atol=1e-9)  # its rim
+    assert np.all(g[radius < 1.0 - 1e-9] > floor_dbi)  # inside: above it
+    assert horn.gain_dbi(half_az) == pytest.approx(floor_dbi, abs=1e-9)  # it meets the floor
+    assert horn.gain_dbi(0.0, half_el) == pytest.approx(floor_dbi, abs=1e-9)
+
+
+def test_floor_sector_is_none_for_a_table_and_a_lobe_wider_than_the_circle(tmp_path):
+    angles = np.arange(-180.0, 180.0, 1.0)
+    path = _write_csv(tmp_path / "horn.csv", angles, _parabolic_db(angles, 18.0, 22.0, -25.0))
+    assert HornAntenna.from_csv(path).floor_sector() is None
+    assert HornAntenna(10.0, 120.0, -40.0).floor_sector() is None  # 120 sqrt(40/12) > 180 deg
+
+
+def test_horn_pair_field_is_the_product_of_the_two_fields():
+    tx, rx = HornAntenna(), HornAntenna(15.0, 30.0, -25.0, 45.0)
+    rng = np.random.default_rng(3)
+    theta_tx, theta_rx = rng.uniform(-180.0, 180.0, (2, 500))
+    el_tx, el_rx = rng.uniform(-60.0, 60.0, (2, 500))
+    np.testing.assert_allclose(
+        horn_pair_field(tx, theta_tx, rx, theta_rx, el_tx, el_rx),
+        tx.field(theta_tx, el_tx) * rx.field(theta_rx, el_rx),
+        rtol=1e-13,
+    )
+    np.testing.assert_allclose(
+        horn_pair_field(tx, theta_tx, rx, theta_rx),
+        tx.field(theta_tx) * rx.field(theta_rx),
+        rtol=1e-13,
+    )
 
 
 # --------------------------------------------------------------------------------------------

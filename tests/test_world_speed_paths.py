@@ -3,10 +3,15 @@
 A long record's noise is drawn on the world's noise thread while the channel is worked out, and
 a looped waveform's circular response is added to the record block by block instead of being
 laid out first. Both must give the same bits as the plain way: the noise drawn where it is
-asked for, and the period laid out end to end and added slice by slice.
+asked for, and the period laid out end to end and added slice by slice. Between two horns the
+taps are formed from the paths in their main lobes alone (the others sit on both side-lobe
+floors): the same taps as the patterns evaluated on every path, to rounding.
 """
 
 from __future__ import annotations
+
+import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -15,7 +20,8 @@ import sims.world as world_module
 from acquisition.nr import UplinkRadarWaveform
 from acquisition.scenario import load_scenario
 from instruments.antennas import HornAntenna, cart_antenna_positions
-from sims.world import World, _add_period
+from sims.channel import path_amplitudes, trace_paths
+from sims.world import Node, World, _add_period, _tap_matrix, _TapKernel
 
 CARRIER_HZ = 28e9
 
@@ -77,3 +83,82 @@ def test_noise_drawn_on_the_noise_thread_gives_the_same_bits(
     plain_world.transmissions.clear()
     bare = plain_world.receive("rx", starts[1], n, fs, CARRIER_HZ)
     assert bare.tobytes() != threaded[1].tobytes()
+
+
+def corridor_kernel(three_d: bool) -> _TapKernel:
+    """The tap kernel of the corridor's image-method paths (LOS, reflections, lockers, diffuse
+    wall patches) at 491.52 MS/s; ``three_d`` gives every path a random elevation either way
+    (as the ray tracer's floor and ceiling bounces have) and spreads the azimuths over the
+    whole circle, across the +/-180 deg wrap."""
+    tx, rx = cart_antenna_positions((18.0, 1.0), 0.0, 0.6)
+    paths = trace_paths(load_scenario("tampere_corridor"), tx, rx, carrier_hz=CARRIER_HZ)
+    if three_d:
+        rng = np.random.default_rng(11)
+        n = len(paths)
+        paths = dataclasses.replace(
+            paths,
+            aod_deg=rng.uniform(-180.0, 180.0, n),
+            aoa_deg=rng.uniform(-180.0, 180.0, n),
+            zod_deg=rng.uniform(-70.0, 70.0, n),
+            zoa_deg=rng.uniform(-70.0, 70.0, n),
+        )
+    fs = 491.52e6
+    delay = paths.delay_s * fs
+    k_lo = math.floor(delay.min()) - world_module.SINC_HALF_TAPS
+    k_hi = math.ceil(delay.max()) + world_module.SINC_HALF_TAPS
+    phase = np.exp(-2j * np.pi * CARRIER_HZ * paths.delay_s)
+    return _TapKernel(paths, (fs, k_lo, k_hi), _tap_matrix(delay, k_lo, k_hi), CARRIER_HZ, phase)
+
+
+@pytest.mark.parametrize("three_d", [False, True])
+@pytest.mark.parametrize(("tx_deg", "rx_deg"), [(0.0, 0.0), (47.0, 40.0), (179.0, -178.5)])
+def test_horn_taps_are_the_taps_of_both_patterns_on_every_path(
+    three_d: bool, tx_deg: float, rx_deg: float
+) -> None:
+    kernel = corridor_kernel(three_d)
+    tx = HornAntenna()  # the paper's PE9851A-20: 20 dBi, 17 deg, floor -30 dB
+    rx = HornAntenna(15.0, 30.0, -25.0, elevation_beamwidth_3db_deg=45.0)
+    paths = kernel.paths
+    reference = kernel.taps(
+        path_amplitudes(
+            paths,
+            tx_field=tx.field,
+            rx_field=rx.field,
+            tx_heading_deg=tx_deg,
+            rx_heading_deg=rx_deg,
+        )
+    )
+    got = kernel.horn_taps((tx, tx_deg), (rx, rx_deg))
+    np.testing.assert_allclose(got, reference, rtol=0, atol=1e-12 * np.abs(reference).max())
+    # the main lobes matter: the taps with every path on both floors are other taps
+    floors = kernel.taps(paths.gain * 10 ** ((tx.floor_sector()[2] + rx.floor_sector()[2]) / 20))
+    assert np.abs(floors - reference).max() > 1e-3 * np.abs(reference).max()
+
+
+@pytest.mark.parametrize("periodic", [True, False])
+def test_horn_receive_equals_the_pattern_on_every_path(
+    monkeypatch: pytest.MonkeyPatch, periodic: bool
+) -> None:
+    """World.receive between horns, through the main-lobe taps and through the patterns
+    evaluated on every path (Node.floor_horn False), looped and written out."""
+    wf = UplinkRadarWaveform(n_symbols=2, seed=3)
+    fs, n = wf.sample_rate_hz, wf.n_samples
+
+    def record() -> np.ndarray:
+        world = World(load_scenario("tampere_corridor"), seed=5)
+        tx, rx = cart_antenna_positions((31.0, 1.0), 20.0, 0.6)
+        world.add_node("tx", tx, 35.0, antenna=HornAntenna())
+        world.add_node("rx", rx, 28.0, antenna=HornAntenna(18.0, 22.0))
+        x = wf.time_samples() * 1e-2
+        world.transmit(
+            "tx", 0.0, x if periodic else np.tile(x, 3), fs, CARRIER_HZ, periodic=periodic
+        )
+        return world.receive("rx", n / fs, n, fs, CARRIER_HZ, noise=False)
+
+    fast = record()
+    monkeypatch.setattr(Node, "floor_horn", lambda self: False)
+    every_path = record()
+    assert np.max(np.abs(every_path)) > 0
+    # equal to rounding: the taps to 1e-15, the looped record to its complex64 transforms
+    atol = (1e-6 if periodic else 1e-12) * np.max(np.abs(every_path))
+    np.testing.assert_allclose(fast, every_path, rtol=0, atol=atol)
