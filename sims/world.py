@@ -724,25 +724,35 @@ class World:
         rf_center_hz: float,
         *,
         noise: bool = True,
+        dtype: str = "complex128",
     ) -> np.ndarray:
         """I/Q at node ``name``'s antenna port for ``n_samples`` from world time ``t0_s``.
 
-        Returns complex128 in sqrt(mW). Deterministic for the same world, node, start sample
-        and length (noise is seeded from them), so the same capture repeats byte for byte.
+        Returns ``dtype`` in sqrt(mW) (a name, so it travels to a ``RemoteWorld`` as it is):
+        "complex128" (the default), or "complex64", half the memory traffic, for a receiver
+        that quantises to far fewer than float32's 24 bits anyway (an ADC: float32 rounding,
+        a relative 6e-8, is a thousandth of a 14-bit LSB at full scale). Deterministic for
+        the same world, node, start sample, length and dtype (noise is seeded from them), so
+        the same capture repeats byte for byte.
         """
         n = int(n_samples)
         fs = float(sample_rate_hz)
         if n <= 0:
             raise SimulationError(f"node {name!r}: n_samples must be positive, got {n}")
+        if np.dtype(dtype) not in (np.complex128, np.complex64):
+            raise SimulationError(
+                f"node {name!r}: dtype must be complex128 or complex64, got {dtype!r}"
+            )
+        dtype = np.dtype(dtype)
         n0 = round(t0_s * fs)  # first output sample on the fs grid
         # A long record's noise is drawn on the world's noise thread while this one works out
         # the channel (both release the GIL in their numerical kernels); the transmissions are
         # added to it in the same order as ever, so the samples are the same bits.
         drawing = noise and n >= NOISE_THREAD_MIN_SAMPLES
         if drawing:
-            y_future = self._noise_thread().submit(self._noise, name, n0, n, fs)
+            y_future = self._noise_thread().submit(self._noise, name, n0, n, fs, dtype)
         else:
-            y = self._noise(name, n0, n, fs) if noise else np.zeros(n, dtype=complex)
+            y = self._noise(name, n0, n, fs, dtype) if noise else np.zeros(n, dtype=dtype)
         with self._lock:
             rx = self.node(name)
             rx_runs = rx.beam_runs(n0 / fs, n, fs)
@@ -766,17 +776,26 @@ class World:
                 self._noise_executor = ThreadPoolExecutor(1, thread_name_prefix="world-noise")
             return self._noise_executor
 
-    def _noise(self, name: str, n0: int, n: int, fs: float) -> np.ndarray:
-        """n samples of node ``name``'s receiver noise from sample n0 (complex128, sqrt(mW)).
+    def _noise(
+        self, name: str, n0: int, n: int, fs: float, dtype: Any = np.complex128
+    ) -> np.ndarray:
+        """n samples of node ``name``'s receiver noise from sample n0 (``dtype``, sqrt(mW)).
 
         Seeded from (world seed, node, start sample, length), so a capture repeats byte for
         byte. 2n float32 Gaussians (I, Q interleaved; the float32 ziggurat is the cheapest
-        draw, and 24-bit draws are far finer than the noise) drawn into a buffer kept per
-        thread and scaled straight into the complex128 output, which the transmissions are
-        then added to: no zeroed output, no temporaries.
+        draw, and 24-bit draws are far finer than the noise), which the transmissions are
+        then added to: no zeroed output, no temporaries. In complex64 they are drawn straight
+        into the output and scaled in place; in complex128 into a buffer kept per thread and
+        scaled into the output. The same draws either way.
         """
         sigma = math.sqrt(self.noise_power_mw(name, fs) / 2)
         key = [self.seed, zlib.crc32(name.encode()), n0 & 0xFFFFFFFF, (n0 >> 32) & 0xFFFF, n]
+        if dtype == np.complex64:
+            y = np.empty(n, dtype=np.complex64)
+            draws = y.view(np.float32)
+            np.random.default_rng(key).standard_normal(dtype=np.float32, out=draws)
+            draws *= np.float32(sigma)
+            return y
         buffer = getattr(self._draws, "buffer", None)
         if buffer is None or buffer.size < 2 * n:
             buffer = self._draws.buffer = np.empty(2 * n, dtype=np.float32)
@@ -834,7 +853,7 @@ class World:
             c = tr.circular_response(h)
 
         def add(acc: np.ndarray) -> None:
-            out = acc if df == 0 else np.zeros(n, dtype=complex)
+            out = acc if df == 0 else np.zeros(n, dtype=acc.dtype)
             if c is not None:
                 period = len(tr.samples)
                 _add_period(out, c, period, (n0 - k_lo - a0) % period)

@@ -162,3 +162,19 @@ def test_horn_receive_equals_the_pattern_on_every_path(
     # equal to rounding: the taps to 1e-15, the looped record to its complex64 transforms
     atol = (1e-6 if periodic else 1e-12) * np.max(np.abs(every_path))
     np.testing.assert_allclose(fast, every_path, rtol=0, atol=atol)
+
+
+def test_a_complex64_record_is_the_complex128_record_to_float32_rounding() -> None:
+    world, fs, period = corridor_world()
+    n = period + 5000
+    for noise in (True, False):
+        wide = world.receive("rx", 0.3 * period / fs, n, fs, CARRIER_HZ, noise=noise)
+        narrow = world.receive(
+            "rx", 0.3 * period / fs, n, fs, CARRIER_HZ, noise=noise, dtype="complex64"
+        )
+        assert wide.dtype == np.complex128 and narrow.dtype == np.complex64
+        # the same noise draws and transmissions: float32 rounding apart (a relative 6e-8
+        # of each value, a few of the record's largest after the sums)
+        np.testing.assert_allclose(narrow, wide, rtol=0, atol=1e-6 * np.abs(wide).max())
+    with pytest.raises(world_module.SimulationError, match="complex128 or complex64"):
+        world.receive("rx", 0.0, 100, fs, CARRIER_HZ, dtype="float64")

@@ -396,7 +396,13 @@ class SimulatedVst:
     def capture_volts(
         self, t0_s: float, n: int, fs: float, if_hz: float, reference_level_dbm: float
     ) -> np.ndarray:
-        """The RFSA's I/Q record (complex128, volts) of ``n`` samples from world time t0_s."""
+        """The RFSA's I/Q record (complex64, volts) of ``n`` samples from world time t0_s.
+
+        In complex64 from the antenna port on (``World.receive(dtype="complex64")``): the ADC
+        keeps ``adc_bits`` (14) of float32's 24, so float32 rounding (a relative 6e-8, under
+        a thousandth of an LSB at full scale) moves a quantised value only when it lies that
+        close to a rounding boundary.
+        """
         with self._lock:
             self._emit(t0_s)
             rx_state = self._lo_state(self.rx_lo)
@@ -404,7 +410,9 @@ class SimulatedVst:
         n0 = round(t0_s * fs)
         y: np.ndarray | None = None  # the first band's record is used as the sum, in place
         for k, (rf_hz, inverted) in enumerate(bands):
-            part = self.world.receive(self.rx_node, t0_s, n, fs, rf_hz, noise=(k == 0))
+            part = self.world.receive(
+                self.rx_node, t0_s, n, fs, rf_hz, noise=(k == 0), dtype="complex64"
+            )
             if k > 0:  # the image band's own, independent thermal noise
                 part += self._noise(self.world.noise_power_mw(self.rx_node, fs), n0, n, k)
             if inverted:
@@ -413,15 +421,14 @@ class SimulatedVst:
                 y = part
             else:
                 y += part
+        volts_per_unit = VOLTS_PER_SQRT_MW
         if y is None:  # no conversion: only the analyzer's own noise
             f = 10.0 ** (self.rfsa_noise_figure_db / 10.0)
-            y = self._noise(BOLTZMANN_J_K * NOISE_TEMPERATURE_K * fs * f * 1e3, n0, n, 99)
+            noise = self._noise(BOLTZMANN_J_K * NOISE_TEMPERATURE_K * fs * f * 1e3, n0, n, 99)
+            y = noise.astype(np.complex64)
         else:
-            gain = dbm_to_sqrt_mw(self.rx_gain_db)
-            if gain != 1.0:  # 0 dB (the default) spares a pass over the record
-                y *= gain
-        y *= VOLTS_PER_SQRT_MW
-        return self._digitize(y, reference_level_dbm)
+            volts_per_unit *= dbm_to_sqrt_mw(self.rx_gain_db)
+        return self._digitize(y, reference_level_dbm, volts_per_unit)
 
     def _noise(self, power_mw: float, n0: int, n: int, stream: int) -> np.ndarray:
         key = [
@@ -436,24 +443,28 @@ class SimulatedVst:
         sigma = math.sqrt(power_mw / 2.0)
         return sigma * (rng.standard_normal(n) + 1j * rng.standard_normal(n))
 
-    def _digitize(self, volts: np.ndarray, reference_level_dbm: float) -> np.ndarray:
-        """Clip the envelope at full scale and quantise I and Q to ``adc_bits``, in place on
-        ``volts`` (complex128, which it returns)."""
+    def _digitize(
+        self, record: np.ndarray, reference_level_dbm: float, volts_per_unit: float = 1.0
+    ) -> np.ndarray:
+        """The record (complex, in units of ``volts_per_unit`` volts) in volts, its envelope
+        clipped at full scale and I and Q quantised to ``adc_bits``, in place on ``record``
+        (which it returns): scaled to LSBs in one pass, rounded, scaled back to volts."""
         full_scale = self.full_scale_volts(reference_level_dbm)
-        components = volts.view(np.float64)  # I and Q interleaved
+        lsb = full_scale / 2.0 ** (self.adc_bits - 1)
+        components = record.view(record.real.dtype)  # I and Q interleaved
+        components *= volts_per_unit / lsb
+        full_scale_lsb = 2.0 ** (self.adc_bits - 1)
         # no envelope reaches full scale while every component is within full_scale/sqrt(2):
         # two reductions then spare the magnitudes (a hypot per sample) of an unclipped record
-        bound = full_scale / math.sqrt(2.0)
+        bound = full_scale_lsb / math.sqrt(2.0)
         if components.size and max(components.max(), -components.min()) > bound:
-            magnitude = np.abs(volts)
-            over = magnitude > full_scale
+            magnitude = np.abs(record)
+            over = magnitude > full_scale_lsb
             if np.any(over):
-                volts[over] *= full_scale / magnitude[over]
-        lsb = full_scale / 2.0 ** (self.adc_bits - 1)
-        components /= lsb
+                record[over] *= full_scale_lsb / magnitude[over]
         np.round(components, out=components)
         components *= lsb
-        return volts
+        return record
 
     def wait_for_record(self, t_end_s: float, timeout_s: float) -> bool:
         """Let world time reach ``t_end_s`` (a record's end): advance a virtual clock, or
