@@ -318,7 +318,18 @@ def _verified(run_dir) -> tuple[int | None, list]:
 
 def _process_runs(runs, workers, scheduler) -> int:
     """Plan every run, process them all (in this process for one worker or one part, else
-    on one Dask cluster: processing.cluster), then report each run."""
+    on one Dask cluster: processing.cluster), then report each run. A local cluster starts on
+    a background thread while the runs are verified and planned
+    (processing.cluster.client_in_background)."""
+    from processing.cluster import client_in_background
+
+    if scheduler is not None or workers == 1:
+        return _plan_and_process(runs, workers, scheduler, None)
+    with client_in_background(None, workers) as local:
+        return _plan_and_process(runs, workers, scheduler, local)
+
+
+def _plan_and_process(runs, workers, scheduler, local) -> int:
     from processing.pipeline import pipeline_for, run_in_process
 
     console = _console()
@@ -347,7 +358,7 @@ def _process_runs(runs, workers, scheduler) -> int:
                 outcomes.append(exc)
     else:
         try:
-            outcomes = _on_cluster(console, planned, workers, scheduler)
+            outcomes = _on_cluster(console, planned, workers, scheduler, local)
         except ConnectionError as exc:
             print(f"process: {exc}", file=sys.stderr)
             return EXIT_BAD_INPUT
@@ -356,10 +367,15 @@ def _process_runs(runs, workers, scheduler) -> int:
     return max(codes)
 
 
-def _on_cluster(console, planned, workers, scheduler) -> list:
+def _on_cluster(console, planned, workers, scheduler, local=None) -> list:
+    """Process the planned runs on the scheduler's cluster, or on the local cluster that
+    ``local()`` returns (already starting), or on a new local one."""
+    from contextlib import nullcontext
+
     from processing.cluster import dashboard_link, open_client, process_many
 
-    with open_client(scheduler, workers) as client:
+    cluster = nullcontext(local()) if local is not None else open_client(scheduler, workers)
+    with cluster as client:
         link = dashboard_link(client)
         where = scheduler or f"a local cluster of {workers or 'one worker per core'}"
         console.print(f"processing {len(planned)} run(s) on {where}")
