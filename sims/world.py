@@ -88,27 +88,53 @@ def _isotropic(theta_deg: np.ndarray) -> np.ndarray:
 class _TapKernel:
     """The (T, P) tap kernel of one set of paths on one tap span, as a sparse matrix: path p's
     windowed sinc is non-zero only within SINC_HALF_TAPS + 1 samples of its delay, so each
-    path has at most 2 (SINC_HALF_TAPS + 1) taps of the T the span holds."""
+    path has at most 2 (SINC_HALF_TAPS + 1) taps of the T the span holds. Kept by columns
+    (one per path, as ``_tap_columns`` builds it); by rows for :meth:`taps`, made on first
+    use."""
 
     paths: Paths
     span: tuple[float, int, int]  # (fs, k_lo, k_hi)
-    matrix: sparse.csr_array  # taps x paths, real
+    columns: sparse.csc_array  # taps x paths, real
     rf_hz: float  # the transmit RF centre the phases are for
     phase: np.ndarray  # e^{-j2π f_tx τ_p}, (P,)
-    # for the side-lobe-floor split (horn_taps): the kernel by columns, a · phase and its
-    # taps, made on first use
-    _columns: sparse.csc_array | None = field(default=None, init=False, repr=False)
+    _rows: sparse.csr_array | None = field(default=None, init=False, repr=False)
+    # for the side-lobe-floor split (horn_taps): a · phase and its taps
     _gain_phase: np.ndarray | None = field(default=None, init=False, repr=False)
     _gain_taps: np.ndarray | None = field(default=None, init=False, repr=False)
 
+    @classmethod
+    def build(cls, paths: Paths, fs: float, rf_hz: float) -> _TapKernel:
+        """The kernel of ``paths`` at sample rate ``fs`` on their own tap span (``_tap_span``),
+        with the carrier phases of a transmitter at ``rf_hz``."""
+        k_lo, k_hi = _tap_span(paths, fs)
+        columns = _tap_columns(paths.delay_s * fs, k_lo, k_hi)
+        return cls(paths, (fs, k_lo, k_hi), columns, rf_hz, _carrier_phase(paths, rf_hz))
+
     def taps(self, amplitudes: np.ndarray) -> np.ndarray:
         """h[k] = sum_p w_p kernel[k, p] for w = amplitudes · phase: two real sparse products
-        (one per quadrature; a complex product would copy the real kernel to complex)."""
+        by rows (one per quadrature; a complex product would copy the real kernel to
+        complex)."""
+        if self._rows is None:
+            self._rows = self.columns.tocsr()
         w = amplitudes * self.phase
-        h = np.empty(self.matrix.shape[0], dtype=complex)
-        h.real = self.matrix @ np.ascontiguousarray(w.real)
-        h.imag = self.matrix @ np.ascontiguousarray(w.imag)
+        h = np.empty(self._rows.shape[0], dtype=complex)
+        h.real = self._rows @ np.ascontiguousarray(w.real)
+        h.imag = self._rows @ np.ascontiguousarray(w.imag)
         return h
+
+    @property
+    def horns_ready(self) -> bool:
+        """Whether :meth:`prepare_horn_taps` has run."""
+        return self._gain_taps is not None
+
+    def prepare_horn_taps(self) -> None:
+        """Form what :meth:`horn_taps` needs at every heading: a · phase and its taps."""
+        if self._gain_taps is None:
+            gain_phase = self.paths.gain * self.phase
+            h = np.empty(self.columns.shape[0], dtype=complex)
+            h.real = self.columns @ np.ascontiguousarray(gain_phase.real)
+            h.imag = self.columns @ np.ascontiguousarray(gain_phase.imag)
+            self._gain_phase, self._gain_taps = gain_phase, h
 
     def horn_taps(self, tx: tuple[HornAntenna, float], rx: tuple[HornAntenna, float]) -> np.ndarray:
         """The taps of :meth:`taps` (path_amplitudes of both fields) between two horns, each
@@ -130,10 +156,7 @@ class _TapKernel:
         if tx_sector is None or rx_sector is None:
             raise ValueError("horn_taps needs two horns with a side-lobe floor")
         paths = self.paths
-        if self._gain_taps is None:
-            self._gain_phase = paths.gain * self.phase
-            self._gain_taps = self.taps(paths.gain)
-            self._columns = self.matrix.tocsc()
+        self.prepare_horn_taps()
         f0 = 10.0 ** ((tx_sector[2] + rx_sector[2]) / 20.0)
         near = _in_main_lobe(paths.aod_deg, paths.zod_deg, tx_deg, tx_sector)
         near |= _in_main_lobe(paths.aoa_deg, paths.zoa_deg, rx_deg, rx_sector)
@@ -151,7 +174,7 @@ class _TapKernel:
             )
             g -= f0
             w = self._gain_phase[which] * g
-            columns = self._columns[:, which]
+            columns = self.columns[:, which]
             h.real += columns @ np.ascontiguousarray(w.real)
             h.imag += columns @ np.ascontiguousarray(w.imag)
         return h
@@ -178,22 +201,53 @@ def _in_main_lobe(
     return gap < 1.0
 
 
-def _tap_matrix(delay_samples: np.ndarray, k_lo: int, k_hi: int) -> sparse.csr_array:
+def _tap_span(paths: Paths, fs: float) -> tuple[int, int]:
+    """(k_lo, k_hi): the taps at sample rate ``fs`` that every path's windowed sinc reaches."""
+    k_lo = math.floor(paths.delay_s.min() * fs) - SINC_HALF_TAPS
+    k_hi = math.ceil(paths.delay_s.max() * fs) + SINC_HALF_TAPS
+    return k_lo, k_hi
+
+
+def _carrier_phase(paths: Paths, rf_hz: float) -> np.ndarray:
+    """e^{-j2π f τ_p} of every path for a transmitter at RF centre ``rf_hz``."""
+    return np.exp(-2j * np.pi * rf_hz * paths.delay_s)
+
+
+def _tap_columns(delay_samples: np.ndarray, k_lo: int, k_hi: int) -> sparse.csc_array:
     """Kaiser-windowed sinc of each path at taps k_lo..k_hi, evaluated only where the window
     is non-zero (|k - τ_p fs| < SINC_HALF_TAPS + 1): the same values as the dense (P, T)
-    kernel there, zero elsewhere, as a (T, P) CSR matrix (rows in path order)."""
+    kernel there, zero elsewhere, as a (T, P) CSC matrix, built column by column as it is
+    laid out (path p's taps are consecutive rows from floor(τ_p fs) - SINC_HALF_TAPS on), so
+    nothing is sorted. The sinc of k - d, d = τ_p fs, is sin(π(m - f)) / (π(m - f)) for
+    m = k - floor(d) and f = d - floor(d), and sin(π(m - f)) = -(-1)^m sin(π f): one sine per
+    path instead of one per tap (the same values to a relative 1e-15)."""
     n_paths = delay_samples.size
-    band = np.arange(2 * SINC_HALF_TAPS + 2)  # offsets (-25, 25] of the first tap
-    k = np.floor(delay_samples).astype(np.int64)[:, None] - SINC_HALF_TAPS + band  # (P, B)
-    offset = k.astype(float) - delay_samples[:, None]
+    whole = np.floor(delay_samples)
+    frac = delay_samples - whole  # exact
+    m = np.arange(-SINC_HALF_TAPS, SINC_HALF_TAPS + 2)  # k - floor(d) of each path's taps
+    k = whole.astype(np.int64)[:, None] + m  # (P, B)
+    offset = m - frac[:, None]  # k - d, exactly as k - d would round
     # Kaiser window evaluated at the exact fractional offset of each tap
     arg = np.clip(1.0 - (offset / (SINC_HALF_TAPS + 1)) ** 2, 0.0, None)
-    window = np.where(arg > 0, special.i0(SINC_KAISER_BETA * np.sqrt(arg)), 0.0)
-    window /= special.i0(SINC_KAISER_BETA)
     keep = (arg > 0) & (k <= k_hi)
-    values = np.sinc(offset[keep]) * window[keep]
-    cols = np.broadcast_to(np.arange(n_paths)[:, None], k.shape)[keep]
-    return sparse.csr_array((values, (k[keep] - k_lo, cols)), shape=(k_hi - k_lo + 1, n_paths))
+    window = special.i0(SINC_KAISER_BETA * np.sqrt(arg[keep]))
+    window *= 1.0 / special.i0(SINC_KAISER_BETA)
+    # sin(π f) = sin(π (1 - f)), the smaller argument keeps it accurate next to f = 1
+    sine = np.sin(np.pi * np.minimum(frac, 1.0 - frac))[:, None] * np.where(m % 2, 1.0, -1.0)
+    x = np.pi * offset[keep]
+    at_zero = x == 0.0  # a delay on the sample grid: the sinc's peak, exactly 1
+    x[at_zero] = 1.0
+    values = sine[keep] / x
+    values[at_zero] = 1.0
+    values *= window
+    indptr = np.zeros(n_paths + 1, dtype=np.int64)
+    np.cumsum(keep.sum(axis=1), out=indptr[1:])
+    indices = (k - k_lo)[keep]
+    shape = (k_hi - k_lo + 1, n_paths)
+    index_dtype = np.int32 if max(indptr[-1], shape[0]) < 2**31 else np.int64
+    return sparse.csc_array(
+        (values, indices.astype(index_dtype), indptr.astype(index_dtype)), shape=shape
+    )
 
 
 def _paths_key(tx_xy_m: np.ndarray, rx_xy_m: np.ndarray) -> tuple:
@@ -451,6 +505,7 @@ class World:
         self.channel = channel
         self._raytracer: Any = None
         self._tap_kernel: _TapKernel | None = None
+        self._kernels_ahead: dict[Paths, _TapKernel] = {}  # the tracer's, by their paths
         self.scenario = scenario
         self.carrier_hz = float(carrier_hz)
         self.seed = int(seed)
@@ -647,9 +702,31 @@ class World:
         if future is None:
             if self._tracer_thread is None:
                 self._tracer_thread = ThreadPoolExecutor(1, thread_name_prefix="world-raytrace")
-            future = self._tracer_thread.submit(self._raytrace, tx_xy_m.copy(), rx_xy_m.copy())
+            kernel = self._tap_kernel  # what the receivers used last: the hint for the next
+            hint = None if kernel is None else (kernel.span[0], kernel.rf_hz, kernel.horns_ready)
+            future = self._tracer_thread.submit(self._trace, tx_xy_m.copy(), rx_xy_m.copy(), hint)
             self._traces[key] = future
         return future
+
+    def _trace(
+        self, tx_xy_m: np.ndarray, rx_xy_m: np.ndarray, hint: tuple[float, float, bool] | None
+    ) -> Paths:
+        """On the tracing thread: the ray-traced paths and, with ``hint`` = (fs, rf_hz, horns)
+        of the tap kernel the receivers used last, the paths' kernel for the same sample rate
+        and transmitter (with the horns' heading-independent products when those were
+        used), kept in ``_kernels_ahead`` for :meth:`_impulse_response` to take: a new cart
+        location then builds none of it in a capture (about 40 ms alone, 150 ms among the
+        threads of a dry run). The same kernel it would build there."""
+        paths = self._raytrace(tx_xy_m, rx_xy_m)
+        if hint is not None and len(paths):
+            fs, rf_hz, horns = hint
+            kernel = _TapKernel.build(paths, fs, rf_hz)
+            if horns:
+                kernel.prepare_horn_taps()
+            if len(self._kernels_ahead) >= 4:  # ahead of locations never received at
+                self._kernels_ahead.clear()
+            self._kernels_ahead[paths] = kernel  # one dict operation: atomic, no lock
+        return paths
 
     def close(self) -> None:
         """Stop the tracing thread (traces not started are dropped) and the noise thread. The
@@ -658,6 +735,7 @@ class World:
             executor, self._tracer_thread = self._tracer_thread, None
             noise, self._noise_executor = self._noise_executor, None
             self._traces.clear()
+            self._kernels_ahead.clear()
         if executor is not None:
             executor.shutdown(wait=True, cancel_futures=True)
         if noise is not None:
@@ -694,9 +772,14 @@ class World:
         kernel = self._tap_kernel
         same_taps = kernel is not None and kernel.paths is paths and kernel.span == span
         if kernel is None or not same_taps or kernel.rf_hz != f_tx:
-            matrix = kernel.matrix if same_taps else _tap_matrix(paths.delay_s * fs, k_lo, k_hi)
-            phase = np.exp(-2j * np.pi * f_tx * paths.delay_s)
-            kernel = self._tap_kernel = _TapKernel(paths, span, matrix, f_tx, phase)
+            ahead = self._kernels_ahead.pop(paths, None)  # built by the tracer with the paths
+            if ahead is not None and ahead.span == span and ahead.rf_hz == f_tx:
+                kernel = ahead
+            elif same_taps:
+                kernel = _TapKernel(paths, span, kernel.columns, f_tx, _carrier_phase(paths, f_tx))
+            else:
+                kernel = _TapKernel.build(paths, fs, f_tx)
+            self._tap_kernel = kernel
         if amplitudes is None:
             tx_deg, rx_deg = tx.heading_deg(), rx.heading_deg()
             if tx.floor_horn() and rx.floor_horn():  # most paths on both side-lobe floors
@@ -825,8 +908,7 @@ class World:
         paths = self.paths(tr.node, rx.name)
         if len(paths) == 0:
             return None
-        k_lo = math.floor(paths.delay_s.min() * fs) - SINC_HALF_TAPS
-        k_hi = math.ceil(paths.delay_s.max() * fs) + SINC_HALF_TAPS
+        k_lo, k_hi = _tap_span(paths, fs)
         if tr.t0_s * fs > n0 + n - k_lo or tr.end_s * fs < n0 - k_hi:
             return None  # not in flight during this window
         if not math.isclose(tr.sample_rate_hz, fs, rel_tol=1e-12):

@@ -11,7 +11,6 @@ floors): the same taps as the patterns evaluated on every path, to rounding.
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 import pytest
@@ -21,7 +20,7 @@ from acquisition.nr import UplinkRadarWaveform
 from acquisition.scenario import load_scenario
 from instruments.antennas import HornAntenna, cart_antenna_positions
 from sims.channel import path_amplitudes, trace_paths
-from sims.world import Node, World, _add_period, _tap_matrix, _TapKernel
+from sims.world import Node, World, _add_period, _TapKernel
 
 CARRIER_HZ = 28e9
 
@@ -102,12 +101,7 @@ def corridor_kernel(three_d: bool) -> _TapKernel:
             zod_deg=rng.uniform(-70.0, 70.0, n),
             zoa_deg=rng.uniform(-70.0, 70.0, n),
         )
-    fs = 491.52e6
-    delay = paths.delay_s * fs
-    k_lo = math.floor(delay.min()) - world_module.SINC_HALF_TAPS
-    k_hi = math.ceil(delay.max()) + world_module.SINC_HALF_TAPS
-    phase = np.exp(-2j * np.pi * CARRIER_HZ * paths.delay_s)
-    return _TapKernel(paths, (fs, k_lo, k_hi), _tap_matrix(delay, k_lo, k_hi), CARRIER_HZ, phase)
+    return _TapKernel.build(paths, 491.52e6, CARRIER_HZ)
 
 
 @pytest.mark.parametrize("three_d", [False, True])
