@@ -241,7 +241,7 @@ class Paths:
                 raise ValueError(f"Paths.{name} has {len(getattr(self, name))} entries, not {n}")
         if len(self.interactions) != n or len(self.wall_index) != n:
             raise ValueError("Paths.interactions and Paths.wall_index need one entry per path")
-        bad = set(np.unique(self.kind).tolist()) - set(KINDS)
+        bad = set(self.kind.tolist()) - set(KINDS)  # a set of P strings: no sort of them
         if bad:
             raise ValueError(f"unknown path kind(s) {sorted(bad)}; expected one of {KINDS}")
 
@@ -299,6 +299,11 @@ class Paths:
         elif idx.size and not np.issubdtype(idx.dtype, np.integer):
             raise TypeError(f"select() takes a boolean mask or integer indices, got {idx.dtype}")
         idx = idx.astype(int).ravel()
+        picks = idx.tolist()  # Python ints: the per-path tuples are indexed without numpy scalars
+
+        def pick(items: tuple) -> tuple:
+            return tuple([items[i] for i in picks])
+
         return Paths(
             kind=self.kind[idx],
             order=self.order[idx],
@@ -307,13 +312,13 @@ class Paths:
             aoa_deg=self.aoa_deg[idx],
             gain=self.gain[idx],
             length_m=self.length_m[idx],
-            interactions=tuple(self.interactions[i] for i in idx),
-            wall_index=tuple(self.wall_index[i] for i in idx),
+            interactions=pick(self.interactions),
+            wall_index=pick(self.wall_index),
             scatterer=self.scatterer[idx],
             zod_deg=self.zod_deg[idx],
             zoa_deg=self.zoa_deg[idx],
-            interaction_z_m=tuple(self.interaction_z_m[i] for i in idx),
-            surfaces=tuple(self.surfaces[i] for i in idx),
+            interaction_z_m=pick(self.interaction_z_m),
+            surfaces=pick(self.surfaces),
         )
 
     def of_kind(self, *kinds: str) -> Paths:
