@@ -8,6 +8,8 @@ Two cases at one location, through the same path as a dry run (``World.receive``
   one record at the RX horn 0.6 m away, in the Tampere corridor (LOS, reflections, lockers,
   diffuse wall patches), one loop after the TX started (as every capture of a scan but the
   first: the loop keeps running while the horns turn);
+* the same monostatic record in complex64, as the simulated VST asks for it
+  (``World.receive(dtype="complex64")``: its 14-bit ADC keeps far fewer than float32's bits);
 * SSB sweep: one 10 ms frame of 64 SSBs at 122.88 MS/s in the empty hall, BS and UE beams
   switched per SSB exactly as the schedule commands them.
 
@@ -67,7 +69,7 @@ def noise_floors(n: int) -> dict[str, Callable[[], object]]:
     }
 
 
-def monostatic() -> tuple[int, Callable[[], object]]:
+def monostatic(dtype: str = "complex128") -> tuple[int, Callable[[], object]]:
     w = UplinkRadarWaveform()
     world = World(load_scenario("tampere_corridor"), seed=1)
     tx, rx = cart_antenna_positions((31.0, 1.0), 0.0, 0.6)
@@ -79,7 +81,7 @@ def monostatic() -> tuple[int, Callable[[], object]]:
     n = w.n_samples
     t_s = n / w.sample_rate_hz  # one loop after the TX started: the steady state of a scan
     world.receive("rx", t_s, 1000, w.sample_rate_hz, 28e9)  # trace and cache the paths
-    return n, lambda: world.receive("rx", t_s, n, w.sample_rate_hz, 28e9)
+    return n, lambda: world.receive("rx", t_s, n, w.sample_rate_hz, 28e9, dtype=dtype)
 
 
 def ssb() -> tuple[int, Callable[[], object]]:
@@ -101,6 +103,7 @@ def ssb() -> tuple[int, Callable[[], object]]:
 def main() -> None:
     for name, case in (
         ("monostatic OFDM radar, 491.52 MS/s", monostatic),
+        ("monostatic OFDM radar, 491.52 MS/s, complex64", lambda: monostatic("complex64")),
         ("SSB sweep frame, 122.88 MS/s", ssb),
     ):
         n, receive = case()
