@@ -136,6 +136,7 @@ class SimulatedLab:
         # the cart's next pose after each one, so its paths are traced while this one's run
         carts = [step for step in plan.steps if isinstance(step, MoveCart)]
         self._next_cart = dict(itertools.pairwise(carts))
+        self._first_cart = carts[0] if carts else None
         self._poses: list[dict[str, Any]] = []
         self._cart_heading_deg = 0.0
         self._hand_alpha_deg: dict[str, float] = {"bs": 0.0, "ue": 0.0}
@@ -222,6 +223,14 @@ class SimulatedLab:
                 self._heading_source(sim, offset),
                 antenna=horn,
                 noise_figure_db=c.simulation.noise_figure_db,
+            )
+        if self._first_cart is not None:  # its paths are traced while the instruments open
+            self.world.prefetch_paths(
+                *cart_antenna_positions(
+                    self._first_cart.position_m,
+                    self._first_cart.heading_deg,
+                    c.antenna_separation_m,
+                )
             )
         resource = f"SIM-VST-{next(_VST_IDS)}"
         self.devices["vst"] = ni_sim.register_vst(
