@@ -172,3 +172,42 @@ def test_a_complex64_record_is_the_complex128_record_to_float32_rounding() -> No
         np.testing.assert_allclose(narrow, wide, rtol=0, atol=1e-6 * np.abs(wide).max())
     with pytest.raises(world_module.SimulationError, match="complex128 or complex64"):
         world.receive("rx", 0.0, 100, fs, CARRIER_HZ, dtype="float64")
+
+
+def test_the_tracer_builds_the_next_locations_kernel_and_the_record_is_the_same(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A ray-traced world builds the tap kernel of prefetched paths on its tracing thread (for
+    the receivers' last sample rate and carrier), and the capture there takes it: the same
+    record, bit for bit, as a world that builds it in the capture. The image method stands in
+    for Sionna RT (World._raytrace), so this runs without it."""
+    scenario = load_scenario("tampere_corridor")
+    monkeypatch.setattr(
+        World,
+        "_raytrace",
+        lambda self, tx, rx: trace_paths(scenario, tx, rx, carrier_hz=CARRIER_HZ, seed=self.seed),
+    )
+    wf = UplinkRadarWaveform(n_symbols=2, seed=3)
+    fs, n = wf.sample_rate_hz, wf.n_samples
+    here, there = (cart_antenna_positions((x, 1.0), 0.0, 0.6) for x in (20.0, 20.5))
+
+    def world_at(pose: tuple[np.ndarray, np.ndarray]) -> World:
+        world = World(scenario, seed=5, channel="raytrace")
+        world.add_node("tx", pose[0], 10.0, antenna=HornAntenna())
+        world.add_node("rx", pose[1], 10.0, antenna=HornAntenna())
+        world.transmit("tx", 0.0, wf.time_samples() * 1e-2, fs, CARRIER_HZ, periodic=True)
+        return world
+
+    moving = world_at(here)
+    moving.receive("rx", n / fs, n, fs, CARRIER_HZ)  # builds this location's kernel
+    moving.prefetch_paths(*there)
+    moving._traces[world_module._paths_key(*there)].result()  # traced, kernel built ahead
+    ahead = next(iter(moving._kernels_ahead.values()))
+    assert ahead.horns_ready and ahead.span[0] == fs and ahead.rf_hz == CARRIER_HZ
+    moving.set_pose("tx", there[0])
+    moving.set_pose("rx", there[1])
+    moved = moving.receive("rx", 2 * n / fs, n, fs, CARRIER_HZ)
+    assert moving._tap_kernel is ahead and not moving._kernels_ahead  # taken, not rebuilt
+    fresh = world_at(there).receive("rx", 2 * n / fs, n, fs, CARRIER_HZ)
+    assert moved.tobytes() == fresh.tobytes()
+    moving.close()
