@@ -23,7 +23,10 @@ Parameters (each the value the chain uses and why, ``processing/imm.py``,
 * ``reliability_factor`` 1: a smoothed point is kept when its position std is at most that
   of one detection;
 * ``gate_miss`` 0.01: the probability that a detection of the tracked scatterer falls
-  outside the association gate (gate_probability = 1 - gate_miss, mmsense's 0.99).
+  outside the association gate (gate_probability = 1 - gate_miss, mmsense's 0.99);
+* ``kind_std_factor`` 1: scales the bearing std with which ``processing.point_kinds`` tests a
+  sliding track against the specular geometry (the tracker's own 10 deg; the tracking itself
+  keeps it), which decides the points GOSPA scores.
 
 Integer parameters are rounded (and kept >= their minimum), so 50 % of 3 hits is 2 and 150 %
 is 4 (5 for 4.5 rounded half up). ``--cache`` keeps each run's detections in
@@ -53,6 +56,7 @@ PARAMETERS: tuple[tuple[str, float, float], ...] = (
     ("max_missed_steps", 0, 0),
     ("reliability_factor", 1.0, 0.0),
     ("gate_miss", 0.01, 0.0),
+    ("kind_std_factor", 1.0, 0.0),
 )
 FACTORS = (0.5, 1.0, 1.5)
 
@@ -131,6 +135,7 @@ def _value(name: str, base: float, minimum: float, factor: float) -> float:
 
 def run_setting(runs: list[tuple[Path, list[Any], Any]], name: str, value: float) -> list[dict]:
     from processing.monostatic import map_by_tracking
+    from processing.point_kinds import classify_points
 
     rows = []
     for run, scans, p in runs:
@@ -139,9 +144,17 @@ def run_setting(runs: list[tuple[Path, list[Any], Any]], name: str, value: float
             factor = float(value)
         elif name == "gate_miss":
             p = p.model_copy(update={"gate_probability": 1.0 - float(value)})
-        else:
+        elif name != "kind_std_factor":
             p = p.model_copy(update={name: int(value)})
         result = map_by_tracking(scans, p, reliability_factor=factor)
+        if name == "kind_std_factor":
+            kinds = classify_points(
+                result.smoothed,
+                {s.location: s.ue_xy_m for s in scans},
+                angle_std_deg=p.angle_std_deg * float(value),
+                gate_probability=p.gate_probability,
+            )
+            result = result._replace(kinds=kinds)
         rows.append(score(run, scans, result))
     return rows
 
