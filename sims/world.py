@@ -116,11 +116,7 @@ class _TapKernel:
         complex)."""
         if self._rows is None:
             self._rows = self.columns.tocsr()
-        w = amplitudes * self.phase
-        h = np.empty(self._rows.shape[0], dtype=complex)
-        h.real = self._rows @ np.ascontiguousarray(w.real)
-        h.imag = self._rows @ np.ascontiguousarray(w.imag)
-        return h
+        return _real_kernel_product(self._rows, amplitudes * self.phase)
 
     @property
     def horns_ready(self) -> bool:
@@ -131,10 +127,8 @@ class _TapKernel:
         """Form what :meth:`horn_taps` needs at every heading: a · phase and its taps."""
         if self._gain_taps is None:
             gain_phase = self.paths.gain * self.phase
-            h = np.empty(self.columns.shape[0], dtype=complex)
-            h.real = self.columns @ np.ascontiguousarray(gain_phase.real)
-            h.imag = self.columns @ np.ascontiguousarray(gain_phase.imag)
-            self._gain_phase, self._gain_taps = gain_phase, h
+            self._gain_phase = gain_phase
+            self._gain_taps = _real_kernel_product(self.columns, gain_phase)
 
     def horn_taps(self, tx: tuple[HornAntenna, float], rx: tuple[HornAntenna, float]) -> np.ndarray:
         """The taps of :meth:`taps` (path_amplitudes of both fields) between two horns, each
@@ -173,11 +167,17 @@ class _TapKernel:
                 paths.zoa_deg[which] if three_d else None,
             )
             g -= f0
-            w = self._gain_phase[which] * g
-            columns = self.columns[:, which]
-            h.real += columns @ np.ascontiguousarray(w.real)
-            h.imag += columns @ np.ascontiguousarray(w.imag)
+            h += _real_kernel_product(self.columns[:, which], self._gain_phase[which] * g)
         return h
+
+
+def _real_kernel_product(kernel: sparse.sparray, w: np.ndarray) -> np.ndarray:
+    """kernel @ w for a real sparse kernel and complex w: two real sparse products, one per
+    quadrature (a complex product would copy the real kernel to complex)."""
+    h = np.empty(kernel.shape[0], dtype=complex)
+    h.real = kernel @ np.ascontiguousarray(w.real)
+    h.imag = kernel @ np.ascontiguousarray(w.imag)
+    return h
 
 
 def _in_main_lobe(
