@@ -155,15 +155,15 @@ def process(
     (:func:`processing.cluster.client_in_background`)."""
     from processing.cluster import client_in_background, submit
 
-    if client is not None or workers == 1 or not callable(plan):
-        planned = plan() if callable(plan) else plan
-        if client is None and (workers == 1 or len(planned.parts) <= 1):
-            return run_in_process(pipeline, planned)
-        if client is not None:
-            return submit(client, pipeline, planned).result.result()
-        plan = planned
+    def planned() -> RunPlan:
+        return plan() if callable(plan) else plan
+
+    if client is not None:
+        return submit(client, pipeline, planned()).result.result()
+    if workers == 1 or (not callable(plan) and len(plan.parts) <= 1):
+        return run_in_process(pipeline, planned())
     with client_in_background(None, workers) as local:
-        planned = plan() if callable(plan) else plan
-        if len(planned.parts) <= 1:
-            return run_in_process(pipeline, planned)
-        return submit(local(), pipeline, planned).result.result()
+        made = planned()
+        if len(made.parts) <= 1:
+            return run_in_process(pipeline, made)
+        return submit(local(), pipeline, made).result.result()
