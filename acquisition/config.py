@@ -761,6 +761,12 @@ class MonostaticProcessing(StrictModel):
         description="consecutive misses a track coasts through; deleted at the next one "
         "(the paper's 0: dropped at its first miss)",
     )
+    follow_cart_motion: bool = Field(
+        True,
+        description="change every CWNA velocity with the cart's velocity as a specular "
+        "point's changes (turns, stops, returns; processing.imm); false: the paper's "
+        "constant-velocity model alone",
+    )
     smoother_max_std_m: PositiveFloat | None = Field(
         None,
         description="absolute reliability threshold on the smoothed position std (m); None: "

@@ -28,6 +28,9 @@ Parameters (each the value the chain uses and why, ``processing/imm.py``,
   sliding track against the specular geometry (the tracker's own 10 deg; the tracking itself
   keeps it), which decides the points GOSPA scores.
 
+Switches (on in the chain, printed on and off): ``follow_cart_motion``, the cart-motion input
+of the CWNA velocity (``processing/imm.py``); off is the paper's constant-velocity model.
+
 Integer parameters are rounded (and kept >= their minimum), so 50 % of 3 hits is 2 and 150 %
 is 4 (5 for 4.5 rounded half up). ``--cache`` keeps each run's detections in
 ``RUN/processed/detections.pkl`` for the next call. Prints, never asserts.
@@ -59,6 +62,8 @@ PARAMETERS: tuple[tuple[str, float, float], ...] = (
     ("kind_std_factor", 1.0, 0.0),
 )
 FACTORS = (0.5, 1.0, 1.5)
+#: on/off choices of the chain (on in it), printed both ways.
+SWITCHES: tuple[str, ...] = ("follow_cart_motion",)
 
 
 def detections(run: Path, cache: bool) -> tuple[list[Any], Any]:
@@ -144,6 +149,8 @@ def run_setting(runs: list[tuple[Path, list[Any], Any]], name: str, value: float
             factor = float(value)
         elif name == "gate_miss":
             p = p.model_copy(update={"gate_probability": 1.0 - float(value)})
+        elif name in SWITCHES:
+            p = p.model_copy(update={name: bool(value)})
         elif name != "kind_std_factor":
             p = p.model_copy(update={name: int(value)})
         result = map_by_tracking(scans, p, reliability_factor=factor)
@@ -204,6 +211,9 @@ def main(argv: list[str] | None = None) -> int:
             v = _value(name, value, minimum, factor)
             rows = run_setting(runs, name, v)
             print(f"{name:<20} {v:>7g} {summary(rows)}")
+    for name in SWITCHES:
+        for on in (True, False):
+            print(f"{name:<20} {'on' if on else 'off':>7} {summary(run_setting(runs, name, on))}")
     return 0
 
 

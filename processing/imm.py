@@ -112,6 +112,23 @@ location; the CWNA velocity of the track's first state (which no measurement has
 velocity is still the uncorrelated prior) is set to v, in the live state and in the stored
 history, so the smoother sees the same initial condition the forward pass used.
 
+Cart-motion input (``follow_cart_motion``, default on; mmsense's, beyond the paper). The same
+geometry holds at every step, not only the second: a specular point's velocity is
+(I - u u^T) v_UE, so when the cart's velocity changes (a turn into a branch, a stop, a return
+along the corridor) the point's velocity changes by (I - u u^T) dv_UE with u the wall normal,
+i.e. the bearing from the cart to the track's estimate at the start of the interval
+(:func:`cart_velocity_input`). The tracker adds that change to the CWNA velocity before each
+prediction (the cart poses are known: the plan's locations) and records it, and the smoother
+subtracts the same known input in its RTS step. With a cart that keeps its velocity the input
+is zero and the model is the paper's CWNA; without it, a constant-velocity prediction carries
+a side wall's point on past a stop or a turn, out of the gate, and the track breaks or takes
+the wrong return (tests/test_imm.py: 9 whole tracks of 10 through a stop and return, against
+1). CWNV models are not touched (a static point does not move with the cart). Over the 24
+raytrace monostatic suite scenes (``bench/sensitivity_monostatic.py --channel raytrace``,
+re-tracking the detections ``bench/fidelity.py`` cached): median GOSPA ratio smoothed / ISTA
+0.773 -> 0.758, scenes at or under 0.8 67 % -> 71 %, smoothed missed / false 274 / 269 ->
+266 / 257.
+
 Angles inside the filter are radians; the public fields say their unit.
 """
 
@@ -392,6 +409,24 @@ def specular_point_velocity(ue_velocity_m_s: ArrayLike, angle_rad: float) -> np.
     return v - (v @ u) * u
 
 
+def velocity_input_offset(velocity_input_m_s: ArrayLike, dt_s: float) -> np.ndarray:
+    """What a velocity change dv applied at the start of an interval adds to a CWNA state at
+    its end: F [0, dv] = [dt dv, dv] (zero dt: the change itself, [0, dv])."""
+    dv = _vector(velocity_input_m_s, "velocity_input_m_s", 2)
+    return np.concatenate([_check_dt(dt_s) * dv, dv])
+
+
+def cart_velocity_input(
+    previous_ue_velocity_m_s: ArrayLike, ue_velocity_m_s: ArrayLike, angle_rad: float
+) -> np.ndarray:
+    """The change of a specular point's velocity when the cart's velocity changes (VI-B's
+    geometry applied at every step): (I - u u^T)(v_UE - v_UE,previous), u at ``angle_rad``."""
+    dv = _vector(ue_velocity_m_s, "ue_velocity_m_s", 2) - _vector(
+        previous_ue_velocity_m_s, "previous_ue_velocity_m_s", 2
+    )
+    return specular_point_velocity(dv, angle_rad)
+
+
 # ---------------------------------------------------------------------------------------
 # Kalman filter primitives
 # ---------------------------------------------------------------------------------------
@@ -609,11 +644,20 @@ class ImmEstimator:
             covs.append(_symmetric(p0))
         return ImmState(tuple(means), tuple(covs), predicted)
 
-    def predict(self, state: ImmState, dt_s: float) -> ImmState:
-        """Mixing, then each model's linear prediction over ``dt_s``; probabilities c_j."""
+    def predict(
+        self, state: ImmState, dt_s: float, velocity_input_m_s: ArrayLike | None = None
+    ) -> ImmState:
+        """Mixing, then each model's linear prediction over ``dt_s``; probabilities c_j.
+
+        ``velocity_input_m_s`` (optional) is a known change of velocity at the start of the
+        interval, added to the velocity of every model that has one before it propagates
+        (the cart-motion input of the module docstring); models without a velocity ignore it.
+        """
         mixed = self.mix(state)
         means, covs = [], []
         for model, mean, cov in zip(self.models, mixed.means, mixed.covariances, strict=True):
+            if velocity_input_m_s is not None and model.dim == 4:
+                mean = mean + velocity_input_offset(velocity_input_m_s, 0.0)
             x, p = kalman_predict(mean, cov, model.transition(dt_s), model.process_noise(dt_s))
             means.append(x)
             covs.append(p)
@@ -748,6 +792,9 @@ class ImmParams:
     confirmation_hits: int = 3
     #: the VI-B velocity initialisation at a track's second location
     initialise_velocity: bool = True
+    #: the cart-motion input: a change of the cart's velocity changes every CWNA velocity as
+    #: it changes a specular point's (module docstring; mmsense's, beyond the paper)
+    follow_cart_motion: bool = True
 
     def __post_init__(self) -> None:
         positive("cwnv_psd_m2_s", self.cwnv_psd_m2_s, "m^2/s")
@@ -777,6 +824,8 @@ class ImmParams:
             raise ValueError(f"confirmation_hits must be >= 1, got {self.confirmation_hits}")
         if not isinstance(self.initialise_velocity, bool):
             raise TypeError(f"initialise_velocity must be a bool, got {self.initialise_velocity!r}")
+        if not isinstance(self.follow_cart_motion, bool):
+            raise TypeError(f"follow_cart_motion must be a bool, got {self.follow_cart_motion!r}")
         self.estimator()  # validates the transition matrix
 
     @property
@@ -814,6 +863,8 @@ class TrackRecord:
     position_cov_m2: np.ndarray
     detection: Detection | None  # None when the track coasted on its prediction
     geometry: SensorGeometry | None = None  # where the cart and horns were
+    #: the cart-motion input of the prediction into this record (None: none was applied)
+    velocity_input_m_s: np.ndarray | None = None
 
 
 @dataclass
@@ -892,6 +943,8 @@ class _Track:
     first_ue_xy_m: np.ndarray
     first_angle_rad: float
     missed: int = 0
+    #: the cart's velocity over the track's last interval (None before its second location)
+    ue_velocity_m_s: np.ndarray | None = None
 
 
 class ImmTracker:
@@ -931,6 +984,7 @@ class ImmTracker:
         scan: LocationScan,
         detection: Detection | None,
         geometry: SensorGeometry,
+        velocity_input_m_s: np.ndarray | None = None,
     ) -> None:
         pos, cov = self.estimator.position(track.state)
         track.history.records.append(
@@ -942,8 +996,25 @@ class ImmTracker:
                 _frozen(cov),
                 detection,
                 geometry,
+                None if velocity_input_m_s is None else _frozen(velocity_input_m_s),
             )
         )
+
+    def _velocity_input(self, track: _Track, scan: LocationScan, dt_s: float) -> np.ndarray | None:
+        """The cart-motion input of ``track``'s prediction to ``scan`` (module docstring), and
+        the cart velocity it remembers for the next one; None when there is nothing to apply."""
+        if dt_s <= 0.0:
+            return None
+        last = track.history.records[-1]
+        assert last.geometry is not None  # every record the tracker writes has one
+        ue_velocity = (np.asarray(scan.ue_xy_m, dtype=float) - last.geometry.ue_xy_m) / dt_s
+        previous, track.ue_velocity_m_s = track.ue_velocity_m_s, ue_velocity
+        if previous is None or not self.params.follow_cart_motion:
+            return None
+        d = last.position_m - last.geometry.ue_xy_m
+        if not np.any(d):
+            return None
+        return cart_velocity_input(previous, ue_velocity, math.atan2(d[1], d[0]))
 
     def _initialise_velocity(self, track: _Track, scan: LocationScan, dt_s: float) -> None:
         """VI-B: the CWNA velocity from the cart motion projected on the assumed wall."""
@@ -979,11 +1050,13 @@ class ImmTracker:
         ).reshape(-1, 2, 2)
 
         predictions: list[ImmState] = []
+        inputs: list[np.ndarray | None] = []
         for track in self._live:
             dt = time_s - track.history.records[-1].time_s
             if self.params.initialise_velocity and len(track.history.records) == 1:
                 self._initialise_velocity(track, scan, dt)
-            predictions.append(self.estimator.predict(track.state, dt))
+            inputs.append(self._velocity_input(track, scan, dt))
+            predictions.append(self.estimator.predict(track.state, dt, inputs[-1]))
         pred_pos = [self.estimator.position(p) for p in predictions]
         pairs = associate(
             points,
@@ -1003,11 +1076,11 @@ class ImmTracker:
                     track.history.terminated = True
                     continue
                 track.state = predicted
-                self._record(track, scan, None, geometry)
+                self._record(track, scan, None, geometry, inputs[q])
             else:
                 track.missed = 0
                 track.state, _ = self.estimator.update(predicted, measurements[k], geometry, r)
-                self._record(track, scan, scan.detections[k], geometry)
+                self._record(track, scan, scan.detections[k], geometry, inputs[q])
             survivors.append(track)
 
         used = {k for k, _ in pairs}

@@ -105,6 +105,7 @@ from processing.imm import (
     TrackHistory,
     TrackRecord,
     detection_position_covariance,
+    velocity_input_offset,
 )
 
 __all__ = [
@@ -144,10 +145,12 @@ def rts_step(
     process_noise: ArrayLike,
     next_smoothed_mean: ArrayLike,
     next_smoothed_cov: ArrayLike,
+    input_m: ArrayLike | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """One Rauch-Tung-Striebel step: the smoothed Gaussian at k from the one at k+1.
 
-    P- = F P F^T + Q, G = P F^T (P-)^-1, x_s = x + G (x_s' - F x), P_s = P + G (P_s' - P-) G^T.
+    P- = F P F^T + Q, G = P F^T (P-)^-1, x_s = x + G (x_s' - F x - b), P_s = P + G (P_s' - P-)
+    G^T, with b (``input_m``) a known input the forward prediction added (zero if None).
     F may be rectangular (m x n: a transition into a state space of another dimension, as
     between the IMM's models); the smoothed Gaussian at k+1 then has m components.
     """
@@ -171,6 +174,8 @@ def rts_step(
             f"{xs_next.shape} and {ps_next.shape}"
         )
     x_pred = f @ x
+    if input_m is not None:
+        x_pred = x_pred + np.asarray(input_m, dtype=float).reshape(m)
     p_pred = _symmetric(f @ p @ f.T + q)
     gain = np.linalg.solve(p_pred, f @ p).T  # P F^T P-^-1 (P-, P symmetric)
     mean = x + gain @ (xs_next - x_pred)
@@ -277,6 +282,8 @@ def smooth_imm(
         fwd = records[k].state
         nxt = smoothed[0]
         dt = records[k + 1].time_s - records[k].time_s
+        dv = records[k + 1].velocity_input_m_s  # the forward prediction's cart-motion input
+        offset = None if dv is None else velocity_input_offset(dv, dt)
         b, _ = estimator.mixing_weights(fwd.probabilities)  # b[i, j] = b_(j->i)
         mu_s = b @ nxt.probabilities
         mu_s = mu_s / mu_s.sum()
@@ -296,6 +303,7 @@ def smooth_imm(
                     model.process_noise(dt),
                     x_bar,
                     p_bar,
+                    offset if model.dim == 4 else None,
                 )
             else:
                 pair_means, pair_covs = [], []
@@ -308,6 +316,7 @@ def smooth_imm(
                         q_ij,
                         nxt.means[j],
                         nxt.covariances[j],
+                        offset if next_model.dim == 4 else None,
                     )
                     pair_means.append(m_ij)
                     pair_covs.append(p_ij)

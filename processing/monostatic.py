@@ -428,6 +428,7 @@ def map_by_tracking(
             gate_probability=p.gate_probability,
             max_missed_steps=p.max_missed_steps,
             confirmation_hits=p.confirmation_hits,
+            follow_cart_motion=p.follow_cart_motion,
         )
     )
     filtered = [est for scan in selected for est in tracker.step(scan)]

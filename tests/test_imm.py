@@ -32,6 +32,7 @@ from processing.imm import (
     SensorGeometry,
     associate,
     association_distances,
+    cart_velocity_input,
     detection_measurement,
     ekf_update,
     gate_threshold,
@@ -40,6 +41,7 @@ from processing.imm import (
     measurement_function,
     measurement_jacobian,
     specular_point_velocity,
+    velocity_input_offset,
 )
 from processing.imm_smoother import (
     SmoothedEstimate,
@@ -205,8 +207,9 @@ def test_process_noise_is_the_van_loan_discretisation(dt_s):
         np.testing.assert_allclose(model.process_noise(dt_s), q_ref, rtol=1e-10, atol=1e-15)
 
 
-def _batch_smoother(m0, p0, zs, h, r, fs, qs):
-    """Brute-force MAP of the whole linear-Gaussian sequence (information form)."""
+def _batch_smoother(m0, p0, zs, h, r, fs, qs, inputs=None):
+    """Brute-force MAP of the whole linear-Gaussian sequence (information form);
+    ``inputs[k]`` is a known b_k of x_(k+1) = F_k x_k + b_k + w_k."""
     n, d = len(zs), m0.shape[0]
     lam = np.zeros((n * d, n * d))
     eta = np.zeros(n * d)
@@ -224,6 +227,9 @@ def _batch_smoother(m0, p0, zs, h, r, fs, qs):
         lam[blk[k], blk[k + 1]] -= f.T @ qi
         lam[blk[k + 1], blk[k]] -= qi @ f
         lam[blk[k + 1], blk[k + 1]] += qi
+        if inputs is not None:
+            eta[blk[k]] -= f.T @ qi @ inputs[k]
+            eta[blk[k + 1]] += qi @ inputs[k]
     cov = np.linalg.inv(lam)
     mean = cov @ eta
     return [mean[b] for b in blk], [cov[b, b] for b in blk]
@@ -257,6 +263,44 @@ def test_rts_equals_batch_least_squares_smoother():
     # smoothing helps everywhere but at the end, where it is the filter
     assert np.trace(sp[0]) < np.trace(covs[0])
     np.testing.assert_allclose(sm[-1], means[-1], rtol=0, atol=1e-15)
+
+
+def test_rts_with_a_known_input_equals_the_batch_smoother_with_it():
+    """The cart-motion input: x_(k+1) = F x_k + F [0, dv_k] + w; the RTS step that subtracts
+    the same input is the exact smoother (and differs from one that ignores it)."""
+    rng = np.random.default_rng(5)
+    model = CwnaModel(0.05)
+    dts = [1.0, 1.0, 0.5, 1.0]
+    fs = [model.transition(dt) for dt in dts]
+    qs = [model.process_noise(dt) for dt in dts]
+    dvs = [np.zeros(2), np.array([-1.0, 0.0]), np.array([0.0, 0.0]), np.array([0.3, 1.0])]
+    bs = [velocity_input_offset(dv, dt) for dv, dt in zip(dvs, dts, strict=True)]
+    h = np.hstack([np.eye(2), np.zeros((2, 2))])
+    r = np.diag([0.04, 0.09])
+    m0, p0 = np.array([0.0, 2.0, 1.0, 0.0]), np.diag([4.0, 4.0, 0.5, 0.5])
+    zs = [rng.normal(size=2) for _ in range(len(dts) + 1)]
+    means, covs = [], []
+    x, p = m0, p0
+    for k, z in enumerate(zs):
+        if k > 0:
+            x, p = kalman_predict(x, p, fs[k - 1], qs[k - 1])
+            x = x + bs[k - 1]
+        up = kalman_update(x, p, z - h @ x, h, r)
+        x, p = up.mean, up.cov
+        means.append(x)
+        covs.append(p)
+    sm, sp = [means[-1]], [covs[-1]]
+    ignored = [means[-1]]
+    for k in range(len(dts) - 1, -1, -1):
+        m, c = rts_step(means[k], covs[k], fs[k], qs[k], sm[0], sp[0], bs[k])
+        sm.insert(0, m)
+        sp.insert(0, c)
+        ignored.insert(0, rts_step(means[k], covs[k], fs[k], qs[k], ignored[0], sp[1])[0])
+    ref_m, ref_p = _batch_smoother(m0, p0, zs, h, r, fs, qs, inputs=bs)
+    for k in range(len(zs)):
+        np.testing.assert_allclose(sm[k], ref_m[k], rtol=0, atol=1e-8)
+        np.testing.assert_allclose(sp[k], ref_p[k], rtol=0, atol=1e-8)
+    assert np.max(np.abs(ignored[0] - ref_m[0])) > 0.1
 
 
 def test_rts_across_the_dimension_change_is_exact_gaussian_conditioning():
@@ -315,9 +359,9 @@ def test_imm_of_identical_models_reduces_to_ekf_and_rts(n_models, backward):
     x, p = up.mean, up.cov
     ekf_means, ekf_covs = [x], [p]
 
-    class _Rec:  # the smoother reads time_s and state only
+    class _Rec:  # the smoother reads time_s, state and the cart-motion input only
         def __init__(self, t, s):
-            self.time_s, self.state = t, s
+            self.time_s, self.state, self.velocity_input_m_s = t, s, None
 
     records = [_Rec(0.0, state)]
     for k in range(1, len(zs)):
@@ -722,3 +766,72 @@ def test_smoothed_points_keep_the_detectors_target_separation_per_location():
     assert [k.track_id for k in kept] == [2, 3, 5, 6, 7]  # the more certain of each pair, in order
     with pytest.raises(ValueError, match="location 0"):
         separate_per_location([a], {}, min_separation_m=2.3, min_separation_deg=20.0)
+
+
+def test_cart_velocity_input_is_the_change_of_the_specular_points_velocity():
+    """VI-B's geometry at every step: a cart turning from +x to +y changes the velocity of a
+    side wall's specular point (normal +y) by -x (it stops) and an end wall's (normal +x) by
+    +y (it starts to slide); a cart that keeps its velocity changes nothing."""
+    before, after = np.array([1.0, 0.0]), np.array([0.0, 1.0])
+    np.testing.assert_allclose(
+        cart_velocity_input(before, after, math.pi / 2), [-1.0, 0.0], atol=1e-12
+    )
+    np.testing.assert_allclose(cart_velocity_input(before, after, 0.0), [0.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(cart_velocity_input(after, after, 0.3), [0.0, 0.0], atol=1e-12)
+
+
+def _there_and_back_wall_run(follow_cart_motion: bool, seed: int):
+    """The north wall's specular point (ray-traced) seen from a cart that drives x = 38..44 m
+    along y = 1 m, stops for one location and drives back, with VI-B's measurement noise."""
+    scenario = load_scenario("tampere_corridor")
+    walls = [w.name for w in scenario.walls]
+    rng = np.random.default_rng(seed)
+    xs = [38.0, 39.0, 40.0, 41.0, 42.0, 43.0, 44.0, 44.0, 43.0, 42.0, 41.0, 40.0, 39.0]
+    tracker = ImmTracker(ImmParams(follow_cart_motion=follow_cart_motion))
+    truth = {}
+    for loc, x in enumerate(xs):
+        ue, heading = (x, 1.0), 0.0 if loc < 7 else 180.0
+        tx, rx = cart_antenna_positions(ue, heading, D_ANT_M)
+        paths = trace_paths(
+            scenario, tx, rx, carrier_hz=28e9, max_reflection_order=1, include_diffuse=False
+        )
+        (i,) = [
+            i
+            for i in range(len(paths))
+            if paths.kind[i] == "reflection" and walls[paths.wall_index[i][0]] == "north-4"
+        ]
+        point = paths.interactions[i][0]
+        truth[loc] = point
+        rel = point - np.asarray(ue)
+        rho = math.hypot(*rel) + rng.normal(0.0, 0.2)
+        angle = math.degrees(math.atan2(rel[1], rel[0])) + rng.normal(0.0, 10.0)
+        tracker.step(_scan(loc, float(loc), ue, [_detection(ue, heading, rho, angle)], heading))
+    return tracker, truth, len(xs)
+
+
+def test_a_specular_track_follows_the_cart_through_a_stop_and_a_turnaround():
+    """With the cart-motion input the wall's point stays one track through the stop and the
+    return; with the paper's constant velocity alone the prediction carries the point on past
+    the stop, out of the gate, and the track breaks. Measured over 10 noise draws: 9 whole
+    tracks against 1."""
+    errors, raw = [], []
+    whole = {True: 0, False: 0}
+    for seed in range(10):
+        for follow in (True, False):
+            tracker, truth, n = _there_and_back_wall_run(follow, seed)
+            longest = max(tracker.histories, key=len)
+            whole[follow] += len(longest) == n
+            if follow and len(longest) == n:
+                errors += [
+                    float(np.linalg.norm(e.position_m - truth[e.location]))
+                    for e in smooth_track(longest)
+                ]
+                raw += [
+                    math.hypot(
+                        r.detection.x - truth[r.location][0], r.detection.y - truth[r.location][1]
+                    )
+                    for r in longest.records
+                ]
+    assert whole[True] >= 8 and whole[False] <= 3
+    # and the whole track is smoothed to better than its detections
+    assert math.sqrt(np.mean(np.square(errors))) < math.sqrt(np.mean(np.square(raw)))
