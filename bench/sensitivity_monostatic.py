@@ -158,6 +158,7 @@ def run_setting(runs: list[tuple[Path, list[Any], Any]], name: str, value: float
             kinds = classify_points(
                 result.smoothed,
                 {s.location: s.ue_xy_m for s in scans},
+                sensor_time_s={s.location: s.time_s for s in scans},
                 angle_std_deg=p.angle_std_deg * float(value),
                 gate_probability=p.gate_probability,
             )

@@ -123,11 +123,14 @@ subtracts the same known input in its RTS step. With a cart that keeps its veloc
 is zero and the model is the paper's CWNA; without it, a constant-velocity prediction carries
 a side wall's point on past a stop or a turn, out of the gate, and the track breaks or takes
 the wrong return (tests/test_imm.py: 9 whole tracks of 10 through a stop and return, against
-1). CWNV models are not touched (a static point does not move with the cart). Over the 24
-raytrace monostatic suite scenes (``bench/sensitivity_monostatic.py --channel raytrace``,
-re-tracking the detections ``bench/fidelity.py`` cached): median GOSPA ratio smoothed / ISTA
-0.773 -> 0.758, scenes at or under 0.8 67 % -> 71 %, smoothed missed / false 274 / 269 ->
-266 / 257.
+1). CWNV models are not touched (a static point does not move with the cart). A point the
+input brings to rest has no direction for :mod:`processing.point_kinds` to test, which that
+module's "still record" rule handles. Over the 24 raytrace monostatic suite scenes
+(``bench/sensitivity_monostatic.py --channel raytrace``, re-tracking the detections
+``bench/fidelity.py`` cached), input off -> on: median GOSPA ratio smoothed / ISTA 0.773 ->
+0.765, scenes at or under 0.8 67 % -> 71 %, smoothed missed / false 274 / 269 -> 261 / 273;
+the same scenes with 11 locations instead of 6: 0.760 -> 0.756, missed / false 500 / 426 ->
+500 / 414.
 
 Angles inside the filter are radians; the public fields say their unit.
 """

@@ -446,6 +446,7 @@ def map_by_tracking(
     kinds = classify_points(
         smoothed,
         {s.location: s.ue_xy_m for s in scans},
+        sensor_time_s={s.location: s.time_s for s in scans},
         angle_std_deg=p.angle_std_deg,
         gate_probability=p.gate_probability,
     )

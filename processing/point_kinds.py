@@ -27,8 +27,18 @@ Rule (:func:`classify_points`), per track, from the smoothed estimates alone:
   the specular hypothesis; the track's sliding records are ``"specular"`` when
   sum_k d_k^2 <= chi2_n^-1(P_G) (n records, P_G the association gate probability, 0.99) and
   ``"diffuse"`` otherwise. Testing the track rather than each record pools the evidence of its
-  n sightings, as the gate does for one. A record with zero CWNA speed has no direction to test
-  and counts as d = 0.
+  n sightings, as the gate does for one.
+* a sliding record that does not move has no direction to test: its CWNA speed is below
+  sin(sigma_phi) |v_UE|, the speed that a bearing error of one sigma_phi gives the specular
+  hypothesis's predicted velocity (I - u u^T) v_UE, with |v_UE| the cart's larger speed over
+  the two intervals next to the record's location. Such a record (a specular point while the
+  cart stops or drives straight at its wall, which the tracker's cart-motion input of
+  :mod:`processing.imm` brings to rest) takes the kind the track's moving records get, and a
+  track none of whose records moves is ``"static"``: it stayed put. With the input on, over
+  the 24 raytrace suite scenes, this rule takes the median ratio below from 0.758 to 0.765
+  (6 locations per scene) and from 0.764 to 0.756 (the same scenes with 11 locations, where
+  more tracks live through a turn; missed points 583 -> 500): without it one still record
+  fails a whole wall track.
 
 Both parameters are the tracker's own (its bearing std and its gate probability); nothing is
 chosen for a scene. The map keeps every point (a sector scan sees walls only through diffuse
@@ -36,7 +46,8 @@ returns, and they must stay on the map): the kind is a column of ``scatterers.cs
 figures (``fraction_within_0_3_m``, coverage) use every point, and the paper's GOSPA scores
 the points the map calls point targets (static and specular). Over the 24 raytrace monostatic
 suite scenes (``bench/fidelity.py --kind monostatic --channel raytrace``, detections cached by
-``bench/sensitivity_monostatic.py --cache``), scoring only the static and specular points:
+``bench/sensitivity_monostatic.py --cache``), scoring only the static and specular points
+(measured when the kinds came, before the cart-motion input; the bench prints today's):
 median GOSPA ratio smoothed / ISTA 0.800 -> 0.773, scenes at or under 0.8 0.50 -> 0.67,
 17 scenes better and none worse; false smoothed points 405 -> 269, missed 244 -> 274. With
 sigma_phi at 50 % / 150 %: median 0.789 / 0.787. Over every point (diffuse included) the
@@ -45,6 +56,7 @@ figures are those of before, as they must be.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
@@ -56,7 +68,14 @@ from scipy.stats import chi2
 from instruments.checks import finite, positive
 from processing.imm_smoother import SmoothedEstimate
 
-__all__ = ["POINT_KINDS", "PointKind", "classify_points", "is_point_target", "velocity_bearing_deg"]
+__all__ = [
+    "POINT_KINDS",
+    "PointKind",
+    "cart_speeds_m_s",
+    "classify_points",
+    "is_point_target",
+    "velocity_bearing_deg",
+]
 
 PointKind = Literal["static", "specular", "diffuse"]
 #: Values of the ``kind`` column of ``scatterers.csv`` for smoothed points.
@@ -88,24 +107,51 @@ def velocity_bearing_deg(
     return math.degrees(math.acos(min(1.0, abs(float(v @ b)) / (speed * distance))))
 
 
+def cart_speeds_m_s(
+    sensor_xy_m: Mapping[int, Sequence[float]], sensor_time_s: Mapping[int, float]
+) -> dict[int, float]:
+    """Each location's larger cart speed over the intervals into and out of it (0 for a
+    single location)."""
+    missing = sorted(set(sensor_xy_m) ^ set(sensor_time_s))
+    if missing:
+        raise ValueError(f"sensor_xy_m and sensor_time_s must name the same locations: {missing}")
+    order = sorted(sensor_xy_m, key=lambda loc: float(sensor_time_s[loc]))
+    speeds = dict.fromkeys(order, 0.0)
+    for a, b in itertools.pairwise(order):
+        dt = float(sensor_time_s[b]) - float(sensor_time_s[a])
+        if not dt > 0.0:
+            raise ValueError(
+                f"locations {a} and {b} have times {sensor_time_s[a]}, {sensor_time_s[b]}"
+            )
+        step = np.asarray(sensor_xy_m[b], dtype=float) - np.asarray(sensor_xy_m[a], dtype=float)
+        speed = float(np.linalg.norm(step)) / dt
+        speeds[a], speeds[b] = max(speeds[a], speed), max(speeds[b], speed)
+    return speeds
+
+
 def classify_points(
     smoothed: Sequence[SmoothedEstimate],
     sensor_xy_m: Mapping[int, Sequence[float]],
     *,
+    sensor_time_s: Mapping[int, float],
     angle_std_deg: float,
     gate_probability: float,
 ) -> list[PointKind]:
     """The kind of every smoothed point (module docstring), in the order of ``smoothed``.
 
-    ``sensor_xy_m`` maps each location to the cart position the bearings are measured from;
-    ``angle_std_deg`` is the tracker's bearing std and ``gate_probability`` its gate's.
+    ``sensor_xy_m`` and ``sensor_time_s`` map each location to the cart position the bearings
+    are measured from and its time; ``angle_std_deg`` is the tracker's bearing std and
+    ``gate_probability`` its gate's.
     """
     sigma = positive("angle_std_deg", angle_std_deg, "degrees")
     p_gate = finite("gate_probability", gate_probability, "(probability)")
     if not 0.0 < p_gate < 1.0:
         raise ValueError(f"gate_probability must be in (0, 1), e.g. 0.99, got {p_gate}")
+    cart_speed = cart_speeds_m_s(sensor_xy_m, sensor_time_s)
+    resolvable = math.sin(math.radians(sigma))  # of the cart speed: slower has no direction
     kinds: list[PointKind] = ["static"] * len(smoothed)
     sliding: dict[int, list[tuple[int, float]]] = defaultdict(list)
+    still: dict[int, list[int]] = defaultdict(list)
     for k, est in enumerate(smoothed):
         if not isinstance(est, SmoothedEstimate):
             raise TypeError(f"smoothed must hold SmoothedEstimate, got {type(est).__name__}")
@@ -114,11 +160,17 @@ def classify_points(
             continue
         if est.location not in sensor_xy_m:
             raise ValueError(f"no sensor position for location {est.location}")
+        if float(np.linalg.norm(v)) < resolvable * cart_speed[est.location]:
+            still[est.track_id].append(k)
+            continue
         psi = velocity_bearing_deg(est.position_m, v, sensor_xy_m[est.location])
         sliding[est.track_id].append((k, (90.0 - psi) / sigma))
-    for records in sliding.values():
-        statistic = sum(d * d for _, d in records)
-        kind: PointKind = "specular" if statistic <= chi2.ppf(p_gate, len(records)) else "diffuse"
-        for k, _ in records:
+    for track_id in sliding.keys() | still.keys():
+        records = sliding.get(track_id, [])
+        kind: PointKind = "static"
+        if records:
+            statistic = sum(d * d for _, d in records)
+            kind = "specular" if statistic <= chi2.ppf(p_gate, len(records)) else "diffuse"
+        for k in [k for k, _ in records] + still.get(track_id, []):
             kinds[k] = kind
     return kinds

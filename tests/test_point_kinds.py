@@ -23,8 +23,16 @@ ANGLE_STD_DEG, RANGE_STD_M = 10.0, 0.2  # VI-B's measurement std, the tracker's 
 FOOTPRINT_BEARING_DEG = 30.0
 
 
-def _corridor_scans(seed: int) -> tuple[list[LocationScan], dict]:
-    """A cart along y = 1 m (x = 36..56 m, 1 m steps, 1 s apart) in the Tampere corridor.
+#: The cart's x along y = 1 m: 36..56 m in 1 m steps, 1 s apart.
+STRAIGHT_X_M = tuple(float(x) for x in range(36, 57))
+#: The same with a stop: the cart stands at x = 41 m for one extra location.
+STOPPING_X_M = (*STRAIGHT_X_M[:6], 41.0, *STRAIGHT_X_M[6:])
+
+
+def _corridor_scans(
+    seed: int, xs_m: tuple[float, ...] = STRAIGHT_X_M
+) -> tuple[list[LocationScan], dict]:
+    """A cart along y = 1 m (at ``xs_m``, 1 s apart) in the Tampere corridor.
 
     Detections of three returns with N(0, 0.2 m) range and N(0, 10 deg) bearing noise:
     the single-bounce specular point on the north wall and the point scatterer locker-E, both
@@ -35,7 +43,7 @@ def _corridor_scans(seed: int) -> tuple[list[LocationScan], dict]:
     wall_names = [w.name for w in scenario.walls]
     rng = np.random.default_rng(seed)
     scans, label = [], {}
-    for loc, x in enumerate(np.arange(36.0, 57.0, 1.0)):
+    for loc, x in enumerate(xs_m):
         ue = (float(x), 1.0)
         tx, rx = cart_antenna_positions(ue, 0.0, D_ANT_M)
         paths = trace_paths(
@@ -61,10 +69,10 @@ def _corridor_scans(seed: int) -> tuple[list[LocationScan], dict]:
     return scans, label
 
 
-def _kinds_by_return(seed: int) -> dict[str, list[str]]:
+def _kinds_by_return(seed: int, xs_m: tuple[float, ...] = STRAIGHT_X_M) -> dict[str, list[str]]:
     """The kinds classify_points gives the smoothed points of each return (a point is named
     by the detection its track took at that location)."""
-    scans, label = _corridor_scans(seed)
+    scans, label = _corridor_scans(seed, xs_m)
     tracker = ImmTracker()
     for scan in scans:
         tracker.step(scan)
@@ -72,6 +80,7 @@ def _kinds_by_return(seed: int) -> dict[str, list[str]]:
     kinds = classify_points(
         smoothed,
         {s.location: s.ue_xy_m for s in scans},
+        sensor_time_s={s.location: s.time_s for s in scans},
         angle_std_deg=ANGLE_STD_DEG,
         gate_probability=0.99,
     )
@@ -102,6 +111,21 @@ def test_specular_static_and_sliding_diffuse_points_are_told_apart() -> None:
         assert share >= 0.8, f"{name} points: {share:.2f} of them {name}"
 
 
+def test_a_cart_that_stops_leaves_the_kinds_as_they_are() -> None:
+    """While the cart stands still the sliding points stand still too (the tracker's
+    cart-motion input brings their velocity to zero) and have no direction to test: they keep
+    their track's kind instead of a random one. Measured over these 10 draws: 94 % / 100 % /
+    97 % of the specular / static / diffuse points get their kind; without the rule only 25 %
+    of the specular points do (one still record fails the whole track's test)."""
+    pooled: dict[str, list[str]] = {"specular": [], "static": [], "diffuse": []}
+    for seed in range(10):
+        for name, got in _kinds_by_return(seed, STOPPING_X_M).items():
+            pooled[name] += got
+    for name, got in pooled.items():
+        share = got.count(name) / len(got)
+        assert share >= 0.8, f"{name} points: {share:.2f} of them {name}"
+
+
 def test_velocity_bearing_angle_is_ninety_for_a_specular_point() -> None:
     # cart at the origin, wall y = 2 m: the specular point straight across moves along x
     assert velocity_bearing_deg((0.0, 2.0), (1.0, 0.0), (0.0, 0.0)) == pytest.approx(90.0)
@@ -112,6 +136,6 @@ def test_velocity_bearing_angle_is_ninety_for_a_specular_point() -> None:
 
 def test_bad_parameters_are_named() -> None:
     with pytest.raises(ValueError, match="gate_probability"):
-        classify_points([], {}, angle_std_deg=10.0, gate_probability=1.0)
+        classify_points([], {}, sensor_time_s={}, angle_std_deg=10.0, gate_probability=1.0)
     with pytest.raises(ValueError, match="angle_std_deg"):
-        classify_points([], {}, angle_std_deg=0.0, gate_probability=0.99)
+        classify_points([], {}, sensor_time_s={}, angle_std_deg=0.0, gate_probability=0.99)
