@@ -26,7 +26,10 @@ Parameters (each the value the chain uses and why, ``processing/imm.py``,
   outside the association gate (gate_probability = 1 - gate_miss, mmsense's 0.99);
 * ``kind_std_factor`` 1: scales the bearing std with which ``processing.point_kinds`` tests a
   sliding track against the specular geometry (the tracker's own 10 deg; the tracking itself
-  keeps it), which decides the points GOSPA scores.
+  keeps it), which decides the points GOSPA scores;
+* ``wall_std_factor`` 1: scales the range std with which ``processing.point_kinds`` decides
+  that a point lies on a specular point's wall (the tracker's own 0.2 m; the tracking keeps
+  it).
 
 Switches (on in the chain, printed on and off): ``follow_cart_motion``, the cart-motion input
 of the CWNA velocity (``processing/imm.py``); off is the paper's constant-velocity model.
@@ -60,6 +63,7 @@ PARAMETERS: tuple[tuple[str, float, float], ...] = (
     ("reliability_factor", 1.0, 0.0),
     ("gate_miss", 0.01, 0.0),
     ("kind_std_factor", 1.0, 0.0),
+    ("wall_std_factor", 1.0, 0.0),
 )
 FACTORS = (0.5, 1.0, 1.5)
 #: on/off choices of the chain (on in it), printed both ways.
@@ -151,15 +155,16 @@ def run_setting(runs: list[tuple[Path, list[Any], Any]], name: str, value: float
             p = p.model_copy(update={"gate_probability": 1.0 - float(value)})
         elif name in SWITCHES:
             p = p.model_copy(update={name: bool(value)})
-        elif name != "kind_std_factor":
+        elif name not in ("kind_std_factor", "wall_std_factor"):
             p = p.model_copy(update={name: int(value)})
         result = map_by_tracking(scans, p, reliability_factor=factor)
-        if name == "kind_std_factor":
+        if name in ("kind_std_factor", "wall_std_factor"):
             kinds = classify_points(
                 result.smoothed,
                 {s.location: s.ue_xy_m for s in scans},
                 sensor_time_s={s.location: s.time_s for s in scans},
-                angle_std_deg=p.angle_std_deg * float(value),
+                angle_std_deg=p.angle_std_deg * (value if name == "kind_std_factor" else 1.0),
+                range_std_m=p.range_std_m * (value if name == "wall_std_factor" else 1.0),
                 gate_probability=p.gate_probability,
             )
             result = result._replace(kinds=kinds)

@@ -448,6 +448,7 @@ def map_by_tracking(
         {s.location: s.ue_xy_m for s in scans},
         sensor_time_s={s.location: s.time_s for s in scans},
         angle_std_deg=p.angle_std_deg,
+        range_std_m=p.range_std_m,
         gate_probability=p.gate_probability,
     )
     return TrackingResult(selected, tracker, filtered, smoothed, kinds)

@@ -40,16 +40,44 @@ Rule (:func:`classify_points`), per track, from the smoothed estimates alone:
   more tracks live through a turn; missed points 583 -> 500): without it one still record
   fails a whole wall track.
 
-Both parameters are the tracker's own (its bearing std and its gate probability); nothing is
-chosen for a scene. The map keeps every point (a sector scan sees walls only through diffuse
-returns, and they must stay on the map): the kind is a column of ``scatterers.csv``, the wall
-figures (``fraction_within_0_3_m``, coverage) use every point, and the paper's GOSPA scores
-the points the map calls point targets (static and specular). Over the 24 raytrace monostatic
-suite scenes (``bench/fidelity.py --kind monostatic --channel raytrace``, detections cached by
-``bench/sensitivity_monostatic.py --cache``), scoring only the static and specular points
-(measured when the kinds came, before the cart-motion input; the bench prints today's):
-median GOSPA ratio smoothed / ISTA 0.800 -> 0.773, scenes at or under 0.8 0.50 -> 0.67,
-17 scenes better and none worse; false smoothed points 405 -> 269, missed 244 -> 274. With
+Then, per location, the wall's other returns (:func:`wall_returns`). A plane wall has one
+specular point per cart location, the foot of the perpendicular; everything else the cart
+receives from that plane (the diffuse patches of neighbouring beams, an edge) lies on the same
+line, the line through the specular point perpendicular to its bearing. Static or sliding
+points that passed the track test can still be such returns: a patch that the cart passes
+slowly, a patch whose track is too short for the test to fail. So at each location, taking
+the specular points in the order of their fit (smallest |90 deg - psi| first), a point target
+q is a return of specular point s's wall, and ``"diffuse"``, when
+
+* the offset d = (q - s) . n from the wall line (n the unit bearing of s) is inside the gate:
+  d^2 <= chi2_1^-1(P_G) sigma_d^2, with sigma_d^2 = n^T (P_q + P_s) n + (a sigma_n)^2 from the
+  two smoothed position covariances and the line's own tilt error (a the distance from s
+  along the wall, sigma_n = sqrt(t^T P_s t) / |s - cart| the bearing std of s), and
+* the test is decisive: sigma_d <= sqrt(2) sigma_r, the offset std of two single detections
+  with the measurement model's range std sigma_r (R of eq. (23), 0.2 m in VI-B). Farther out,
+  or far along the wall, the line is not known well enough to tell an object in front of the
+  wall from the wall, and q keeps its kind.
+
+An object standing within that accuracy of a wall's plane is lost as a point target (it stays
+on the map, on its wall). Over the 24 raytrace suite scenes (``bench/sensitivity_monostatic.py
+--channel raytrace``): median GOSPA ratio 0.765 -> 0.723, smoothed missed / false 261 / 273 ->
+266 / 199; the same scenes with 11 locations: 0.756 -> 0.711, 500 / 414 -> 507 / 348. Without
+the decisiveness bound (an absolute gate of sqrt(chi2_1^-1(P_G)) sqrt(2) sigma_r at every
+range) the median goes lower, 0.693, but it removes 52 more true points, far ones, whose
+membership of the line it cannot know. The bound is where the rule acts at all: with sigma_r
+at 50 % no point is decisive (0.765, the rule off), at 150 % the median is 0.705 (missed /
+false 275 / 184).
+
+The parameters are the tracker's own (its bearing and range std and its gate probability);
+nothing is chosen for a scene. The map keeps every point (a sector scan sees walls only through
+diffuse returns, and they must stay on the map): the kind is a column of ``scatterers.csv``,
+the wall figures (``fraction_within_0_3_m``, coverage) use every point, and the paper's GOSPA
+scores the points the map calls point targets (static and specular). Over the 24 raytrace
+monostatic suite scenes (``bench/fidelity.py --kind monostatic --channel raytrace``, detections
+cached by ``bench/sensitivity_monostatic.py --cache``), scoring only the static and specular
+points (measured when the kinds came, before the cart-motion input; the bench prints today's):
+median GOSPA ratio smoothed / ISTA 0.800 -> 0.773, scenes at or under 0.8 0.50 -> 0.67, 17
+scenes better and none worse; false smoothed points 405 -> 269, missed 244 -> 274. With
 sigma_phi at 50 % / 150 %: median 0.789 / 0.787. Over every point (diffuse included) the
 figures are those of before, as they must be.
 """
@@ -75,6 +103,7 @@ __all__ = [
     "classify_points",
     "is_point_target",
     "velocity_bearing_deg",
+    "wall_returns",
 ]
 
 PointKind = Literal["static", "specular", "diffuse"]
@@ -135,14 +164,16 @@ def classify_points(
     *,
     sensor_time_s: Mapping[int, float],
     angle_std_deg: float,
+    range_std_m: float,
     gate_probability: float,
 ) -> list[PointKind]:
     """The kind of every smoothed point (module docstring), in the order of ``smoothed``.
 
     ``sensor_xy_m`` and ``sensor_time_s`` map each location to the cart position the bearings
-    are measured from and its time; ``angle_std_deg`` is the tracker's bearing std and
-    ``gate_probability`` its gate's.
+    are measured from and its time; ``angle_std_deg`` and ``range_std_m`` are the tracker's
+    measurement std (R), ``gate_probability`` its gate's.
     """
+    sigma_r = positive("range_std_m", range_std_m, "metres")
     sigma = positive("angle_std_deg", angle_std_deg, "degrees")
     p_gate = finite("gate_probability", gate_probability, "(probability)")
     if not 0.0 < p_gate < 1.0:
@@ -173,4 +204,56 @@ def classify_points(
             kind = "specular" if statistic <= chi2.ppf(p_gate, len(records)) else "diffuse"
         for k in [k for k, _ in records] + still.get(track_id, []):
             kinds[k] = kind
-    return kinds
+    return wall_returns(smoothed, kinds, sensor_xy_m, range_std_m=sigma_r, gate_probability=p_gate)
+
+
+def _fit_deg(est: SmoothedEstimate, sensor_xy_m: Sequence[float]) -> float:
+    """|90 deg - psi| of a sliding estimate (0 for a perfect specular point)."""
+    v = _sliding_velocity(est)
+    return 90.0 if v is None else abs(90.0 - velocity_bearing_deg(est.position_m, v, sensor_xy_m))
+
+
+def wall_returns(
+    smoothed: Sequence[SmoothedEstimate],
+    kinds: Sequence[PointKind],
+    sensor_xy_m: Mapping[int, Sequence[float]],
+    *,
+    range_std_m: float,
+    gate_probability: float,
+) -> list[PointKind]:
+    """``kinds`` with the point targets that lie on a specular point's wall at their location
+    made ``"diffuse"`` (module docstring: the wall's other returns)."""
+    sigma_r = positive("range_std_m", range_std_m, "metres")
+    gate = math.sqrt(chi2.ppf(gate_probability, 1))
+    decisive_std_m = math.sqrt(2.0) * sigma_r
+    out = list(kinds)
+    by_location: dict[int, list[int]] = defaultdict(list)
+    for k, est in enumerate(smoothed):
+        by_location[est.location].append(k)
+    for location, ks in by_location.items():
+        cart = np.asarray(sensor_xy_m[location], dtype=float)
+        specular = sorted(
+            (k for k in ks if out[k] == "specular"),
+            key=lambda k: _fit_deg(smoothed[k], sensor_xy_m[location]),
+        )
+        for s in specular:
+            if out[s] != "specular":  # already found to be another wall's return
+                continue
+            ps, cov_s = np.asarray(smoothed[s].position_m, float), smoothed[s].position_cov_m2
+            bearing = ps - cart
+            range_m = float(np.linalg.norm(bearing))
+            if range_m == 0.0:
+                continue
+            n = bearing / range_m
+            t = np.array([-n[1], n[0]])
+            sigma_n = math.sqrt(float(t @ cov_s @ t)) / range_m
+            for k in ks:
+                if k == s or not is_point_target(out[k]):
+                    continue
+                rel = np.asarray(smoothed[k].position_m, float) - ps
+                offset, along = float(rel @ n), float(rel @ t)
+                var = float(n @ (smoothed[k].position_cov_m2 + cov_s) @ n) + (along * sigma_n) ** 2
+                std = math.sqrt(var)
+                if std <= decisive_std_m and abs(offset) <= gate * std:
+                    out[k] = "diffuse"
+    return out

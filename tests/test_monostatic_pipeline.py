@@ -87,8 +87,8 @@ def test_tracking_and_smoothing_improve_on_the_ista_detections_over_the_suite(
     suite_runs,
 ) -> None:
     """Over the scenes, the smoothed map's point targets score better than the ISTA detections
-    at the median (measured 0.78: ratios 0.63, 0.99, 0.78 on these three scenes; over every
-    smoothed point, diffuse patches too, 0.78, 0.99, 0.80) and hold fewer false points
+    at the median (measured 0.78: ratios 0.62, 0.99, 0.78 on these three scenes) and hold
+    fewer false points
     than the ISTA map in every scene (what confirmation, deletion and the reliability test
     remove); every scene's tracker confirmed some tracks and left tentative ones out."""
     ratios = [m["gospa_smoothed_over_ista"] for _, m in suite_runs]

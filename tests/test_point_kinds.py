@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -82,6 +83,7 @@ def _kinds_by_return(seed: int, xs_m: tuple[float, ...] = STRAIGHT_X_M) -> dict[
         {s.location: s.ue_xy_m for s in scans},
         sensor_time_s={s.location: s.time_s for s in scans},
         angle_std_deg=ANGLE_STD_DEG,
+        range_std_m=RANGE_STD_M,
         gate_probability=0.99,
     )
     source = {
@@ -136,6 +138,82 @@ def test_velocity_bearing_angle_is_ninety_for_a_specular_point() -> None:
 
 def test_bad_parameters_are_named() -> None:
     with pytest.raises(ValueError, match="gate_probability"):
-        classify_points([], {}, sensor_time_s={}, angle_std_deg=10.0, gate_probability=1.0)
+        classify_points(
+            [], {}, sensor_time_s={}, angle_std_deg=10.0, range_std_m=0.2, gate_probability=1.0
+        )
     with pytest.raises(ValueError, match="angle_std_deg"):
-        classify_points([], {}, sensor_time_s={}, angle_std_deg=0.0, gate_probability=0.99)
+        classify_points(
+            [], {}, sensor_time_s={}, angle_std_deg=0.0, range_std_m=0.2, gate_probability=0.99
+        )
+
+
+#: A return fixed on the north wall's plane (y = 2 m): an edge or a fixture flush with it.
+WALL_EDGE_XY_M = (46.0, 2.0)
+
+
+def _edge_run(seed: int) -> dict[str, list[tuple[float, str]]]:
+    """The corridor run with the north wall's specular point, locker-E and a static return on
+    the wall's plane at WALL_EDGE_XY_M; returns each return's (cart-to-edge distance along the
+    wall, kind) of its smoothed points."""
+    scans, label = _corridor_scans(seed)
+    rng = np.random.default_rng([seed, 1])
+    edge_scans = []
+    for scan in scans:
+        ue = scan.ue_xy_m
+        rel = np.asarray(WALL_EDGE_XY_M) - np.asarray(ue)
+        rho = math.hypot(*rel) + rng.normal(0.0, RANGE_STD_M)
+        angle = math.degrees(math.atan2(rel[1], rel[0])) + rng.normal(0.0, ANGLE_STD_DEG)
+        det = detection_at(ue, 0.0, rho, angle, rss_db=0.0, amplitude=0j)
+        label[det] = "edge"
+        kept = tuple(d for d in scan.detections if label[d] != "diffuse")
+        edge_scans.append(dataclasses.replace(scan, detections=(*kept, det)))
+    tracker = ImmTracker()
+    for scan in edge_scans:
+        tracker.step(scan)
+    smoothed = smooth_tracks(tracker.histories)
+    xy = {s.location: s.ue_xy_m for s in edge_scans}
+    kinds = classify_points(
+        smoothed,
+        xy,
+        sensor_time_s={s.location: s.time_s for s in edge_scans},
+        angle_std_deg=ANGLE_STD_DEG,
+        range_std_m=RANGE_STD_M,
+        gate_probability=0.99,
+    )
+    source = {
+        (h.track_id, r.location): label[r.detection]
+        for h in tracker.histories
+        for r in h.records
+        if r.detection is not None
+    }
+    out: dict[str, list[tuple[float, str]]] = {"specular": [], "static": [], "edge": []}
+    for est, kind in zip(smoothed, kinds, strict=True):
+        name = source.get((est.track_id, est.location))
+        if name is not None:
+            out[name].append((abs(xy[est.location][0] - WALL_EDGE_XY_M[0]), kind))
+    return out
+
+
+def test_a_return_on_a_specular_points_wall_is_that_walls_not_a_point_target() -> None:
+    """A static return on the north wall's plane, seen while the cart passes it, lies on the
+    line through the wall's specular point perpendicular to its bearing: 1 m along the wall
+    from the specular point (the cart 1 m from the wall; the line known to the range
+    accuracy there) it is the wall's return, not a point target; the specular point itself
+    and locker-E (0.45 m in front of the south wall, whose specular point is not tracked
+    here) keep their kinds. From 3 m along the wall the line's tilt error is too large to
+    tell and the edge stays static. (Straight across, at 0 m, the edge is the specular
+    point.) Measured over these 10 draws: 15 / 15 diffuse at 1 m, 6 / 20 at 2 m, none from
+    3 m on; 201 / 206 specular and 202 / 202 static points keep their kinds."""
+    near: list[str] = []  # 1 m along the wall
+    far: list[str] = []  # 3 m and more
+    others: dict[str, list[str]] = {"specular": [], "static": []}
+    for seed in range(10):
+        out = _edge_run(seed)
+        for along_m, kind in out["edge"]:
+            (near if 0.5 < along_m <= 1.5 else far if along_m >= 3.0 else []).append(kind)
+        for name in others:
+            others[name] += [kind for _, kind in out[name]]
+    assert near and near.count("diffuse") / len(near) >= 0.8, near
+    assert far and far.count("static") / len(far) >= 0.8, far
+    for name, got in others.items():
+        assert got.count(name) / len(got) >= 0.8, f"{name}: {got.count(name)} of {len(got)}"
