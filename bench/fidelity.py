@@ -120,6 +120,7 @@ def run_scene(
     fresh: bool,
     score_only: bool = False,
     scheduler: str | None = None,
+    cart_locations: int | None = None,
 ) -> dict[str, Any]:
     """Dry run (or re-use), process and score scene ``index`` of the suite; never raises.
 
@@ -130,10 +131,10 @@ def run_scene(
 
     t0 = time.perf_counter()
     cpu0 = _cpu_s(resource)
-    from sims.scene_suite import BISTATIC_SEEDS, MONOSTATIC_SEEDS, scene
+    from sims.scene_suite import BISTATIC_SEEDS, CART_LOCATIONS, MONOSTATIC_SEEDS, scene
 
     seeds = MONOSTATIC_SEEDS if kind == "monostatic" else BISTATIC_SEEDS
-    sc = scene(kind, seeds[index])
+    sc = scene(kind, seeds[index], cart_locations or CART_LOCATIONS)
     out: dict[str, Any] = {"index": index, "seed": sc.seed, "scene": sc.name}
     log = Path(runs) / channel / "logs" / f"{sc.name}.log"
     log.parent.mkdir(parents=True, exist_ok=True)
@@ -676,6 +677,13 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--json", type=Path, help="summary file (default RUNS/fidelity-KIND-CHANNEL.json)"
     )
+    parser.add_argument(
+        "--cart-locations",
+        type=int,
+        metavar="N",
+        help="monostatic: N cart locations per scene instead of the suite's 6 (11 fits every "
+        "suite corridor; use another --runs, the runs of 6 would be replaced)",
+    )
     return parser
 
 
@@ -695,6 +703,7 @@ def _run_scenes(
                 args.fresh,
                 args.score_only,
                 args.scheduler,
+                args.cart_locations,
             )
             for i in scenes
         ]
@@ -730,6 +739,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if args.jobs < 1:
         print(f"--jobs must be >= 1, got {args.jobs}", file=sys.stderr)
+        return 2
+    if args.cart_locations is not None and (args.kind != "monostatic" or args.cart_locations < 3):
+        print("--cart-locations is for --kind monostatic and must be >= 3", file=sys.stderr)
         return 2
     path = args.json or args.runs / f"fidelity-{args.kind}-{args.channel}.json"
     t0 = time.perf_counter()

@@ -276,8 +276,10 @@ def _u(rng: np.random.Generator, lo: float, hi: float, step: float = 0.1) -> flo
 # ------------------------------------------------------------------------------ monostatic
 
 
-def monostatic_scene(seed: int) -> Scene:
-    """A corridor scene (module docstring) from ``seed``.
+def monostatic_scene(seed: int, cart_locations: int = CART_LOCATIONS) -> Scene:
+    """A corridor scene (module docstring) from ``seed``, its cart track ``cart_locations``
+    long (the suite's 6 unless asked; 11, the shipped ray-tracing config's, fits every suite
+    corridor).
 
     Steps, each drawing from the one generator in this order (so a seed gives the same files):
     the corridor's walls, its side openings, glass sections, objects, and the cart track.
@@ -291,7 +293,7 @@ def monostatic_scene(seed: int) -> Scene:
     extra = _side_openings(rng, c)
     _glass_sections(rng, c)
     objects = _wall_objects(rng, c, width, ceiling)
-    points, headings, turn = _cart_track(rng, shape, c, width, length)
+    points, headings, turn = _cart_track(rng, shape, c, width, length, cart_locations)
     walls = [s for line in c.lines + extra for s in line.segments()]
     name = f"corridor-{seed:03d}"
     description = (
@@ -445,13 +447,19 @@ def _wall_objects(
 
 
 def _cart_track(
-    rng: np.random.Generator, shape: str, c: _Corridor, width: float, length: float
+    rng: np.random.Generator,
+    shape: str,
+    c: _Corridor,
+    width: float,
+    length: float,
+    n: int = CART_LOCATIONS,
 ) -> tuple[list[tuple[float, float]], list[float], str]:
     """The cart's locations and headings on the centre line, and the description's turn: into
     the branch at an L (always) or T (sometimes), there and back in a straight corridor
     (sometimes), else straight one way or the other."""
+    if isinstance(n, bool) or not isinstance(n, int) or n < 3:
+        raise ValueError(f"cart_locations must be an int >= 3, got {n!r}")
     y_c = width / 2
-    n = CART_LOCATIONS
     step = CART_STEP_M
     points: list[tuple[float, float]] = []
     headings: list[float] = []
@@ -707,12 +715,12 @@ def _try_ue_track(
 # ------------------------------------------------------------------------------ the suite
 
 
-def scene(kind: Kind, seed: int) -> Scene:
-    """The scene of ``kind`` generated from ``seed``."""
+def scene(kind: Kind, seed: int, cart_locations: int = CART_LOCATIONS) -> Scene:
+    """The scene of ``kind`` generated from ``seed`` (``cart_locations``: monostatic only)."""
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed must be a non-negative int, got {seed!r}")
     if kind == "monostatic":
-        return monostatic_scene(seed)
+        return monostatic_scene(seed, cart_locations)
     if kind == "bistatic":
         return bistatic_scene(seed)
     raise ValueError(f"kind must be 'monostatic' or 'bistatic', got {kind!r}")
