@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -91,6 +92,22 @@ def test_every_scene_validates_and_passes_check(kind: str, tmp_path: Path, capsy
         assert scenario.name == s.name
         s.campaign()  # the config model validates it
         assert run_campaign.main(["check", str(config)]) == 0, capsys.readouterr().err
+
+
+def test_longer_cart_tracks_keep_the_scene_and_fit_every_corridor(tmp_path: Path, capsys) -> None:
+    """``--cart-locations 11`` of bench/fidelity.py: the same corridor with an 11-location
+    track, 1 m steps, that ``check`` accepts (every location inside the floor plan)."""
+    for seed in MONOSTATIC_SEEDS:
+        short, long = scene("monostatic", seed), scene("monostatic", seed, 11)
+        assert long.scenario("raytrace").walls == short.scenario("raytrace").walls
+        locations = np.asarray(long.campaign().plan.locations, dtype=float)
+        assert len(locations) == 11
+        steps = np.round(np.linalg.norm(np.diff(locations, axis=0), axis=1), 6)
+        assert set(steps) <= {0.0, 0.5, 1.0}, steps  # 1 m, or the side step of a return
+        config = long.write(tmp_path / long.name)
+        assert run_campaign.main(["check", str(config)]) == 0, capsys.readouterr().err
+    with pytest.raises(ValueError, match="cart_locations"):
+        scene("monostatic", MONOSTATIC_SEEDS[0], 2)
 
 
 def test_objects_become_point_scatterers_on_the_image_backend() -> None:
