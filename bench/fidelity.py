@@ -32,7 +32,7 @@ single-bounce specular points and objects):
   and the IMM smoothed points (``processed/scatterers.csv``), ``ratio`` = smooth / ista;
   ``smooth`` scores the smoothed map's point targets (its static and specular points), the
   points the paper's truth describes; ``ratio_all`` the same ratio over every smoothed point,
-  the diffuse wall patches too (``processing.point_kinds``);
+  the diffuse wall patches and multi-bounce ghosts too (``processing.point_kinds``);
 * ``miss``/``false`` per method: GOSPA's missed and false counts summed over the locations;
 * ``on_plan``: fraction of smoothed points (all kinds) within 0.3 m of a wall, a point
   scatterer or a 3-D object outline of the floor plan;
@@ -98,8 +98,8 @@ OSPA_C_M, OSPA_P = 5.0, 2.0
 #: Issue 11's wall tolerance.
 WALL_TOL_M = 0.3
 #: ``imm_smoothed`` is the smoothed map's point targets (static and specular points), the
-#: points the paper's GOSPA scores; ``imm_smoothed_all`` adds its diffuse wall patches
-#: (``processing.point_kinds``), which the wall figures use.
+#: points the paper's GOSPA scores; ``imm_smoothed_all`` adds its diffuse wall patches and
+#: multi-bounce ghosts (``processing.point_kinds``): every point, which the wall figures use.
 METHODS = ("ista", "imm_filtered", "imm_smoothed", "imm_smoothed_all")
 SHORT = {
     "ista": "ista",
@@ -246,6 +246,8 @@ def _targets(run: Path) -> list[dict[str, Any]]:
 def _map_points(run: Path) -> dict[str, dict[int, np.ndarray]]:
     import csv
 
+    from processing.point_kinds import is_point_target
+
     by: dict[str, dict[int, list[tuple[float, float]]]] = {m: {} for m in METHODS}
     with open(run / "processed" / "scatterers.csv", newline="") as f:
         for row in csv.DictReader(f):
@@ -255,8 +257,8 @@ def _map_points(run: Path) -> dict[str, dict[int, np.ndarray]]:
             xy = (float(row["x"]), float(row["y"]))
             if m == "imm_smoothed":
                 by["imm_smoothed_all"].setdefault(int(loc), []).append(xy)
-                if row.get("kind") == "diffuse":
-                    continue
+                if row.get("kind") and not is_point_target(row["kind"]):
+                    continue  # (files from before the kinds hold point targets only)
             by[m].setdefault(int(loc), []).append(xy)
     return {m: {k: np.array(v).reshape(-1, 2) for k, v in d.items()} for m, d in by.items()}
 

@@ -28,8 +28,8 @@ Parameters (each the value the chain uses and why, ``processing/imm.py``,
   sliding track against the specular geometry (the tracker's own 10 deg; the tracking itself
   keeps it), which decides the points GOSPA scores;
 * ``wall_std_factor`` 1: scales the range std with which ``processing.point_kinds`` decides
-  that a point lies on a specular point's wall (the tracker's own 0.2 m; the tracking keeps
-  it).
+  that a point lies on a specular point's wall and how far behind a traced wall piece a ghost
+  lies (the tracker's own 0.2 m; the tracking keeps it).
 
 Switches (on in the chain, printed on and off): ``follow_cart_motion``, the cart-motion input
 of the CWNA velocity (``processing/imm.py``); off is the paper's constant-velocity model.

@@ -1,4 +1,5 @@
-"""What each smoothed map point is: a static scatterer, a specular point, or a diffuse patch.
+"""What each smoothed map point is: a static scatterer, a specular point, a diffuse patch, or
+a multi-bounce ghost.
 
 The monostatic paper's state models (IV-A) are two single-bounce hypotheses: a *static*
 scatterer (CWNV: an object, a corner, the specular point of a wall the cart moves straight
@@ -68,6 +69,19 @@ membership of the line it cannot know. The bound is where the rule acts at all: 
 at 50 % no point is decisive (0.765, the rule off), at 150 % the median is 0.705 (missed /
 false 275 / 184).
 
+Last, multi-bounce ghosts (:func:`occluded_points`). A sliding track (specular or diffuse)
+sweeps the piece of its wall between two consecutive locations: the segment between its two
+smoothed positions is wall the map has traced. A point target whose line of sight from the
+cart crosses such a piece of another track, more than the margin before the point, is behind
+a surface the map saw: no single-bounce path reaches it, so it is a multi-bounce ghost
+(``"ghost"``), neither a point target nor wall evidence. The margin is the decisive offset of
+the wall rule, sqrt(chi2_1^-1(P_G)) sqrt(2) sigma_r (0.73 m): a point that close behind a
+traced piece may be on that wall. Over the 24 raytrace suite scenes: median ratio 0.721 ->
+0.701, scenes at or under 0.8 71 % -> 75 %, smoothed missed / false 267 / 200 -> 275 / 174;
+with 11 locations 0.711 -> 0.671, 88 % -> 92 %, 507 / 348 -> 515 / 285; the margin at 50 % /
+150 %: 0.701 / 0.704. With the truth's own walls instead of the traced pieces (an oracle) the
+median would be 0.662: the traced pieces find about a quarter of the ghosts behind walls.
+
 The parameters are the tracker's own (its bearing and range std and its gate probability);
 nothing is chosen for a scene. The map keeps every point (a sector scan sees walls only through
 diffuse returns, and they must stay on the map): the kind is a column of ``scatterers.csv``,
@@ -102,18 +116,19 @@ __all__ = [
     "cart_speeds_m_s",
     "classify_points",
     "is_point_target",
+    "occluded_points",
     "velocity_bearing_deg",
     "wall_returns",
 ]
 
-PointKind = Literal["static", "specular", "diffuse"]
+PointKind = Literal["static", "specular", "diffuse", "ghost"]
 #: Values of the ``kind`` column of ``scatterers.csv`` for smoothed points.
-POINT_KINDS: tuple[PointKind, ...] = ("static", "specular", "diffuse")
+POINT_KINDS: tuple[PointKind, ...] = ("static", "specular", "diffuse", "ghost")
 
 
 def is_point_target(kind: str) -> bool:
     """Whether a point of this kind is a point target of the paper's GOSPA (VI-B)."""
-    return kind != "diffuse"
+    return kind in ("static", "specular")
 
 
 def _sliding_velocity(est: SmoothedEstimate) -> np.ndarray | None:
@@ -204,7 +219,10 @@ def classify_points(
             kind = "specular" if statistic <= chi2.ppf(p_gate, len(records)) else "diffuse"
         for k in [k for k, _ in records] + still.get(track_id, []):
             kinds[k] = kind
-    return wall_returns(smoothed, kinds, sensor_xy_m, range_std_m=sigma_r, gate_probability=p_gate)
+    kinds = wall_returns(smoothed, kinds, sensor_xy_m, range_std_m=sigma_r, gate_probability=p_gate)
+    return occluded_points(
+        smoothed, kinds, sensor_xy_m, range_std_m=sigma_r, gate_probability=p_gate
+    )
 
 
 def _fit_deg(est: SmoothedEstimate, sensor_xy_m: Sequence[float]) -> float:
@@ -256,4 +274,57 @@ def wall_returns(
                 std = math.sqrt(var)
                 if std <= decisive_std_m and abs(offset) <= gate * std:
                     out[k] = "diffuse"
+    return out
+
+
+def _crossing(p0: np.ndarray, p1: np.ndarray, a: np.ndarray, b: np.ndarray) -> float | None:
+    """Where segment p0-p1 crosses segment a-b, as the fraction t along p0-p1 (None if not)."""
+    d1, d2 = p1 - p0, b - a
+    den = d1[0] * d2[1] - d1[1] * d2[0]
+    if abs(den) < 1e-12:
+        return None
+    w = a - p0
+    t = (w[0] * d2[1] - w[1] * d2[0]) / den
+    u = (w[0] * d1[1] - w[1] * d1[0]) / den
+    return float(t) if 0.0 < t < 1.0 and 0.0 <= u <= 1.0 else None
+
+
+def occluded_points(
+    smoothed: Sequence[SmoothedEstimate],
+    kinds: Sequence[PointKind],
+    sensor_xy_m: Mapping[int, Sequence[float]],
+    *,
+    range_std_m: float,
+    gate_probability: float,
+) -> list[PointKind]:
+    """``kinds`` with the point targets behind a piece of wall the map traced made
+    ``"ghost"`` (module docstring: multi-bounce ghosts)."""
+    sigma_r = positive("range_std_m", range_std_m, "metres")
+    margin_m = math.sqrt(chi2.ppf(gate_probability, 1)) * math.sqrt(2.0) * sigma_r
+    next_location = dict(itertools.pairwise(sorted(sensor_xy_m)))
+    by_track: dict[int, dict[int, int]] = defaultdict(dict)
+    for k, est in enumerate(smoothed):
+        by_track[est.track_id][est.location] = k
+    pieces: list[tuple[int, np.ndarray, np.ndarray]] = []  # (track, a, b): traced wall
+    for track_id, at in by_track.items():
+        for location, k in at.items():
+            j = at.get(next_location.get(location, -1))
+            if j is None or {kinds[k], kinds[j]} - {"specular", "diffuse"}:
+                continue
+            a, b = np.asarray(smoothed[k].position_m), np.asarray(smoothed[j].position_m)
+            if float(np.linalg.norm(b - a)) > 0.0:
+                pieces.append((track_id, a, b))
+    out = list(kinds)
+    for k, est in enumerate(smoothed):
+        if not is_point_target(kinds[k]):
+            continue
+        q, cart = np.asarray(est.position_m, float), np.asarray(sensor_xy_m[est.location], float)
+        length = float(np.linalg.norm(q - cart))
+        for track_id, a, b in pieces:
+            if track_id == est.track_id:
+                continue
+            t = _crossing(cart, q, a, b)
+            if t is not None and (1.0 - t) * length > margin_m:
+                out[k] = "ghost"
+                break
     return out

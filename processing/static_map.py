@@ -89,7 +89,7 @@ SCATTERERS_CSV_COLUMNS: tuple[str, ...] = (
     "var_y",
     "cov_xy",
     "track",
-    "kind",  # smoothed points: static, specular or diffuse (processing.point_kinds)
+    "kind",  # smoothed points: static, specular, diffuse or ghost (processing.point_kinds)
 )
 
 #: Values of the ``method`` column (ARCHITECTURE.md).

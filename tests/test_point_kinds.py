@@ -217,3 +217,62 @@ def test_a_return_on_a_specular_points_wall_is_that_walls_not_a_point_target() -
     assert far and far.count("static") / len(far) >= 0.8, far
     for name, got in others.items():
         assert got.count(name) / len(got) >= 0.8, f"{name}: {got.count(name)} of {len(got)}"
+
+
+#: A return that stays put 1 m behind the north wall (y = 2 m): what a double bounce shows.
+GHOST_XY_M = (46.0, 3.0)
+
+
+def _ghost_run(seed: int) -> dict[str, list[str]]:
+    """The corridor run (specular point, locker-E, the 30 deg diffuse patch) plus a static
+    return at GHOST_XY_M; the kinds of each return's smoothed points."""
+    scans, label = _corridor_scans(seed)
+    rng = np.random.default_rng([seed, 2])
+    with_ghost = []
+    for scan in scans:
+        rel = np.asarray(GHOST_XY_M) - np.asarray(scan.ue_xy_m)
+        rho = math.hypot(*rel) + rng.normal(0.0, RANGE_STD_M)
+        angle = math.degrees(math.atan2(rel[1], rel[0])) + rng.normal(0.0, ANGLE_STD_DEG)
+        det = detection_at(scan.ue_xy_m, 0.0, rho, angle, rss_db=0.0, amplitude=0j)
+        label[det] = "ghost"
+        with_ghost.append(dataclasses.replace(scan, detections=(*scan.detections, det)))
+    tracker = ImmTracker()
+    for scan in with_ghost:
+        tracker.step(scan)
+    smoothed = smooth_tracks(tracker.histories)
+    kinds = classify_points(
+        smoothed,
+        {s.location: s.ue_xy_m for s in with_ghost},
+        sensor_time_s={s.location: s.time_s for s in with_ghost},
+        angle_std_deg=ANGLE_STD_DEG,
+        range_std_m=RANGE_STD_M,
+        gate_probability=0.99,
+    )
+    source = {
+        (h.track_id, r.location): label[r.detection]
+        for h in tracker.histories
+        for r in h.records
+        if r.detection is not None
+    }
+    out: dict[str, list[str]] = {"specular": [], "static": [], "diffuse": [], "ghost": []}
+    for est, kind in zip(smoothed, kinds, strict=True):
+        name = source.get((est.track_id, est.location))
+        if name is not None:
+            out[name].append(kind)
+    return out
+
+
+def test_a_return_behind_a_wall_the_map_traced_is_a_ghost() -> None:
+    """A static return 1 m behind the north wall is seen through the wall pieces the wall's
+    sliding tracks traced between locations: no single bounce reaches it, so it is a
+    multi-bounce ghost and not a point target; locker-E, in the open, stays static.
+    Measured over these 10 draws: 93 % of the ghost's points are ghosts (the rest static);
+    98 % / 96 % / 98 % of the specular, static and diffuse returns' points keep their kinds."""
+    pooled: dict[str, list[str]] = {"specular": [], "static": [], "diffuse": [], "ghost": []}
+    for seed in range(10):
+        for name, got in _ghost_run(seed).items():
+            pooled[name] += got
+    for name, got in pooled.items():
+        assert len(got) >= 80, f"{name}: only {len(got)} smoothed points"
+        share = got.count(name) / len(got)
+        assert share >= 0.8, f"{name} points: {share:.2f} of them {name}"
