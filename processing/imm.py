@@ -127,10 +127,11 @@ the wrong return (tests/test_imm.py: 9 whole tracks of 10 through a stop and ret
 input brings to rest has no direction for :mod:`processing.point_kinds` to test, which that
 module's "still record" rule handles. Over the 24 raytrace monostatic suite scenes
 (``bench/sensitivity_monostatic.py --channel raytrace``, re-tracking the detections
-``bench/fidelity.py`` cached), input off -> on: median GOSPA ratio smoothed / ISTA 0.773 ->
-0.765, scenes at or under 0.8 67 % -> 71 %, smoothed missed / false 274 / 269 -> 261 / 273;
-the same scenes with 11 locations instead of 6: 0.760 -> 0.756, missed / false 500 / 426 ->
-500 / 414.
+``bench/fidelity.py`` cached), input off -> on, when it came: median GOSPA ratio smoothed /
+ISTA 0.773 -> 0.765, scenes at or under 0.8 67 % -> 71 %, smoothed missed / false 274 / 269
+-> 261 / 273; the same scenes with 11 locations instead of 6: 0.760 -> 0.756. With the later
+wall and ghost rules of :mod:`processing.point_kinds`, which find more to remove on tracks that
+live through turns, the bench prints 0.745 -> 0.701 (6 locations) and 0.683 -> 0.671 (11).
 
 Angles inside the filter are radians; the public fields say their unit.
 """
