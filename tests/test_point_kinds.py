@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections import defaultdict
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -70,10 +72,9 @@ def _corridor_scans(
     return scans, label
 
 
-def _kinds_by_return(seed: int, xs_m: tuple[float, ...] = STRAIGHT_X_M) -> dict[str, list[str]]:
-    """The kinds classify_points gives the smoothed points of each return (a point is named
-    by the detection its track took at that location)."""
-    scans, label = _corridor_scans(seed, xs_m)
+def _classified(scans: list[LocationScan], label: dict) -> list[tuple[str, int, str]]:
+    """Track and smooth ``scans`` and classify the smoothed points: (return, location, kind)
+    of each point whose track took a detection there (named by ``label``)."""
     tracker = ImmTracker()
     for scan in scans:
         tracker.step(scan)
@@ -92,25 +93,57 @@ def _kinds_by_return(seed: int, xs_m: tuple[float, ...] = STRAIGHT_X_M) -> dict[
         for r in h.records
         if r.detection is not None
     }
-    by_return: dict[str, list[str]] = {"specular": [], "static": [], "diffuse": []}
+    out = []
     for est, kind in zip(smoothed, kinds, strict=True):
         name = source.get((est.track_id, est.location))
         if name is not None:
-            by_return[name].append(kind)
+            out.append((name, est.location, kind))
+    return out
+
+
+def _with_fixed_return(
+    scans: list[LocationScan], label: dict, name: str, xy_m: tuple[float, float], seed: int
+) -> list[LocationScan]:
+    """``scans`` with one more detection per location: a return fixed at ``xy_m``, with VI-B's
+    measurement noise, labelled ``name``."""
+    rng = np.random.default_rng([seed, len(name)])
+    out = []
+    for scan in scans:
+        rel = np.asarray(xy_m) - np.asarray(scan.ue_xy_m)
+        rho = math.hypot(*rel) + rng.normal(0.0, RANGE_STD_M)
+        angle = math.degrees(math.atan2(rel[1], rel[0])) + rng.normal(0.0, ANGLE_STD_DEG)
+        det = detection_at(scan.ue_xy_m, 0.0, rho, angle, rss_db=0.0, amplitude=0j)
+        label[det] = name
+        out.append(dataclasses.replace(scan, detections=(*scan.detections, det)))
+    return out
+
+
+def _kinds_by_return(seed: int, xs_m: tuple[float, ...] = STRAIGHT_X_M) -> dict[str, list[str]]:
+    """The kinds classify_points gives the smoothed points of each return (a point is named
+    by the detection its track took at that location)."""
+    by_return: dict[str, list[str]] = {"specular": [], "static": [], "diffuse": []}
+    for name, _, kind in _classified(*_corridor_scans(seed, xs_m)):
+        by_return[name].append(kind)
     return by_return
 
 
-def test_specular_static_and_sliding_diffuse_points_are_told_apart() -> None:
-    """Over 10 noise draws, at least 80 % of each return's smoothed points get its kind (the
-    misses are association swaps between the specular point and the patch 1.7 m from it)."""
-    pooled: dict[str, list[str]] = {"specular": [], "static": [], "diffuse": []}
+def _assert_kinds_over_draws(run: Callable[[int], dict[str, list[str]]]) -> None:
+    """Over 10 noise draws of ``run``, at least 80 % of each return's (>= 80) smoothed points
+    get the kind the return is named after."""
+    pooled: dict[str, list[str]] = defaultdict(list)
     for seed in range(10):
-        for name, got in _kinds_by_return(seed).items():
+        for name, got in run(seed).items():
             pooled[name] += got
     for name, got in pooled.items():
         assert len(got) >= 80, f"{name}: only {len(got)} smoothed points"
         share = got.count(name) / len(got)
         assert share >= 0.8, f"{name} points: {share:.2f} of them {name}"
+
+
+def test_specular_static_and_sliding_diffuse_points_are_told_apart() -> None:
+    """Over 10 noise draws, at least 80 % of each return's smoothed points get its kind (the
+    misses are association swaps between the specular point and the patch 1.7 m from it)."""
+    _assert_kinds_over_draws(_kinds_by_return)
 
 
 def test_a_cart_that_stops_leaves_the_kinds_as_they_are() -> None:
@@ -119,13 +152,7 @@ def test_a_cart_that_stops_leaves_the_kinds_as_they_are() -> None:
     their track's kind instead of a random one. Measured over these 10 draws: 94 % / 100 % /
     97 % of the specular / static / diffuse points get their kind; without the rule only 25 %
     of the specular points do (one still record fails the whole track's test)."""
-    pooled: dict[str, list[str]] = {"specular": [], "static": [], "diffuse": []}
-    for seed in range(10):
-        for name, got in _kinds_by_return(seed, STOPPING_X_M).items():
-            pooled[name] += got
-    for name, got in pooled.items():
-        share = got.count(name) / len(got)
-        assert share >= 0.8, f"{name} points: {share:.2f} of them {name}"
+    _assert_kinds_over_draws(lambda seed: _kinds_by_return(seed, STOPPING_X_M))
 
 
 def test_velocity_bearing_angle_is_ninety_for_a_specular_point() -> None:
@@ -153,44 +180,18 @@ WALL_EDGE_XY_M = (46.0, 2.0)
 
 def _edge_run(seed: int) -> dict[str, list[tuple[float, str]]]:
     """The corridor run with the north wall's specular point, locker-E and a static return on
-    the wall's plane at WALL_EDGE_XY_M; returns each return's (cart-to-edge distance along the
-    wall, kind) of its smoothed points."""
+    the wall's plane at WALL_EDGE_XY_M (the diffuse patch left out); each return's (cart-to-edge
+    distance along the wall, kind) of its smoothed points."""
     scans, label = _corridor_scans(seed)
-    rng = np.random.default_rng([seed, 1])
-    edge_scans = []
-    for scan in scans:
-        ue = scan.ue_xy_m
-        rel = np.asarray(WALL_EDGE_XY_M) - np.asarray(ue)
-        rho = math.hypot(*rel) + rng.normal(0.0, RANGE_STD_M)
-        angle = math.degrees(math.atan2(rel[1], rel[0])) + rng.normal(0.0, ANGLE_STD_DEG)
-        det = detection_at(ue, 0.0, rho, angle, rss_db=0.0, amplitude=0j)
-        label[det] = "edge"
-        kept = tuple(d for d in scan.detections if label[d] != "diffuse")
-        edge_scans.append(dataclasses.replace(scan, detections=(*kept, det)))
-    tracker = ImmTracker()
-    for scan in edge_scans:
-        tracker.step(scan)
-    smoothed = smooth_tracks(tracker.histories)
-    xy = {s.location: s.ue_xy_m for s in edge_scans}
-    kinds = classify_points(
-        smoothed,
-        xy,
-        sensor_time_s={s.location: s.time_s for s in edge_scans},
-        angle_std_deg=ANGLE_STD_DEG,
-        range_std_m=RANGE_STD_M,
-        gate_probability=0.99,
-    )
-    source = {
-        (h.track_id, r.location): label[r.detection]
-        for h in tracker.histories
-        for r in h.records
-        if r.detection is not None
-    }
+    scans = [
+        dataclasses.replace(s, detections=tuple(d for d in s.detections if label[d] != "diffuse"))
+        for s in scans
+    ]
+    scans = _with_fixed_return(scans, label, "edge", WALL_EDGE_XY_M, seed)
+    x_of = {s.location: s.ue_xy_m[0] for s in scans}
     out: dict[str, list[tuple[float, str]]] = {"specular": [], "static": [], "edge": []}
-    for est, kind in zip(smoothed, kinds, strict=True):
-        name = source.get((est.track_id, est.location))
-        if name is not None:
-            out[name].append((abs(xy[est.location][0] - WALL_EDGE_XY_M[0]), kind))
+    for name, location, kind in _classified(scans, label):
+        out[name].append((abs(x_of[location] - WALL_EDGE_XY_M[0]), kind))
     return out
 
 
@@ -202,8 +203,8 @@ def test_a_return_on_a_specular_points_wall_is_that_walls_not_a_point_target() -
     and locker-E (0.45 m in front of the south wall, whose specular point is not tracked
     here) keep their kinds. From 3 m along the wall the line's tilt error is too large to
     tell and the edge stays static. (Straight across, at 0 m, the edge is the specular
-    point.) Measured over these 10 draws: 15 / 15 diffuse at 1 m, 6 / 20 at 2 m, none from
-    3 m on; 201 / 206 specular and 202 / 202 static points keep their kinds."""
+    point.) Measured over these 10 draws: 18 / 18 diffuse at 1 m, 7 / 20 at 2 m, none from
+    3 m on; 179 / 206 specular and 198 / 205 static points keep their kinds."""
     near: list[str] = []  # 1 m along the wall
     far: list[str] = []  # 3 m and more
     others: dict[str, list[str]] = {"specular": [], "static": []}
@@ -227,38 +228,10 @@ def _ghost_run(seed: int) -> dict[str, list[str]]:
     """The corridor run (specular point, locker-E, the 30 deg diffuse patch) plus a static
     return at GHOST_XY_M; the kinds of each return's smoothed points."""
     scans, label = _corridor_scans(seed)
-    rng = np.random.default_rng([seed, 2])
-    with_ghost = []
-    for scan in scans:
-        rel = np.asarray(GHOST_XY_M) - np.asarray(scan.ue_xy_m)
-        rho = math.hypot(*rel) + rng.normal(0.0, RANGE_STD_M)
-        angle = math.degrees(math.atan2(rel[1], rel[0])) + rng.normal(0.0, ANGLE_STD_DEG)
-        det = detection_at(scan.ue_xy_m, 0.0, rho, angle, rss_db=0.0, amplitude=0j)
-        label[det] = "ghost"
-        with_ghost.append(dataclasses.replace(scan, detections=(*scan.detections, det)))
-    tracker = ImmTracker()
-    for scan in with_ghost:
-        tracker.step(scan)
-    smoothed = smooth_tracks(tracker.histories)
-    kinds = classify_points(
-        smoothed,
-        {s.location: s.ue_xy_m for s in with_ghost},
-        sensor_time_s={s.location: s.time_s for s in with_ghost},
-        angle_std_deg=ANGLE_STD_DEG,
-        range_std_m=RANGE_STD_M,
-        gate_probability=0.99,
-    )
-    source = {
-        (h.track_id, r.location): label[r.detection]
-        for h in tracker.histories
-        for r in h.records
-        if r.detection is not None
-    }
+    scans = _with_fixed_return(scans, label, "ghost", GHOST_XY_M, seed)
     out: dict[str, list[str]] = {"specular": [], "static": [], "diffuse": [], "ghost": []}
-    for est, kind in zip(smoothed, kinds, strict=True):
-        name = source.get((est.track_id, est.location))
-        if name is not None:
-            out[name].append(kind)
+    for name, _, kind in _classified(scans, label):
+        out[name].append(kind)
     return out
 
 
@@ -266,13 +239,7 @@ def test_a_return_behind_a_wall_the_map_traced_is_a_ghost() -> None:
     """A static return 1 m behind the north wall is seen through the wall pieces the wall's
     sliding tracks traced between locations: no single bounce reaches it, so it is a
     multi-bounce ghost and not a point target; locker-E, in the open, stays static.
-    Measured over these 10 draws: 93 % of the ghost's points are ghosts (the rest static);
-    98 % / 96 % / 98 % of the specular, static and diffuse returns' points keep their kinds."""
-    pooled: dict[str, list[str]] = {"specular": [], "static": [], "diffuse": [], "ghost": []}
-    for seed in range(10):
-        for name, got in _ghost_run(seed).items():
-            pooled[name] += got
-    for name, got in pooled.items():
-        assert len(got) >= 80, f"{name}: only {len(got)} smoothed points"
-        share = got.count(name) / len(got)
-        assert share >= 0.8, f"{name} points: {share:.2f} of them {name}"
+    Measured over these 10 draws: 89 % of the ghost's points are ghosts (the rest mostly
+    static); 98 % / 94 % / 98 % of the specular, static and diffuse returns' points keep their
+    kinds."""
+    _assert_kinds_over_draws(_ghost_run)
