@@ -165,7 +165,8 @@ def cart_speeds_m_s(
         dt = float(sensor_time_s[b]) - float(sensor_time_s[a])
         if not dt > 0.0:
             raise ValueError(
-                f"locations {a} and {b} have times {sensor_time_s[a]}, {sensor_time_s[b]}"
+                f"locations {a} and {b} have times {sensor_time_s[a]} and {sensor_time_s[b]} s;"
+                " the cart's times must increase from location to location"
             )
         step = np.asarray(sensor_xy_m[b], dtype=float) - np.asarray(sensor_xy_m[a], dtype=float)
         speed = float(np.linalg.norm(step)) / dt

@@ -15,7 +15,7 @@ from acquisition.scenario import load_scenario
 from processing.detection import LocationScan
 from processing.imm import ImmTracker
 from processing.imm_smoother import smooth_tracks
-from processing.point_kinds import classify_points, velocity_bearing_deg
+from processing.point_kinds import cart_speeds_m_s, classify_points, velocity_bearing_deg
 from sims.channel import trace_paths
 from sims.world import cart_antenna_positions
 
@@ -161,6 +161,15 @@ def test_velocity_bearing_angle_is_ninety_for_a_specular_point() -> None:
     # a patch seen 45 deg ahead moving along the wall with the cart
     assert velocity_bearing_deg((2.0, 2.0), (1.0, 0.0), (0.0, 0.0)) == pytest.approx(45.0)
     assert velocity_bearing_deg((2.0, 2.0), (0.0, 0.0), (0.0, 0.0)) == 90.0
+
+
+def test_cart_speed_of_a_location_is_the_larger_of_its_two_intervals() -> None:
+    xy, t = {0: (0.0, 0.0), 1: (1.0, 0.0), 2: (1.0, 0.0)}, {0: 0.0, 1: 2.0, 2: 3.0}
+    assert cart_speeds_m_s(xy, t) == {0: 0.5, 1: 0.5, 2: 0.0}
+    with pytest.raises(ValueError, match="must increase"):
+        cart_speeds_m_s({0: (0.0, 0.0), 1: (1.0, 0.0)}, {0: 1.0, 1: 1.0})
+    with pytest.raises(ValueError, match="same locations"):
+        cart_speeds_m_s({0: (0.0, 0.0)}, {1: 0.0})
 
 
 def test_bad_parameters_are_named() -> None:
