@@ -80,6 +80,7 @@ from processing.range_angle import (
     ls_noise_std,
 )
 from processing.selection import MeasurementSelector
+from processing.specular_wall import on_wall_lines
 from processing.static_map import (
     SCATTERERS_CSV_COLUMNS,
     GridMap,
@@ -411,7 +412,8 @@ def map_by_tracking(
     scans: Sequence[LocationScan], p: Any, *, reliability_factor: float = 1.0
 ) -> TrackingResult:
     """Measurement selection (eqs. 18-19), IMM-EKF tracking and IMM smoothing (IV-B..D),
-    and the kind of every smoothed point (:func:`processing.point_kinds.classify_points`).
+    the kind of every smoothed point (:func:`processing.point_kinds.classify_points`), and the
+    specular points placed on their walls (:func:`processing.specular_wall.on_wall_lines`).
 
     ``p`` is the config's ``processing`` section; ``reliability_factor`` scales the smoother's
     relative reliability test (1 by its definition; ``bench/sensitivity_monostatic.py``
@@ -443,14 +445,16 @@ def map_by_tracking(
         min_separation_m=p.min_separation_m,
         min_separation_deg=p.min_separation_deg,
     )
+    sensor_xy_m = {s.location: s.ue_xy_m for s in scans}
     kinds = classify_points(
         smoothed,
-        {s.location: s.ue_xy_m for s in scans},
+        sensor_xy_m,
         sensor_time_s={s.location: s.time_s for s in scans},
         angle_std_deg=p.angle_std_deg,
         range_std_m=p.range_std_m,
         gate_probability=p.gate_probability,
     )
+    smoothed = on_wall_lines(smoothed, kinds, sensor_xy_m)
     return TrackingResult(selected, tracker, filtered, smoothed, kinds)
 
 
