@@ -130,8 +130,9 @@ module's "still record" rule handles. Over the 24 raytrace monostatic suite scen
 ``bench/fidelity.py`` cached), input off -> on, when it came: median GOSPA ratio smoothed /
 ISTA 0.773 -> 0.765, scenes at or under 0.8 67 % -> 71 %, smoothed missed / false 274 / 269
 -> 261 / 273; the same scenes with 11 locations instead of 6: 0.760 -> 0.756. With the later
-wall and ghost rules of :mod:`processing.point_kinds`, which find more to remove on tracks that
-live through turns, the bench prints 0.745 -> 0.701 (6 locations) and 0.683 -> 0.671 (11).
+wall and ghost rules of :mod:`processing.point_kinds` and :mod:`processing.specular_wall`, the
+bench prints 0.735 -> 0.692 (6 locations, missed / false 282 / 193 -> 274 / 173) and 0.660 ->
+0.661 (11 locations, 518 / 304 -> 514 / 284: fewer false points, the same median).
 
 Angles inside the filter are radians; the public fields say their unit.
 """
