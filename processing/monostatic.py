@@ -439,13 +439,13 @@ def map_by_tracking(
         max_position_std_m=p.smoother_max_std_m,
         reliability_factor=reliability_factor,
     )
+    sensor_xy_m = {s.location: s.ue_xy_m for s in scans}
     smoothed = separate_per_location(
         smoothed,
-        {s.location: s.ue_xy_m for s in scans},
+        sensor_xy_m,
         min_separation_m=p.min_separation_m,
         min_separation_deg=p.min_separation_deg,
     )
-    sensor_xy_m = {s.location: s.ue_xy_m for s in scans}
     kinds = classify_points(
         smoothed,
         sensor_xy_m,
