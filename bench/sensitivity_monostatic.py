@@ -144,30 +144,23 @@ def _value(name: str, base: float, minimum: float, factor: float) -> float:
 
 def run_setting(runs: list[tuple[Path, list[Any], Any]], name: str, value: float) -> list[dict]:
     from processing.monostatic import map_by_tracking
-    from processing.point_kinds import classify_points
 
     rows = []
     for run, scans, p in runs:
-        factor = 1.0
+        factor, kind_factors = 1.0, (1.0, 1.0)
         if name == "reliability_factor":
             factor = float(value)
         elif name == "gate_miss":
             p = p.model_copy(update={"gate_probability": 1.0 - float(value)})
         elif name in SWITCHES:
             p = p.model_copy(update={name: bool(value)})
-        elif name not in ("kind_std_factor", "wall_std_factor"):
+        elif name == "kind_std_factor":
+            kind_factors = (float(value), 1.0)
+        elif name == "wall_std_factor":
+            kind_factors = (1.0, float(value))
+        else:
             p = p.model_copy(update={name: int(value)})
-        result = map_by_tracking(scans, p, reliability_factor=factor)
-        if name in ("kind_std_factor", "wall_std_factor"):
-            kinds = classify_points(
-                result.smoothed,
-                {s.location: s.ue_xy_m for s in scans},
-                sensor_time_s={s.location: s.time_s for s in scans},
-                angle_std_deg=p.angle_std_deg * (value if name == "kind_std_factor" else 1.0),
-                range_std_m=p.range_std_m * (value if name == "wall_std_factor" else 1.0),
-                gate_probability=p.gate_probability,
-            )
-            result = result._replace(kinds=kinds)
+        result = map_by_tracking(scans, p, reliability_factor=factor, kind_std_factors=kind_factors)
         rows.append(score(run, scans, result))
     return rows
 

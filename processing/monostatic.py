@@ -409,7 +409,11 @@ class TrackingResult(NamedTuple):
 
 
 def map_by_tracking(
-    scans: Sequence[LocationScan], p: Any, *, reliability_factor: float = 1.0
+    scans: Sequence[LocationScan],
+    p: Any,
+    *,
+    reliability_factor: float = 1.0,
+    kind_std_factors: tuple[float, float] = (1.0, 1.0),
 ) -> TrackingResult:
     """Measurement selection (eqs. 18-19), IMM-EKF tracking and IMM smoothing (IV-B..D),
     the kind of every smoothed point (:func:`processing.point_kinds.classify_points`), and the
@@ -417,7 +421,8 @@ def map_by_tracking(
 
     ``p`` is the config's ``processing`` section; ``reliability_factor`` scales the smoother's
     relative reliability test (1 by its definition; ``bench/sensitivity_monostatic.py``
-    varies it).
+    varies it), ``kind_std_factors`` the bearing and range std with which the points' kinds
+    are decided, relative to the tracker's (1, 1 by definition; the same bench varies them).
     """
     selected = _select(scans, p) if p.measurement_selection else list(scans)
     tracker = ImmTracker(
@@ -450,8 +455,8 @@ def map_by_tracking(
         smoothed,
         sensor_xy_m,
         sensor_time_s={s.location: s.time_s for s in scans},
-        angle_std_deg=p.angle_std_deg,
-        range_std_m=p.range_std_m,
+        angle_std_deg=p.angle_std_deg * kind_std_factors[0],
+        range_std_m=p.range_std_m * kind_std_factors[1],
         gate_probability=p.gate_probability,
     )
     smoothed = on_wall_lines(smoothed, kinds, sensor_xy_m)
