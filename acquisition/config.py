@@ -807,6 +807,16 @@ class BistaticProcessing(StrictModel):
         description="share of UE particles that leave a track point in a new direction at "
         "the track's step (stop-and-go grid motion); 0: the paper's eq. (19) alone",
     )
+    second_order_clutter: bool = Field(
+        True,
+        description="clutter intensity includes the double bounces the confirmed VAs predict "
+        "(processing.slam); false: the paper's uniform clutter",
+    )
+    pa_always_exists: bool = Field(
+        True,
+        description="the PA (the BS) keeps existence 1 while its LOS is not detected; false: "
+        "the paper's existence update, which can prune it",
+    )
     use_imu: bool = False
     ospa_c_m: PositiveFloat = 5.0
     ospa_p: Annotated[float, Field(ge=1.0, le=10.0)] = 2.0

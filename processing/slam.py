@@ -27,10 +27,32 @@ either the same for all measurements (``angle_std_deg``, 6° by default: the sma
 error of the paper's codebook, sec. III-B and V-B2, for the dictionary angles of Algorithm 1)
 or given per measurement and angle (the variance of the beam-pattern fit of
 :mod:`processing.angle_extract`), with ``angle_std_floor_deg`` added in quadrature. False
-alarms are uniform over both angles: f_false = 1/(2π)² rad⁻². Paths of higher order are left
-to that clutter (not modelled as second-order VAs, which would need the pair of walls, not a
-point): with sub-beam angles no single first-order VA explains a double bounce's (AoD, AoA)
-as the UE moves, so such a candidate is not confirmed (tests/test_slam.py).
+alarms are uniform over both angles: f_false = 1/(2π)² rad⁻² (but see "Higher-order paths").
+
+Higher-order paths (beyond the paper; ``second_order_clutter``, default on). A double bounce
+is not a feature of the map: its image is a VA's mirror in another wall, fixed only while both
+walls are, and its AoD is not the AoD a first-order VA at that image would have. It is treated
+as clutter with the right statistics: the clutter intensity at a measurement is the paper's
+μ_false f_false plus, for every ordered pair (i, j) of confirmed VAs (existence above the
+detection threshold), r_i r_j P_d times the density of that pair's double bounce PA → wall i →
+wall j → UE (:func:`second_order_path_angles_deg`, the image method on the walls the VAs
+define), von Mises in both angles with the measurement's own concentration, averaged over 256
+UE/feature particle pairs of the predicted beliefs (zero where the bounce does not exist). A
+measurement on a predicted double bounce is then explained by it, neither starting a new VA
+(eq. 34's ν_m is divided by the intensity) nor pulling a first-order one (eq. 33's β_i(m)).
+Bounces off walls the map does not hold (object faces, a wall not yet confirmed) stay in the
+uniform clutter, and so do third orders. Over the 24 raytrace bistatic suite scenes at 10⁴
+particles, two SLAM seeds (0, 7), with the PA rule below: median map OSPA 2.68 / 2.67 ->
+2.60 / 2.59 m, the right feature count in 29 / 33 -> 29 / 46 % of the scenes, median UE error
+0.35 / 0.30 -> 0.37 / 0.36 m (the PA rule alone: 2.76 m, 0.36 m; seed 0).
+
+The PA (beyond the paper; ``pa_always_exists``, default on). The PA is the BS, whose position
+is known (sec. II-C): it exists whatever the measurements say, and only its LOS path may be
+blocked. Its existence is therefore held at 1 (eq. 28's survival and eq. 16's update apply to
+the VAs only), and P_d stays the paper's: a step that misses the LOS costs every UE particle
+the same 1 − P_d. Under eq. 16 a run of steps without the LOS prunes the PA (1 of the 24
+raytrace scenes, room 120, where the UE estimate then drifts 2.8 m and a VA is born at the
+PA), and the map loses the one anchor whose position is known.
 
 Motion. Eq. (19) (or (21) with an IMU) moves every UE particle. The UE of a measurement
 campaign is moved point to point on a grid (the paper's 0.8 m zone, V-A), and at a point it
@@ -144,6 +166,7 @@ __all__ = [
     "reflection_point_xy_m",
     "run_crowdsourced",
     "run_track",
+    "second_order_path_angles_deg",
     "va_from_angles",
     "va_from_angles_jacobian_m2",
     "va_path_angles_deg",
@@ -153,6 +176,9 @@ __all__ = [
 FALSE_ALARM_DENSITY_PER_RAD2 = 1.0 / (2.0 * math.pi) ** 2
 
 _TINY = 1e-300
+
+#: UE/feature particle pairs over which the double bounces' clutter density is averaged.
+_SECOND_ORDER_SAMPLES = 256
 
 #: Density of the default new-feature prior over (AoD, AoA): uniform over the pairs whose rays
 #: meet in front of both arrays, a quarter of the (2π)² angle torus (module docstring).
@@ -184,7 +210,10 @@ class SlamParams:
     undetected-feature model and f_new (module docstring); ``message_iterations`` the number
     of UE–feature message passes per step; ``association`` "bp" (the paper's iterative
     message passing) or "exact" (enumeration, M ≤ 16); ``bp_max_iterations`` and
-    ``bp_tolerance`` stop the association messages.
+    ``bp_tolerance`` stop the association messages. ``second_order_clutter``: the clutter
+    intensity includes the double bounces the confirmed map predicts (module docstring,
+    "Higher-order paths"; False: the paper's uniform clutter). ``pa_always_exists``: the PA's
+    existence stays 1 (module docstring, "The PA"; False: the paper's existence update).
     """
 
     n_particles: int = 100_000
@@ -209,6 +238,8 @@ class SlamParams:
     new_feature_prior: Literal["angles", "area"] = "angles"
     association: Literal["bp", "exact"] = "bp"
     message_iterations: int = 2
+    second_order_clutter: bool = True
+    pa_always_exists: bool = True
     bp_max_iterations: int = 1000
     bp_tolerance: float = 1e-10
     seed: int | None = 0
@@ -266,6 +297,9 @@ class SlamParams:
             raise ValueError(
                 f"message_iterations must be a positive int, got {self.message_iterations!r}"
             )
+        for name in ("second_order_clutter", "pa_always_exists"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if not isinstance(self.bp_max_iterations, int) or self.bp_max_iterations < 1:
             raise ValueError(
                 f"bp_max_iterations must be a positive int, got {self.bp_max_iterations!r}"
@@ -355,6 +389,50 @@ def va_path_angles_deg(ue_xy_m: ArrayLike, va_xy_m: ArrayLike, pa_xy_m: ArrayLik
     """
     u, v, p = _xy(ue_xy_m, "ue_xy_m"), _xy(va_xy_m, "va_xy_m"), _xy(pa_xy_m, "pa_xy_m")
     return np.stack([_angle_deg(_mirror(u, v, p) - p), _angle_deg(v - u)], axis=-1)
+
+
+def second_order_path_angles_deg(
+    ue_xy_m: ArrayLike, va_first_xy_m: ArrayLike, va_second_xy_m: ArrayLike, pa_xy_m: ArrayLike
+) -> tuple[np.ndarray, np.ndarray]:
+    """(AoD, AoA) in global degrees of the double bounce PA → wall 1 → wall 2 → UE, and where
+    it exists; shapes (..., 2) and (...).
+
+    Wall k is the perpendicular bisector of PA–VA_k (``va_first_xy_m``: the wall the path
+    leaves the PA toward; ``va_second_xy_m``: the wall it reaches the UE from). By the image
+    method the path arrives from VA_12, the mirror image of VA_1 in wall 2: AoA = ∠(VA_12 − UE).
+    Its second bounce R2 is where UE–VA_12 crosses wall 2, its first R1 where R2–VA_1 crosses
+    wall 1, and AoD = ∠(R1 − PA). It exists where the UE is on the PA's side of both walls and
+    each leg crosses its wall (the walls are infinite lines here: the 2-D model does not know
+    their extent).
+    """
+    u = _xy(ue_xy_m, "ue_xy_m")
+    v1 = _xy(va_first_xy_m, "va_first_xy_m")
+    v2 = _xy(va_second_xy_m, "va_second_xy_m")
+    p = _xy(pa_xy_m, "pa_xy_m")
+    n1, n2 = v1 - p, v2 - p
+    mid1, mid2 = 0.5 * (v1 + p), 0.5 * (v2 + p)
+
+    def side(x: np.ndarray, mid: np.ndarray, n: np.ndarray) -> np.ndarray:
+        return np.sum((x - mid) * n, axis=-1)  # < 0 on the PA's side
+
+    def crossing(a: np.ndarray, b: np.ndarray, mid: np.ndarray, n: np.ndarray) -> np.ndarray:
+        denom = np.sum((b - a) * n, axis=-1, keepdims=True)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lam = np.sum((mid - a) * n, axis=-1, keepdims=True) / denom
+        return a + lam * (b - a)
+
+    v12 = _mirror(v1, v2, p)
+    r2 = crossing(u, v12, mid2, n2)
+    r1 = crossing(r2, v1, mid1, n1)
+    with np.errstate(invalid="ignore"):
+        exists = (
+            (side(u, mid1, n1) < 0)
+            & (side(u, mid2, n2) < 0)
+            & (side(v12, mid2, n2) > 0)
+            & (side(r2, mid1, n1) < 0)
+            & np.all(np.isfinite(r1), axis=-1)
+        )
+    return np.stack([_angle_deg(r1 - p), _angle_deg(v12 - u)], axis=-1), exists
 
 
 def _va_from_directions(
@@ -822,6 +900,8 @@ class AngleSlam:
                 rng=rng,
             )
         self._existence = self._existence * prm.p_survive
+        if prm.pa_always_exists:
+            self._existence[: self._n_pa] = 1.0
         if prm.feature_jitter_std_m > 0 and len(self._existence):
             # uniform regularisation kernel of standard deviation feature_jitter_std_m
             jitter = rng.random(self._xy.shape)
@@ -955,6 +1035,35 @@ class AngleSlam:
             raise ValueError("angle standard deviations must be > 0 (set angle_std_floor_deg)")
         return np.radians(std)
 
+    def _clutter_intensity(self, z: np.ndarray, kappa: np.ndarray) -> np.ndarray:
+        """Clutter intensity at each measurement (M,), in rad⁻² per step: the paper's
+        μ_false f_false plus, with ``second_order_clutter``, the double bounces of every ordered
+        pair of confirmed VAs (module docstring, "Higher-order paths")."""
+        prm = self.params
+        m = z.shape[0]
+        uniform = np.full(m, prm.mu_false * FALSE_ALARM_DENSITY_PER_RAD2)
+        conf = np.flatnonzero(self._existence[self._n_pa :] > prm.detection_threshold)
+        conf += self._n_pa
+        if not prm.second_order_clutter or m == 0 or conf.size < 2:
+            return uniform
+        n = prm.n_particles
+        sub = np.unique(np.linspace(0, n - 1, min(n, _SECOND_ORDER_SAMPLES)).astype(np.int64))
+        ue = self._agent[sub, :2]  # (S, 2): the predicted UE belief, thinned
+        pairs = [(i, j) for i in conf for j in conf if i != j]
+        first = np.stack([self._xy[i][:, sub].T for i, _ in pairs])  # (P, S, 2)
+        second = np.stack([self._xy[j][:, sub].T for _, j in pairs])
+        angles, exists = second_order_path_angles_deg(ue[None], first, second, self._pa_hat)
+        ang = np.radians(angles)  # (P, S, 2)
+        k_d, k_a = kappa[:, 0], kappa[:, 1]
+        lik = k_d[None, None, :] * (np.cos(z[None, None, :, 0] - ang[..., 0, None]) - 1.0)
+        lik += k_a[None, None, :] * (np.cos(z[None, None, :, 1] - ang[..., 1, None]) - 1.0)
+        np.exp(lik, out=lik)  # (P, S, M)
+        lik /= ((2.0 * math.pi) ** 2 * i0e(k_d) * i0e(k_a))[None, None, :]
+        r = self._existence
+        weight = np.array([r[i] * r[j] for i, j in pairs]) * prm.p_detect
+        expected = np.mean(np.where(exists[..., None], lik, 0.0), axis=1)  # (P, M)
+        return uniform + weight @ expected
+
     def _message_passing(self, z: np.ndarray, std_rad: np.ndarray, kappa: np.ndarray) -> _Passes:
         """Steps 2-4 of the module docstring: measurement evaluation (eqs. 33-34), the
         association (Appendix A) and the legacy features' messages to the UE, repeated
@@ -963,7 +1072,7 @@ class AngleSlam:
         m, n = z.shape[0], prm.n_particles
         r = self._existence
         k_feat = len(r)
-        clutter = prm.mu_false * FALSE_ALARM_DENSITY_PER_RAD2
+        clutter = self._clutter_intensity(z, kappa)  # (M,)
 
         if k_feat:
             pd_lik, pd = self._legacy_likelihoods(z, kappa)
@@ -984,7 +1093,8 @@ class AngleSlam:
             # measurement evaluation, eqs. (33)-(34)
             beta = np.empty((k_feat, m + 1))
             beta[:, 0] = 1.0 - r * np.sum(to_feature * pd, axis=1)
-            beta[:, 1:] = r[:, None] * np.matmul(pd_lik, to_feature[:, :, None])[:, :, 0] / clutter
+            beta[:, 1:] = r[:, None] * np.matmul(pd_lik, to_feature[:, :, None])[:, :, 0]
+            beta[:, 1:] /= clutter[None, :]
             nu_new = self._undetected * prm.p_detect * (new_w @ to_new) / clutter
             # probabilistic data association (Appendix A)
             if prm.association == "exact":
@@ -997,7 +1107,7 @@ class AngleSlam:
                     tolerance=prm.bp_tolerance,
                 )
             # messages from the legacy features to the UE
-            wf = (1.0 - pd) + np.matmul(assoc.kappa[:, None, :], pd_lik)[:, 0, :] / clutter
+            wf = (1.0 - pd) + np.matmul((assoc.kappa / clutter)[:, None, :], pd_lik)[:, 0, :]
             log_t = np.log((1.0 - r)[:, None] + r[:, None] * wf)
             log_w = log_t.sum(axis=0)
             if it + 1 < prm.message_iterations:
@@ -1028,6 +1138,8 @@ class AngleSlam:
             weights = passes.to_feature * passes.wf
             alive = r * np.sum(weights, axis=1)
             r_leg = alive / (alive + (1.0 - r))
+            if prm.pa_always_exists:
+                r_leg[: self._n_pa] = 1.0  # the BS is there (module docstring, "The PA")
             keep = r_leg >= thr
             self._n_pa = int(np.count_nonzero(keep[: self._n_pa]))
             if np.any(keep):

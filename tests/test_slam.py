@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import itertools
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
+from instruments.antennas import wrap_angle_deg
 from processing.imu import (
     AccelerometerModel,
     kinematic_track,
@@ -38,6 +40,7 @@ from processing.slam import (
     reflection_point_xy_m,
     run_crowdsourced,
     run_track,
+    second_order_path_angles_deg,
     va_from_angles,
     va_from_angles_jacobian_m2,
     va_path_angles_deg,
@@ -358,7 +361,7 @@ def test_existence_of_a_missed_feature_follows_eqs_16_and_28() -> None:
     """A PA that survives (P_s) and is then missed (1 - P_d): r' = r P_s (1 - P_d) /
     (r P_s (1 - P_d) + 1 - r P_s), exactly, since P_d does not depend on the particles."""
     ue = TRACK_PERIMETER[0]
-    slam = AngleSlam(SlamParams(n_particles=1_000), PA, ue)
+    slam = AngleSlam(SlamParams(n_particles=1_000, pa_always_exists=False), PA, ue)
     first = slam.step(true_paths_deg(ue)[:1])  # LOS only, at the known start
     assert [f.existence for f in first.features if f.kind == "pa"] == [1.0]
     second = slam.step(np.zeros((0, 2)))  # nothing detected
@@ -367,6 +370,22 @@ def test_existence_of_a_missed_feature_follows_eqs_16_and_28() -> None:
     (pa,) = [f for f in slam.features(include_unconfirmed=True) if f.kind == "pa"]
     assert pa.existence == pytest.approx(expected, rel=1e-12)
     assert second.step == 1 and slam.step_index == 2
+
+
+def test_the_pa_exists_however_long_its_los_is_blocked() -> None:
+    """The BS is there: with ``pa_always_exists`` its existence stays 1 through steps that do
+    not detect the LOS (eq. 16 would prune it, as the paper's model does)."""
+    track = TRACK_MIDDLE
+    meas = [true_paths_deg(ue)[1:] for ue in track]  # the walls only: the LOS is blocked
+    kept = {}
+    for pin in (True, False):
+        prm = SlamParams(n_particles=2_000, seed=3, pa_always_exists=pin)
+        res = run_track(prm, PA, track[0], meas, angle_std_deg=[np.full((3, 2), 1.0)] * 10)
+        kept[pin] = [f for f in res.features if f.kind == "pa"]
+        assert len([f for f in res.features if f.kind == "va"]) == 3
+    assert len(kept[True]) == 1 and kept[True][0].existence == 1.0
+    assert np.linalg.norm(np.subtract(kept[True][0].xy, PA)) < 0.2
+    assert kept[False] == []
 
 
 def test_accurate_angles_give_an_accurate_track_and_map() -> None:
@@ -551,6 +570,69 @@ def test_a_second_order_path_does_not_become_a_first_order_va() -> None:
     assert np.all(np.min(np.linalg.norm(vas[:, None] - first[None], axis=2), axis=1) < 0.5)
     assert np.min(np.linalg.norm(vas[:, None] - second[None], axis=2)) > 1.0
     assert mean_error_m(res, track) < 0.2
+
+
+@pytest.mark.parametrize(
+    ("pa", "walls"),
+    [
+        ((3.0, 4.5), (("y", 0.0), ("y", 6.0))),  # parallel walls
+        ((3.0, 4.0), (("y", 0.0), ("x", 0.0))),  # a corner
+        ((5.667, 6.290), (("y", 7.660), ("x", 0.0))),  # the hall's walls 1 and 2
+    ],
+)
+def test_second_order_path_angles_are_the_image_method(pa: tuple, walls: tuple) -> None:
+    """The double bounce PA → wall 1 → wall 2 → UE, traced here by mirroring and hitting the
+    walls one by one, against :func:`second_order_path_angles_deg` from the two VAs alone."""
+    pa = np.asarray(pa)
+    vas = [mirror(pa, w) for w in walls]
+    rng = np.random.default_rng(11)
+    checked = 0
+    for ue in rng.uniform([0.5, 0.5], [5.5, 5.5], size=(20, 2)):
+        for a, b in ((0, 1), (1, 0)):
+            angles, exists = second_order_path_angles_deg(ue, vas[a], vas[b], pa)
+            image = mirror(vas[a], walls[b])  # VA_12
+            r2 = wall_hit(ue, image, walls[b])
+            r1 = wall_hit(r2, vas[a], walls[a])
+            expected = [direction_deg(r1 - pa), direction_deg(image - ue)]
+            if exists:
+                checked += 1
+                assert np.allclose(wrap_angle_deg(angles - expected), 0.0, atol=1e-9)
+    assert checked >= 20
+    # a UE behind the second wall sees no double bounce
+    behind = pa + 0.75 * (vas[1] - pa)  # past wall 2, the bisector of PA-VA_2
+    assert not second_order_path_angles_deg(behind, vas[0], vas[1], pa)[1]
+
+
+def test_double_bounces_of_the_map_are_clutter_not_new_features() -> None:
+    """Two confirmed VAs predict their double bounces: a measurement on one raises the clutter
+    intensity there by orders of magnitude, and a measurement elsewhere keeps the paper's
+    uniform μ_false f_false."""
+    pa = np.array([3.0, 4.0])
+    walls = (("y", 0.0), ("x", 0.0))
+    vas = np.array([mirror(pa, w) for w in walls])
+    ue = np.array([1.0, 3.0])
+    prm = SlamParams(n_particles=2_000, seed=4)
+    prior = FeatureMap(
+        particles_xy_m=np.concatenate(
+            [np.repeat(p[None, None], 2_000, axis=1) for p in (pa, *vas)]
+        ),
+        existence=np.ones(3),
+        is_pa=np.array([True, False, False]),
+        ids=np.arange(3),
+        undetected_mean=0.1,
+        next_id=3,
+    )
+    slam = AngleSlam(prm, pa, ue, prior_map=prior)
+    double, exists = second_order_path_angles_deg(ue, vas[0], vas[1], pa)
+    assert exists
+    z = np.radians(np.stack([double, double + np.array([40.0, -50.0])]))
+    kappa = np.full((2, 2), 1.0 / math.radians(1.0) ** 2)
+    clutter = slam._clutter_intensity(z, kappa)
+    uniform = prm.mu_false / (2 * math.pi) ** 2
+    assert clutter[1] == pytest.approx(uniform, rel=1e-6)
+    assert clutter[0] > 1e3 * uniform
+    off = AngleSlam(replace(prm, second_order_clutter=False), pa, ue, prior_map=prior)
+    assert np.allclose(off._clutter_intensity(z, kappa), uniform)
 
 
 def test_the_pa_of_a_short_clean_track_with_a_turn_is_kept() -> None:
