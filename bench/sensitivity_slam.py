@@ -21,7 +21,10 @@ The parameters are those that are neither the paper's (V-A1) nor fixed by the ha
 * ``sidelobe_margin_db`` (3 dB), ``epsilon_se`` (0.1) and ``epsilon_re_fraction`` (0.05) of
   Angle-Extract (not given numerically by the paper).
 
-Also printed: the paper's dictionary angles (Algorithm 1 as written, 6 deg) against the fit.
+Also printed: the paper's dictionary angles (Algorithm 1 as written, 6 deg) against the fit,
+and each of the BP-SLAM's model switches turned off (:data:`SWITCHES`: the paper's uniform
+clutter instead of the double bounces the map predicts; the paper's existence update of the
+PA instead of the BS that is always there).
 The SLAM runs with ``--particles`` (default 10 000, for speed; the pipeline uses 1e5).
 """
 
@@ -66,6 +69,9 @@ DEFAULTS: dict[str, float] = {
     "epsilon_re_fraction": DEFAULT_EPSILON_RE_FRACTION,
 }
 
+#: SlamParams switches beyond the paper, each printed once turned off (the paper's model).
+SWITCHES: tuple[str, ...] = ("second_order_clutter", "pa_always_exists")
+
 
 def load_scene(run: Path) -> dict[str, Any]:
     """Per-point grouped RSRP matrices, tracks, codebooks and truth of one kept dry run."""
@@ -92,7 +98,13 @@ def load_scene(run: Path) -> dict[str, Any]:
     }
 
 
-def score(scene: dict[str, Any], values: dict[str, float], method: str, particles: int):
+def score(
+    scene: dict[str, Any],
+    values: dict[str, float],
+    method: str,
+    particles: int,
+    switches_off: tuple[str, ...] = (),
+):
     """Mean UE error and map OSPA of one scene with the given parameter values."""
     c = scene["campaign"]
     inputs = []
@@ -117,6 +129,7 @@ def score(scene: dict[str, Any], values: dict[str, float], method: str, particle
     prm = SlamParams.from_processing(c.processing, n_particles=particles)
     p_turn = values["heading_change_probability"] if method == "fit" else 0.0
     prm = replace(prm, heading_change_probability=min(p_turn, 1.0))
+    prm = replace(prm, **dict.fromkeys(switches_off, False))
     results = run_crowdsourced(prm, c.plan.bs_position_m, inputs)
     err = np.concatenate(
         [
@@ -128,8 +141,14 @@ def score(scene: dict[str, Any], values: dict[str, float], method: str, particle
     return float(np.mean(err)), ospa(scene["truth_xy"], est, c_m=5.0, p=2.0)
 
 
-def summary(scenes: list[dict[str, Any]], values: dict[str, float], method: str, n: int) -> str:
-    figures = np.array([score(s, values, method, n) for s in scenes])
+def summary(
+    scenes: list[dict[str, Any]],
+    values: dict[str, float],
+    method: str,
+    n: int,
+    switches_off: tuple[str, ...] = (),
+) -> str:
+    figures = np.array([score(s, values, method, n, switches_off) for s in scenes])
     med, p90 = np.median(figures, axis=0), np.percentile(figures, 90, axis=0)
     return f"{med[0]:8.3f} {p90[0]:8.3f} {med[1]:8.3f} {p90[1]:8.3f}"
 
@@ -157,6 +176,9 @@ def main() -> None:
         f"{'dictionary angles (paper, 6 deg)':40s} {summary(bistatic, DEFAULTS, 'dictionary', n)}"
     )
     print(f"{'fit, defaults':40s} {summary(bistatic, DEFAULTS, 'fit', n)}")
+    for name in SWITCHES if args.only is None else ():
+        label = f"{name} off (paper)"
+        print(f"{label:40s} {summary(bistatic, DEFAULTS, 'fit', n, (name,))}", flush=True)
     for name in args.only or list(DEFAULTS):
         for factor in (0.5, 1.5):
             values = dict(DEFAULTS)
