@@ -232,6 +232,13 @@ def _fit_deg(est: SmoothedEstimate, sensor_xy_m: Sequence[float]) -> float:
     return 90.0 if v is None else abs(90.0 - velocity_bearing_deg(est.position_m, v, sensor_xy_m))
 
 
+def _wall_gate(range_std_m: float, gate_probability: float) -> tuple[float, float]:
+    """(gate, decisive std) of the wall rules: sqrt(chi2_1^-1(P_G)), and sqrt(2) sigma_r, the
+    offset std of two single detections' ranges (module docstring)."""
+    sigma_r = positive("range_std_m", range_std_m, "metres")
+    return math.sqrt(chi2.ppf(gate_probability, 1)), math.sqrt(2.0) * sigma_r
+
+
 def wall_returns(
     smoothed: Sequence[SmoothedEstimate],
     kinds: Sequence[PointKind],
@@ -242,9 +249,7 @@ def wall_returns(
 ) -> list[PointKind]:
     """``kinds`` with the point targets that lie on a specular point's wall at their location
     made ``"diffuse"`` (module docstring: the wall's other returns)."""
-    sigma_r = positive("range_std_m", range_std_m, "metres")
-    gate = math.sqrt(chi2.ppf(gate_probability, 1))
-    decisive_std_m = math.sqrt(2.0) * sigma_r
+    gate, decisive_std_m = _wall_gate(range_std_m, gate_probability)
     out = list(kinds)
     by_location: dict[int, list[int]] = defaultdict(list)
     for k, est in enumerate(smoothed):
@@ -300,8 +305,8 @@ def occluded_points(
 ) -> list[PointKind]:
     """``kinds`` with the point targets behind a piece of wall the map traced made
     ``"ghost"`` (module docstring: multi-bounce ghosts)."""
-    sigma_r = positive("range_std_m", range_std_m, "metres")
-    margin_m = math.sqrt(chi2.ppf(gate_probability, 1)) * math.sqrt(2.0) * sigma_r
+    gate, decisive_std_m = _wall_gate(range_std_m, gate_probability)
+    margin_m = gate * decisive_std_m  # the wall rule's largest decisive offset
     next_location = dict(itertools.pairwise(sorted(sensor_xy_m)))
     by_track: dict[int, dict[int, int]] = defaultdict(dict)
     for k, est in enumerate(smoothed):
