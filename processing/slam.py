@@ -44,7 +44,11 @@ Bounces off walls the map does not hold (object faces, a wall not yet confirmed)
 uniform clutter, and so do third orders. Over the 24 raytrace bistatic suite scenes at 10⁴
 particles, two SLAM seeds (0, 7), with the PA rule below: median map OSPA 2.68 / 2.67 ->
 2.60 / 2.59 m, the right feature count in 29 / 33 -> 29 / 46 % of the scenes, median UE error
-0.35 / 0.30 -> 0.37 / 0.36 m (the PA rule alone: 2.76 m, 0.36 m; seed 0).
+0.35 / 0.30 -> 0.37 / 0.36 m. Each rule alone (seed 0) gives 2.76 m (the PA rule) and 2.88 m
+(this one), against 2.68 m with neither: a single rule's effect is within the seed-to-seed
+spread, and the two together are a small gain. At 10⁵ particles (``bench/fidelity.py --kind
+bistatic --channel raytrace``): median OSPA 2.83 -> 2.55 m, the right features in 3 -> 7 of
+the 24 maps, median UE error 0.35 -> 0.37 m.
 
 The PA (beyond the paper; ``pa_always_exists``, default on). The PA is the BS, whose position
 is known (sec. II-C): it exists whatever the measurements say, and only its LOS path may be
