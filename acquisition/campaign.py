@@ -814,6 +814,9 @@ class MonostaticExecutor:
             tx, rx = self.lab.rotator_tx, self.lab.rotator_rx
             tx.move_to(step.tx_azimuth_deg, wait=False)  # both turn at once
             rx.move_to(step.rx_azimuth_deg, wait=False)
+            # no rotator can be there before its slew at the configured rate: wait that long
+            # before the first poll instead of asking a moving mount where it is
+            self.lab.clock.sleep(self._slew_s())
             for rot, cfg in (
                 (tx, self.c.instruments.rotator_tx),
                 (rx, self.c.instruments.rotator_rx),
@@ -829,6 +832,18 @@ class MonostaticExecutor:
         if isinstance(step, Capture):
             return self._capture(step)
         raise TypeError(f"the monostatic executor cannot run a {step.kind} step")
+
+    def _slew_s(self) -> float:
+        """The longer of the two rotators' slews to their last commanded targets at their
+        configured rates, from the azimuths last read back (0 before the first readback)."""
+        slews = [0.0]
+        for role in ("rotator_tx", "rotator_rx"):
+            last = self._observed.get(role, {}).get("azimuth_deg")
+            target_deg = getattr(self.lab, role).last_target_deg
+            if last is not None and target_deg is not None:
+                rate = getattr(self.c.instruments, role).slew_deg_s
+                slews.append(abs(float(target_deg) - float(last)) / rate)
+        return max(slews)
 
     def _capture(self, step: Capture) -> PendingSave:
         """Acquire one record; return its save (the runner's writer runs it, possibly while

@@ -294,7 +294,9 @@ class RotatorConfig(StrictModel):
     limits_deg: tuple[Angle, Angle] = (0.0, 360.0)
     mount_offset_deg: Angle = 0.0
     slew_deg_s: Annotated[float, Field(ge=MIN_SLEW_DEG_S, le=MAX_SLEW_DEG_S)] = Field(
-        6.0, description="for wall-time estimates and the sim"
+        6.0,
+        description="for wall-time estimates and the sim; a move waits this long on the lab's "
+        "clock before its first arrival poll",
     )
     tolerance_deg: Annotated[float, Field(gt=0.0, le=45.0)] = 0.5
     settle_s: Wait = 0.2

@@ -23,6 +23,7 @@ from acquisition.config import load_config
 from acquisition.plan import build_plan
 from acquisition.recorder import verify_capture
 from acquisition.run_dir import Manifest
+from instruments.rotator import Rotator
 
 # one definition, in builders.py (the conftest fixtures small_config, data_bytes); re-exported
 # for the module that still imports them from here (test_monostatic_pipeline)
@@ -68,6 +69,30 @@ def test_dry_run_records_verified_captures(small_config, tmp_path: Path) -> None
     states = json.loads((run.truth / "instruments.json").read_text())
     assert states["lo_tx"]["rf_on"] is False and states["vst"]["rf_output_on"] is False
     assert [r["event"] for r in reading.of_type("run")] == ["start", "finished"]
+
+
+def test_a_move_polls_once_its_slew_is_over(
+    small_config, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # each scan step turns both rotators 10 deg at their configured 6 deg/s; the executor
+    # waits that slew on the lab clock before the first poll, so a mount is asked where it is
+    # about once on arrival, once for the nearest equivalent of the move's target and once for
+    # the capture's metadata; polled every 0.2 s through the slew it was asked 11.7 times a
+    # capture
+    asked: list[str] = []
+    original = Rotator.azimuth_deg.fget
+
+    def counting(self: Rotator) -> float:
+        asked.append(self.name)
+        return original(self)
+
+    monkeypatch.setattr(Rotator, "azimuth_deg", property(counting))
+    run, outcome = session.start(small_config(tmp_path), tmp_path / "run", dry=True, live=False)
+    assert outcome.faults == 0
+    n_captures = len(run.manifest.read().completed_captures())
+    for role in ("rotator_tx", "rotator_rx"):
+        per_capture = asked.count(role) / n_captures
+        assert 2.0 <= per_capture <= 4.0, (role, per_capture)
 
 
 def test_every_injected_fault_is_recovered_and_recorded(small_config, tmp_path: Path) -> None:
