@@ -45,8 +45,10 @@ uniform clutter, and so do third orders. Over the 24 raytrace bistatic suite sce
 particles, two SLAM seeds (0, 7), with the PA rule below: median map OSPA 2.68 / 2.67 ->
 2.60 / 2.59 m, the right feature count in 29 / 33 -> 29 / 46 % of the scenes, median UE error
 0.35 / 0.30 -> 0.37 / 0.36 m. Each rule alone (seed 0) gives 2.76 m (the PA rule) and 2.88 m
-(this one), against 2.68 m with neither: a single rule's effect is within the seed-to-seed
-spread, and the two together are a small gain. At 10⁵ particles (``bench/fidelity.py --kind
+(this one), against 2.68 m with neither. The median is seed-stable (2.60 / 2.59 / 2.60 m for
+seeds 0 / 7 / 3 with both rules) but sits between cardinality plateaus and moves by 0.1-0.2 m
+when a few of the 2402 extracted paths change, so a single rule's effect is not resolved and
+the two together are a small gain. At 10⁵ particles (``bench/fidelity.py --kind
 bistatic --channel raytrace``): median OSPA 2.83 -> 2.55 m, the right features in 3 -> 7 of
 the 24 maps, median UE error 0.35 -> 0.37 m.
 
