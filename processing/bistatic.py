@@ -253,8 +253,8 @@ def capture_jobs(run_dir: RunDirectory, campaign: BistaticCampaign) -> list[Capt
         try:
             track = str(cap["mmsense:track"])
             point = int(cap["mmsense:point_index"])
-            ue_deg = float(cap["mmsense:ue_orientation_deg"])
-            bs_deg = float(cap["mmsense:bs_orientation_deg"])
+            ue_deg = measured_orientation_deg(cap, "ue")
+            bs_deg = measured_orientation_deg(cap, "bs")
         except KeyError as exc:
             raise BistaticProcessingError(
                 f"{capture.meta_path}: capture metadata lacks {exc.args[0]!r}; expected a "
@@ -281,6 +281,36 @@ def capture_jobs(run_dir: RunDirectory, campaign: BistaticCampaign) -> list[Capt
         raise BistaticProcessingError(f"{run_dir.captures}: no complete captures to process")
     keyed.sort(key=lambda k: k[:3])
     return [k[3] for k in keyed]
+
+
+#: Per node: the capture field of its rotator's read-back azimuth (the BS transmits, the UE
+#: receives) and of the rotator's mount offset (rotator azimuth = orientation + offset).
+_ROTATOR_FIELDS = {
+    "ue": ("mmsense:rotator_rx_deg", "mmsense:ue_mount_offset_deg"),
+    "bs": ("mmsense:rotator_tx_deg", "mmsense:bs_mount_offset_deg"),
+}
+
+
+def measured_orientation_deg(capture: Mapping[str, Any], node: str) -> float:
+    """The orientation (the paper's alpha) of ``node``'s array ("ue" or "bs") during a capture:
+    its rotator's read-back azimuth minus the mount offset, or the commanded orientation
+    (``mmsense:<node>_orientation_deg``) for a node without a rotator.
+
+    The read-back is where the mount is; the command is where it was asked to go. A GS-232B
+    positions in whole degrees, so an orientation of 133.5 deg is reached as 134 deg, and the
+    commanded value put a constant 0.5 deg bias on every angle measured through it (the LOS
+    AoD of the raytrace suite rooms, read against the commanded orientation, was off by
+    0.3-0.5 deg in rooms whose BS orientations end in .5). Of the two values that differ by a
+    whole turn, the one nearer the command is returned (a read-back of 313.5 for -46.5).
+    Raises KeyError naming the commanded field if the capture lacks it.
+    """
+    commanded = float(capture[f"mmsense:{node}_orientation_deg"])
+    readback_key, offset_key = _ROTATOR_FIELDS[node]
+    readback, offset = capture.get(readback_key), capture.get(offset_key)
+    if not all(isinstance(v, int | float) and math.isfinite(v) for v in (readback, offset)):
+        return commanded
+    measured = float(readback) - float(offset)  # type: ignore[arg-type]
+    return commanded + (measured - commanded + 180.0) % 360.0 - 180.0
 
 
 def map_captures(jobs: Sequence[CaptureJob], workers: int | None = 1) -> list[CaptureResult]:

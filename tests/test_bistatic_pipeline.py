@@ -27,6 +27,7 @@ from instruments.codebook import DftCodebook
 from processing.angle_extract import paths_to_rows
 from processing.bistatic import (
     BistaticProcessingError,
+    measured_orientation_deg,
     plan_run,
     process_bistatic_run,
     process_point,
@@ -55,6 +56,8 @@ def small_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     data["plan"]["ue_tracks"][0]["points_m"] = data["plan"]["ue_tracks"][0]["points_m"][:N_POINTS]
     data["instruments"]["bs_rotator"]["slew_deg_s"] = 60.0  # time on the radio, not the mount
     data["instruments"]["ue_rotator"]["slew_deg_s"] = 60.0
+    for pair in data["plan"]["orientations"]:  # between the BS mount's whole degrees (GS-232B)
+        pair["bs_deg"] += 0.4
     cfg = tmp / "small.yaml"
     cfg.write_text(yaml.safe_dump(data, sort_keys=False))
     run, outcome = session.start(cfg, tmp / "run", dry=True, live=False)
@@ -123,6 +126,44 @@ def test_strongest_path_is_the_los_within_one_dictionary_cell(small_run) -> None
         aoa_true = math.degrees(math.atan2(-d[1], -d[0]))
         assert abs(_wrap_deg(float(best["aod_deg"]) - aod_true)) <= cell_deg, step
         assert abs(_wrap_deg(float(best["aoa_deg"]) - aoa_true)) <= cell_deg, step
+
+
+def test_an_orientation_is_where_the_rotator_read_back() -> None:
+    """A GS-232B turns in whole degrees: asked for 133.5 deg (rotator azimuth 223.5 with the
+    mount's 90 deg offset) it stops at 224 and reads back 224, so the array faced 134 deg."""
+    cap = {
+        "mmsense:bs_orientation_deg": 133.5,
+        "mmsense:rotator_tx_deg": 224.0,
+        "mmsense:bs_mount_offset_deg": 90.0,
+        "mmsense:ue_orientation_deg": -46.5,
+        "mmsense:rotator_rx_deg": 313.5,  # a whole turn from the command: the same heading
+        "mmsense:ue_mount_offset_deg": 0.0,
+    }
+    assert measured_orientation_deg(cap, "bs") == pytest.approx(134.0)
+    assert measured_orientation_deg(cap, "ue") == pytest.approx(-46.5)
+    by_hand = {"mmsense:ue_orientation_deg": 10.0, "mmsense:rotator_rx_deg": None}
+    assert measured_orientation_deg(by_hand, "ue") == 10.0  # no rotator: the command
+    with pytest.raises(KeyError, match="mmsense:bs_orientation_deg"):
+        measured_orientation_deg({"mmsense:rotator_tx_deg": 224.0}, "bs")
+
+
+def test_the_los_aod_is_unbiased_through_a_whole_degree_mount(small_run) -> None:
+    """``small_run`` asks the BS's GS-232B for orientations 0.4 deg past whole degrees; it stops
+    at the whole degree. The angles are compensated with the read-back orientation, so the LOS
+    (eqs. (1)-(2)) leaves the PA at its geometric AoD, not 0.4 deg off as the commanded
+    orientation would have it."""
+    run, _ = small_run
+    campaign = load_config(run / "config.yaml")
+    bs = np.array(campaign.plan.bs_position_m)
+    _, angles = _read_csv(run / "processed" / "angles.csv")
+    errors = []
+    for step, ue_xy in enumerate(campaign.plan.ue_tracks[0].points_m):
+        rows = [r for r in angles if int(r["step"]) == step]
+        best = max(rows, key=lambda r: float(r["rsrp_dbm"]))
+        d = np.asarray(ue_xy) - bs
+        errors.append(_wrap_deg(float(best["aod_deg"]) - math.degrees(math.atan2(d[1], d[0]))))
+    print(f"LOS AoD errors {np.round(errors, 3)} deg")
+    assert abs(float(np.median(errors))) < 0.2
 
 
 def test_unprocessable_runs_are_clear_errors(small_run, tmp_path: Path) -> None:
