@@ -675,6 +675,9 @@ class BistaticExecutor:
             self.bs.start_orient(step.bs_azimuth_deg)
             if inst.bs_rotator is not None:
                 self._observe("bs_rotator", target_deg=step.bs_azimuth_deg)
+        # no mount can be there before its slew at the configured rate: wait that long before
+        # the first poll instead of asking a turning mount where it is
+        self.lab.clock.sleep(self._slew_s())
         if ue_rot is not None and inst.ue_rotator is not None:
             ue_rot.wait_until_arrived(
                 tolerance_deg=inst.ue_rotator.tolerance_deg, timeout_s=inst.ue_rotator.timeout_s
@@ -685,6 +688,18 @@ class BistaticExecutor:
             (r.settle_s for r in (inst.ue_rotator, inst.bs_rotator) if r is not None), default=0.0
         )
         self.lab.clock.sleep(settle)  # let the mounts stop swinging (on the lab's clock)
+
+    def _slew_s(self) -> float:
+        """The longer of the two rotators' slews from the azimuths last read back to the targets
+        last commanded, at their configured ``slew_deg_s`` (0 before the first readback)."""
+        inst = self.c.instruments
+        slews = [0.0]
+        for role, cfg in (("ue_rotator", inst.ue_rotator), ("bs_rotator", inst.bs_rotator)):
+            seen = self._observed.get(role, {})
+            last, target = seen.get("azimuth_deg"), seen.get("target_deg")
+            if cfg is not None and last is not None and target is not None:
+                slews.append(abs(float(target) - float(last)) / cfg.slew_deg_s)
+        return max(slews)
 
     def _sweep(self, step: SweepCapture) -> tuple[float, Any, dict[str, Any]]:
         """Both halves of one sweep from the next frame start ``t0``: (t0, the UE's capture,

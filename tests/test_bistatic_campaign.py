@@ -13,6 +13,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 from unittest.mock import MagicMock
 
 import builders
@@ -37,6 +38,7 @@ from acquisition.schedule import ssb_sweep
 from acquisition.ssb_waveform import ssb_burst_waveform
 from instruments.base import InstrumentDisconnected, InstrumentError
 from instruments.codebook import DftCodebook
+from instruments.rotator import Rotator
 from instruments.usrp import BurstError, TxStats
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -192,6 +194,39 @@ def test_truth_has_poses_and_the_virtual_anchors(clean_run) -> None:
     assert kind == "va" and x == pytest.approx(5.667) and y == pytest.approx(9.030, abs=1e-9)
     assert by_id["va-wall-2"][1:] == pytest.approx((-5.667, 6.29))  # wall 2: x = 0
     assert by_id["va-wall-3"][1:] == pytest.approx((5.667, -6.29))  # wall 3: y = 0
+
+
+def test_an_orientation_change_polls_once_its_slew_is_over(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # each orientation change turns the BS 90 deg at 30 deg/s and the UE 90 deg at 20 deg/s;
+    # the executor waits the longer slew on the lab clock before the first poll, so each mount
+    # is asked where it is about once, on arrival; polled every 0.2 s from the start, the UE's
+    # was asked 24 times a change
+    asked: list[str] = []
+    per_change: list[dict[str, int]] = []
+    original = Rotator.azimuth_deg.fget
+    orient = BistaticExecutor._orient
+
+    def counting(self: Rotator) -> float:
+        asked.append(self.name)
+        return original(self)
+
+    def counted_orient(self: BistaticExecutor, step: Any) -> None:
+        before = len(asked)
+        orient(self, step)
+        during = asked[before:]
+        per_change.append({r: during.count(r) for r in ("ue_rotator", "bs_rotator")})
+
+    monkeypatch.setattr(Rotator, "azimuth_deg", property(counting))
+    monkeypatch.setattr(BistaticExecutor, "_orient", counted_orient)
+    _, outcome = session.start(small_config(tmp_path), tmp_path / "run", dry=True, live=False)
+    assert outcome.faults == 0
+    print(f"rotator queries per orientation change {per_change}")
+    assert len(per_change) >= 3
+    # the first change has no readback to measure its slew from
+    for counts in per_change[1:]:
+        assert all(1 <= c <= 2 for c in counts.values()), per_change
 
 
 def test_injected_faults_are_recovered_and_recorded(tmp_path: Path) -> None:
