@@ -71,6 +71,10 @@ BEAM_TIME_TOLERANCE_SAMPLES = 1e-3  # a beam change counts from the sample it is
 #: Records at least this long have their noise drawn on the world's noise thread, in parallel
 #: with the channel (a 2^15-sample draw takes about 0.5 ms, well above a thread hand-off).
 NOISE_THREAD_MIN_SAMPLES = 1 << 15
+#: A record's noise is drawn in chunks of this many samples, each from its own seed (the
+#: record's key and the chunk's index), so either thread may draw any chunk and the samples
+#: stay the same bits; a seed costs about 30 us, a chunk's draw about 0.5 ms.
+NOISE_CHUNK_SAMPLES = 1 << 15
 
 
 __all__ = ["Node", "SimulationError", "Transmission", "World", "cart_antenna_positions"]
@@ -476,6 +480,67 @@ class _Link:
     k_hi: int
 
 
+class _NoiseDraw:
+    """One record's receiver noise, drawn chunk by chunk by up to two threads.
+
+    The record (``dtype``, sqrt(mW)) is cut into chunks of :data:`NOISE_CHUNK_SAMPLES`; chunk k
+    is 2m float32 Gaussians (I, Q interleaved; the float32 ziggurat is the cheapest draw, and
+    24-bit draws are far finer than the noise) from the seed (world seed, node, start sample,
+    length, k), scaled to the noise power kT·fs·F. :meth:`from_first` takes chunks from the
+    start and :meth:`from_last` from the end until no chunk is left, so the world's noise
+    thread and the receiving thread share a record whatever their speeds, and the bits depend
+    on the seeds alone. In complex64 the draws go straight into the record and are scaled in
+    place; in complex128 into a float32 buffer kept per thread and scaled into the record.
+    """
+
+    def __init__(self, world: World, name: str, n0: int, n: int, fs: float, dtype: Any) -> None:
+        self._world = world
+        self.record = np.empty(n, dtype=dtype)
+        self._sigma = math.sqrt(world.noise_power_mw(name, fs) / 2)
+        self._key = [world.seed, zlib.crc32(name.encode()), n0 & 0xFFFFFFFF, (n0 >> 32) & 0xFFFF, n]
+        self._lock = threading.Lock()
+        self._next_first = 0  # the first chunk nobody has taken yet
+        self._next_last = -(-n // NOISE_CHUNK_SAMPLES) - 1  # the last chunk nobody has taken
+
+    def from_first(self) -> None:
+        """Draw chunks from the start of the record until none is left."""
+        while (k := self._take(first=True)) is not None:
+            self._draw(k)
+
+    def from_last(self) -> None:
+        """Draw chunks from the end of the record until none is left."""
+        while (k := self._take(first=False)) is not None:
+            self._draw(k)
+
+    def _take(self, *, first: bool) -> int | None:
+        with self._lock:
+            if self._next_first > self._next_last:
+                return None
+            if first:
+                k, self._next_first = self._next_first, self._next_first + 1
+            else:
+                k, self._next_last = self._next_last, self._next_last - 1
+            return k
+
+    def _draw(self, k: int) -> None:
+        lo = k * NOISE_CHUNK_SAMPLES
+        hi = min(lo + NOISE_CHUNK_SAMPLES, self.record.size)
+        rng = np.random.default_rng([*self._key, k])
+        sigma = np.float32(self._sigma)
+        if self.record.dtype == np.complex64:
+            draws = self.record[lo:hi].view(np.float32)
+            rng.standard_normal(dtype=np.float32, out=draws)
+            draws *= sigma
+            return
+        local = self._world._draws
+        buffer = getattr(local, "buffer", None)
+        if buffer is None or buffer.size < 2 * NOISE_CHUNK_SAMPLES:
+            buffer = local.buffer = np.empty(2 * NOISE_CHUNK_SAMPLES, dtype=np.float32)
+        draws = buffer[: 2 * (hi - lo)]
+        rng.standard_normal(dtype=np.float32, out=draws)
+        np.multiply(draws, sigma, out=self.record[lo:hi].view(np.float64))
+
+
 class World:
     """Scenario, nodes, beams and transmissions, shared by all simulated instruments.
 
@@ -828,14 +893,21 @@ class World:
             )
         dtype = np.dtype(dtype)
         n0 = round(t0_s * fs)  # first output sample on the fs grid
-        # A long record's noise is drawn on the world's noise thread while this one works out
-        # the channel (both release the GIL in their numerical kernels); the transmissions are
-        # added to it in the same order as ever, so the samples are the same bits.
+        # A long record's noise is drawn on the world's noise thread, first chunk first, while
+        # this thread works out the channel (both release the GIL in their numerical kernels);
+        # then this thread draws the chunks not yet taken, last first, until the two meet. Each
+        # chunk has its own seed, so who draws it changes no bit; the transmissions are added
+        # to the whole record in the same order as ever.
         drawing = noise and n >= NOISE_THREAD_MIN_SAMPLES
-        if drawing:
-            y_future = self._noise_thread().submit(self._noise, name, n0, n, fs, dtype)
+        if noise:
+            draw = _NoiseDraw(self, name, n0, n, fs, dtype)
+            y = draw.record
+            if drawing:
+                y_future = self._noise_thread().submit(draw.from_first)
+            else:
+                draw.from_first()
         else:
-            y = self._noise(name, n0, n, fs, dtype) if noise else np.zeros(n, dtype=dtype)
+            y = np.zeros(n, dtype=dtype)
         with self._lock:
             rx = self.node(name)
             rx_runs = rx.beam_runs(n0 / fs, n, fs)
@@ -847,7 +919,8 @@ class World:
                 if add is not None:
                     adds.append(add)
             if drawing:
-                y = y_future.result()
+                draw.from_last()
+                y_future.result()
             for add in adds:
                 add(y)
         return y
@@ -858,35 +931,6 @@ class World:
             if self._noise_executor is None:
                 self._noise_executor = ThreadPoolExecutor(1, thread_name_prefix="world-noise")
             return self._noise_executor
-
-    def _noise(
-        self, name: str, n0: int, n: int, fs: float, dtype: Any = np.complex128
-    ) -> np.ndarray:
-        """n samples of node ``name``'s receiver noise from sample n0 (``dtype``, sqrt(mW)).
-
-        Seeded from (world seed, node, start sample, length), so a capture repeats byte for
-        byte. 2n float32 Gaussians (I, Q interleaved; the float32 ziggurat is the cheapest
-        draw, and 24-bit draws are far finer than the noise), which the transmissions are
-        then added to: no zeroed output, no temporaries. In complex64 they are drawn straight
-        into the output and scaled in place; in complex128 into a buffer kept per thread and
-        scaled into the output. The same draws either way.
-        """
-        sigma = math.sqrt(self.noise_power_mw(name, fs) / 2)
-        key = [self.seed, zlib.crc32(name.encode()), n0 & 0xFFFFFFFF, (n0 >> 32) & 0xFFFF, n]
-        if dtype == np.complex64:
-            y = np.empty(n, dtype=np.complex64)
-            draws = y.view(np.float32)
-            np.random.default_rng(key).standard_normal(dtype=np.float32, out=draws)
-            draws *= np.float32(sigma)
-            return y
-        buffer = getattr(self._draws, "buffer", None)
-        if buffer is None or buffer.size < 2 * n:
-            buffer = self._draws.buffer = np.empty(2 * n, dtype=np.float32)
-        draws = buffer[: 2 * n]
-        np.random.default_rng(key).standard_normal(dtype=np.float32, out=draws)
-        y = np.empty(n, dtype=complex)
-        np.multiply(draws, np.float32(sigma), out=y.view(np.float64))
-        return y
 
     def _contribution(
         self,

@@ -11,6 +11,7 @@ floors): the same taps as the patterns evaluated on every path, to rounding.
 from __future__ import annotations
 
 import dataclasses
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -20,7 +21,7 @@ from acquisition.nr import UplinkRadarWaveform
 from acquisition.scenario import load_scenario
 from instruments.antennas import HornAntenna, cart_antenna_positions
 from sims.channel import path_amplitudes, trace_paths
-from sims.world import Node, World, _add_period, _TapKernel
+from sims.world import NOISE_CHUNK_SAMPLES, Node, World, _add_period, _NoiseDraw, _TapKernel
 
 CARRIER_HZ = 28e9
 
@@ -82,6 +83,35 @@ def test_noise_drawn_on_the_noise_thread_gives_the_same_bits(
     plain_world.transmissions.clear()
     bare = plain_world.receive("rx", starts[1], n, fs, CARRIER_HZ)
     assert bare.tobytes() != threaded[1].tobytes()
+
+
+def test_noise_chunks_are_the_same_bits_whichever_thread_draws_them() -> None:
+    world, fs, _ = corridor_world()
+    n = 3 * NOISE_CHUNK_SAMPLES + 123  # four chunks, the last one short
+
+    def drawn(how: str, dtype: type = np.complex64) -> np.ndarray:
+        draw = _NoiseDraw(world, "rx", 12345, n, fs, dtype)
+        if how == "first":
+            draw.from_first()
+        elif how == "last":
+            draw.from_last()
+        else:  # both ends at once, as the noise thread and the receiving thread share it
+            with ThreadPoolExecutor(1) as pool:
+                other = pool.submit(draw.from_first)
+                draw.from_last()
+                other.result()
+        return draw.record
+
+    first = drawn("first")
+    assert drawn("last").tobytes() == first.tobytes()
+    assert drawn("both").tobytes() == first.tobytes()
+    assert np.array_equal(drawn("first", np.complex128), first.astype(np.complex128))
+    # each chunk is its own draw, not a copy of its neighbour, and every sample was drawn
+    m = NOISE_CHUNK_SAMPLES
+    assert not np.array_equal(first[:1000], first[m : m + 1000])
+    assert np.all(first != 0)
+    power = np.mean(np.abs(first) ** 2)
+    assert power == pytest.approx(world.noise_power_mw("rx", fs), rel=0.02)
 
 
 def corridor_kernel(three_d: bool) -> _TapKernel:
