@@ -705,11 +705,14 @@ def process_bistatic_run(
 
 
 def orientation_std_deg(campaign: BistaticCampaign) -> np.ndarray:
-    """[AoD, AoA] std of the arrays' orientations: each rotator settles anywhere within its
-    ``tolerance_deg`` (uniform, std tol / sqrt(3)); a node without a rotator adds nothing.
+    """[AoD, AoA] std of the arrays' orientations: uniform within each rotator's
+    ``tolerance_deg`` (std tol / sqrt(3)); a node without a rotator adds nothing.
 
     The beam-pattern fit measures angles relative to the array; this is the error with which
-    the orientation compensation of eqs. (1)-(2) turns them into global angles.
+    the orientation compensation of eqs. (1)-(2) turns them into global angles. The
+    compensation uses the read-back orientation (:func:`measured_orientation_deg`), whose
+    error is the read-back's resolution, which no config states; the tolerance bounds it (a
+    GS-232B reads back whole degrees, within 0.5 deg of where it is, the default tolerance).
     """
     inst = campaign.instruments
     tol = [0.0 if r is None else float(r.tolerance_deg) for r in (inst.bs_rotator, inst.ue_rotator)]
