@@ -30,8 +30,9 @@ or given per measurement and angle (the variance of the beam-pattern fit of
 alarms are uniform over both angles: f_false = 1/(2π)² rad⁻² (but see "Higher-order paths").
 Measured on the 24 raytrace suite scenes, the fit's σ is too small: |error| / σ has a median of
 1.5 for first-order paths (0.67 for a calibrated Gaussian; ``bench/extraction.py``), the
-errors behave as σ² plus about 1 deg² of interference the one-path fit absorbs as an angle
-shift (which its residual cannot show), and the UE posterior is overconfident with them
+median |error| is 2.3-3 times σ where σ is under 0.7 deg (likely interference that the
+one-path fit absorbs as an angle shift, which leaves no residual), and the UE posterior is
+overconfident with them
 (|error| / sqrt(tr Σ) median 1.6, 90th percentile 6.0; 0.83 and 1.5 if calibrated). Scaling
 every σ by 2 or 3 did not improve the maps (more features were born); this is open.
 
