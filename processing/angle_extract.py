@@ -94,16 +94,7 @@ path that the separable one-path model explains badly (two paths in one beam, in
 noise) gets a wide angle variance, which the SLAM measurement model uses
 (:mod:`processing.slam`). After detection every path is refitted twice on R minus all the
 other paths' footprints (space-alternating refinement), so a weaker neighbour found later no
-longer pulls it. A neighbour's overlap that the one-path model does not hold is absorbed by
-the fit as an angle shift, which leaves no residual, so s² (JᵀJ)⁻¹ cannot show it: the move of
-each angle between the path's fit when it was found and its refit, how far the neighbours'
-footprints pulled it, is added to its variance (in quadrature). A path beside one 10 dB weaker
-and 8-15 deg away (tests/test_angle_fit.py, 20 draws): median |error| / σ 3.2 -> 1.2. Over the 24
-raytrace suite scenes, first-order paths: median |error| / σ (orientation std included) 1.48
--> 1.17, 90th percentile 4.9 -> 3.9 (0.67 and 1.64 if calibrated); BP-SLAM at 1e4 particles,
-SLAM seeds 0, 7, 3: median UE error 0.37 / 0.38 / 0.29 -> 0.33 / 0.30 / 0.26 m, median map
-OSPA 2.78 / 2.77 / 2.54 -> 2.52 / 2.51 / 2.63 m. The refit reads, besides the support box,
-every cell whose UE and BS beams
+longer pulls it. The refit reads, besides the support box, every cell whose UE and BS beams
 both hold the path in their main lobe (in front of the array, between the array factor's
 first nulls: the beamwidth, no chosen level) and where its footprint is at least the others',
 in any orientation block. A box is one orientation's view; a path at the edge of that
@@ -145,7 +136,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -781,7 +772,6 @@ class _ModelFootprints:
         support box: a path seen at the edge of one orientation's field of view is then
         also fitted where another orientation sees it nearer broadside.
         """
-        detected = list(self.fits)
         for _ in range(passes):
             total = sum(self._prints, np.zeros_like(self._power))
             for k, box in enumerate(self.boxes):
@@ -798,22 +788,7 @@ class _ModelFootprints:
                 total += new - self._prints[k]
                 self.fits[k], self._prints[k] = fit, new
             self._explained = total
-        self.fits = [_with_refit_move(f, d) for f, d in zip(self.fits, detected, strict=True)]
         return self.fits
-
-
-def _with_refit_move(fit: PathFit, detected: PathFit) -> PathFit:
-    """``fit`` with the move of its angles from ``detected`` (its fit when it was found)
-    added in quadrature to their standard deviations (module docstring, "Sub-beam")."""
-    if not (fit.fitted and detected.fitted):
-        return fit
-    move_aod = (fit.aod_deg - detected.aod_deg + 180.0) % 360.0 - 180.0
-    move_aoa = (fit.aoa_deg - detected.aoa_deg + 180.0) % 360.0 - 180.0
-    return replace(
-        fit,
-        aod_std_deg=math.hypot(fit.aod_std_deg, move_aod),
-        aoa_std_deg=math.hypot(fit.aoa_std_deg, move_aoa),
-    )
 
 
 def angle_extract(

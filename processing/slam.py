@@ -28,14 +28,19 @@ error of the paper's codebook, sec. III-B and V-B2, for the dictionary angles of
 or given per measurement and angle (the variance of the beam-pattern fit of
 :mod:`processing.angle_extract`), with ``angle_std_floor_deg`` added in quadrature. False
 alarms are uniform over both angles: f_false = 1/(2π)² rad⁻² (but see "Higher-order paths").
-Measured on the 24 raytrace suite scenes, the fit's residual-based σ was too small:
-|error| / σ had a median of 1.5 for first-order paths (0.67 for a calibrated Gaussian;
-``bench/extraction.py``), the median |error| 2.3-3 times σ where σ is under 0.7 deg, and
-the UE posterior was overconfident with them (|error| / sqrt(tr Σ) median 1.6, 90th
-percentile 6.0; 0.83 and 1.5 if calibrated). Scaling every σ by 2 or 3 did not improve the
-maps (more features were born). Adding each angle's refit move to its variance (a
-neighbour's pull, :mod:`processing.angle_extract`, "Sub-beam") takes the first-order paths'
-median to 1.17 (90th percentile 4.9 -> 3.9); the rest is open.
+Measured on the 24 raytrace suite scenes, the fit's σ is too small: |error| / σ has a median of
+1.5 for first-order paths (0.67 for a calibrated Gaussian; ``bench/extraction.py``), the
+median |error| is 2.3-3 times σ where σ is under 0.7 deg (likely interference that the
+one-path fit absorbs as an angle shift, which leaves no residual), and the UE posterior is
+overconfident with them
+(|error| / sqrt(tr Σ) median 1.6, 90th percentile 6.0; 0.83 and 1.5 if calibrated). Scaling
+every σ by 2 or 3 did not improve the maps (more features were born); this is open. Adding
+each angle's move between its fit at detection and its refit (a neighbour's pull, which the
+one-path fit absorbs as an angle shift without a residual) to its variance calibrated them
+better (first-order median 1.48 -> 1.17; a path beside one 10 dB weaker and 8-15 deg away:
+3.2 -> 1.2) but, like the scaling, let more features be born: the slow test's image-backend
+six-run median map OSPA went 0.67 -> 2.22 m, the raytrace suite's at 1e5 2.35 -> 2.42 m
+(1e4, three seeds: 2.69 -> 2.55 m); not kept.
 
 Higher-order paths (beyond the paper; ``second_order_clutter``, default on). A double bounce
 is not a feature of the map: its image is a VA's mirror in another wall, fixed only while both

@@ -196,29 +196,3 @@ def test_a_weaker_path_inside_a_stronger_ones_support_box_is_found() -> None:
                 abs(_wrap(p.aod_deg - t_aod)) < 1.5 and abs(_wrap(p.aoa_deg - t_aoa)) < 1.5
                 for p in found
             )
-
-
-def test_a_neighbours_pull_is_in_the_reported_variance() -> None:
-    # a path with one 10 dB weaker 8-15 deg away in both angles, inside its main lobe: the
-    # one-path fit absorbs the overlap as an angle shift and leaves no residual, so the
-    # residual-based sigma alone was 3x too small (median |error| / sigma 3.2 and 3.1); the
-    # refit's move of the angles, added to the variance, covers the error
-    rng = np.random.default_rng(3)
-    ratios = []
-    for _ in range(20):
-        aod, aoa = rng.uniform(-180.0, 180.0, 2)
-        sep = rng.uniform(8.0, 15.0, 2) * rng.choice([-1.0, 1.0], 2)
-        m = noiseless_matrix([(aod, aoa, 1e-8), (aod + sep[0], aoa + sep[1], 1e-9)], noise_mw=1e-13)
-        p = min(
-            angle_extract(m),
-            key=lambda p: abs(_wrap(p.aod_deg - aod)) + abs(_wrap(p.aoa_deg - aoa)),
-        )
-        ratios.append(
-            (
-                abs(_wrap(p.aod_deg - aod)) / p.aod_std_deg,
-                abs(_wrap(p.aoa_deg - aoa)) / p.aoa_std_deg,
-            )
-        )
-    median = np.median(ratios, axis=0)
-    print(f"median |error| / sigma (AoD, AoA): {np.round(median, 2)}")
-    assert np.all(median < 1.5)  # a calibrated Gaussian: 0.67
