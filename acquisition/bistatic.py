@@ -56,7 +56,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from acquisition.campaign import capture_record
+from acquisition.campaign import capture_record, longest_slew_s
 from acquisition.config import BistaticCampaign, UsrpConfig
 from acquisition.lab import Backends, Lab, open_role
 from acquisition.nr import Numerology
@@ -691,15 +691,17 @@ class BistaticExecutor:
 
     def _slew_s(self) -> float:
         """The longer of the two rotators' slews from the azimuths last read back to the targets
-        last commanded, at their configured ``slew_deg_s`` (0 before the first readback)."""
+        last commanded (:func:`~acquisition.campaign.longest_slew_s`)."""
         inst = self.c.instruments
-        slews = [0.0]
-        for role, cfg in (("ue_rotator", inst.ue_rotator), ("bs_rotator", inst.bs_rotator)):
-            seen = self._observed.get(role, {})
-            last, target = seen.get("azimuth_deg"), seen.get("target_deg")
-            if cfg is not None and last is not None and target is not None:
-                slews.append(abs(float(target) - float(last)) / cfg.slew_deg_s)
-        return max(slews)
+        return longest_slew_s(
+            (
+                self._observed.get(role, {}).get("azimuth_deg"),
+                self._observed.get(role, {}).get("target_deg"),
+                cfg.slew_deg_s,
+            )
+            for role, cfg in (("ue_rotator", inst.ue_rotator), ("bs_rotator", inst.bs_rotator))
+            if cfg is not None
+        )
 
     def _sweep(self, step: SweepCapture) -> tuple[float, Any, dict[str, Any]]:
         """Both halves of one sweep from the next frame start ``t0``: (t0, the UE's capture,

@@ -31,7 +31,7 @@ import math
 import shutil
 import signal
 import threading
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any, Protocol
@@ -680,6 +680,15 @@ class CampaignRunner:
 # ----------------------------------------------------------------------------- monostatic
 
 
+def longest_slew_s(moves: Iterable[tuple[float | None, float | None, float]]) -> float:
+    """The longest of the slews (from_deg, to_deg, slew_deg_s) at their configured rates: how
+    long before no mount can still be turning; a move with an unknown end counts 0."""
+    return max(
+        (abs(float(to) - float(frm)) / rate for frm, to, rate in moves if None not in (frm, to)),
+        default=0.0,
+    )
+
+
 class MonostaticExecutor:
     """Steps of the monostatic mapping campaign on a VST + two MXG LOs + two horn rotators.
 
@@ -834,16 +843,16 @@ class MonostaticExecutor:
         raise TypeError(f"the monostatic executor cannot run a {step.kind} step")
 
     def _slew_s(self) -> float:
-        """The longer of the two rotators' slews to their last commanded targets at their
-        configured rates, from the azimuths last read back (0 before the first readback)."""
-        slews = [0.0]
-        for role in ("rotator_tx", "rotator_rx"):
-            last = self._observed.get(role, {}).get("azimuth_deg")
-            target_deg = getattr(self.lab, role).last_target_deg
-            if last is not None and target_deg is not None:
-                rate = getattr(self.c.instruments, role).slew_deg_s
-                slews.append(abs(float(target_deg) - float(last)) / rate)
-        return max(slews)
+        """The longer of the two rotators' slews to their last commanded targets, from the
+        azimuths last read back (:func:`longest_slew_s`)."""
+        return longest_slew_s(
+            (
+                self._observed.get(role, {}).get("azimuth_deg"),
+                getattr(self.lab, role).last_target_deg,
+                getattr(self.c.instruments, role).slew_deg_s,
+            )
+            for role in ("rotator_tx", "rotator_rx")
+        )
 
     def _capture(self, step: Capture) -> PendingSave:
         """Acquire one record; return its save (the runner's writer runs it, possibly while
