@@ -90,6 +90,22 @@ def free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
+def count_rotator_queries(monkeypatch: Any) -> list[str]:
+    """From now on (``monkeypatch``: pytest's), every azimuth query any rotator driver makes
+    appends that rotator's name to the returned list."""
+    from instruments.rotator import Rotator
+
+    asked: list[str] = []
+    original = Rotator.azimuth_deg.fget
+
+    def counting(self: Rotator) -> float:
+        asked.append(self.name)
+        return original(self)
+
+    monkeypatch.setattr(Rotator, "azimuth_deg", property(counting))
+    return asked
+
+
 def faulted_dry_run(config: Path, run_path: Path, n_captures: int) -> list[dict[str, Any]]:
     """The fault records of a dry run of ``config`` (with injected faults), after checking that
     every fault was retried and the run finished all ``n_captures`` captures, none skipped,

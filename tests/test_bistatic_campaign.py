@@ -38,7 +38,6 @@ from acquisition.schedule import ssb_sweep
 from acquisition.ssb_waveform import ssb_burst_waveform
 from instruments.base import InstrumentDisconnected, InstrumentError
 from instruments.codebook import DftCodebook
-from instruments.rotator import Rotator
 from instruments.usrp import BurstError, TxStats
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -203,14 +202,9 @@ def test_an_orientation_change_polls_once_its_slew_is_over(
     # the executor waits the longer slew on the lab clock before the first poll, so each mount
     # is asked where it is about once, on arrival; polled every 0.2 s from the start, the UE's
     # was asked 24 times a change
-    asked: list[str] = []
+    asked = builders.count_rotator_queries(monkeypatch)
     per_change: list[dict[str, int]] = []
-    original = Rotator.azimuth_deg.fget
     orient = BistaticExecutor._orient
-
-    def counting(self: Rotator) -> float:
-        asked.append(self.name)
-        return original(self)
 
     def counted_orient(self: BistaticExecutor, step: Any) -> None:
         before = len(asked)
@@ -218,7 +212,6 @@ def test_an_orientation_change_polls_once_its_slew_is_over(
         during = asked[before:]
         per_change.append({r: during.count(r) for r in ("ue_rotator", "bs_rotator")})
 
-    monkeypatch.setattr(Rotator, "azimuth_deg", property(counting))
     monkeypatch.setattr(BistaticExecutor, "_orient", counted_orient)
     _, outcome = session.start(small_config(tmp_path), tmp_path / "run", dry=True, live=False)
     assert outcome.faults == 0

@@ -113,19 +113,33 @@ def test_strongest_path_is_the_los_within_one_dictionary_cell(small_run) -> None
     """Eqs. (1)-(2): the LOS leaves the PA at angle(p_u - p_pa) and arrives at angle(p_pa - p_u).
     One dictionary cell of eq. (7) is at most the largest gap between adjacent beam angles."""
     run, _ = small_run
-    campaign = load_config(run / "config.yaml")
-    bs = np.array(campaign.plan.bs_position_m)
     cell_deg = float(np.max(np.diff(DftCodebook().dictionary_deg())))
     assert 18.0 < cell_deg < 19.0
+    for step, (aod_error, aoa_error) in enumerate(_strongest_path_los_errors_deg(run)):
+        assert abs(aod_error) <= cell_deg, step
+        assert abs(aoa_error) <= cell_deg, step
+
+
+def _strongest_path_los_errors_deg(run: Path) -> list[tuple[float, float]]:
+    """Per point of the run's track: the strongest extracted path's (AoD, AoA) minus the LOS's
+    geometric angles (eqs. (1)-(2): angle(p_u - p_pa) and angle(p_pa - p_u)), wrapped."""
+    campaign = load_config(run / "config.yaml")
+    bs = np.array(campaign.plan.bs_position_m)
     _, angles = _read_csv(run / "processed" / "angles.csv")
+    errors = []
     for step, ue_xy in enumerate(campaign.plan.ue_tracks[0].points_m):
         rows = [r for r in angles if int(r["step"]) == step]
         best = max(rows, key=lambda r: float(r["rsrp_dbm"]))
         d = np.asarray(ue_xy) - bs
         aod_true = math.degrees(math.atan2(d[1], d[0]))
         aoa_true = math.degrees(math.atan2(-d[1], -d[0]))
-        assert abs(_wrap_deg(float(best["aod_deg"]) - aod_true)) <= cell_deg, step
-        assert abs(_wrap_deg(float(best["aoa_deg"]) - aoa_true)) <= cell_deg, step
+        errors.append(
+            (
+                _wrap_deg(float(best["aod_deg"]) - aod_true),
+                _wrap_deg(float(best["aoa_deg"]) - aoa_true),
+            )
+        )
+    return errors
 
 
 def test_an_orientation_is_where_the_rotator_read_back() -> None:
@@ -153,15 +167,7 @@ def test_the_los_aod_is_unbiased_through_a_whole_degree_mount(small_run) -> None
     (eqs. (1)-(2)) leaves the PA at its geometric AoD, not 0.4 deg off as the commanded
     orientation would have it."""
     run, _ = small_run
-    campaign = load_config(run / "config.yaml")
-    bs = np.array(campaign.plan.bs_position_m)
-    _, angles = _read_csv(run / "processed" / "angles.csv")
-    errors = []
-    for step, ue_xy in enumerate(campaign.plan.ue_tracks[0].points_m):
-        rows = [r for r in angles if int(r["step"]) == step]
-        best = max(rows, key=lambda r: float(r["rsrp_dbm"]))
-        d = np.asarray(ue_xy) - bs
-        errors.append(_wrap_deg(float(best["aod_deg"]) - math.degrees(math.atan2(d[1], d[0]))))
+    errors = [aod_error for aod_error, _ in _strongest_path_los_errors_deg(run)]
     print(f"LOS AoD errors {np.round(errors, 3)} deg")
     assert abs(float(np.median(errors))) < 0.2
 

@@ -23,7 +23,6 @@ from acquisition.config import load_config
 from acquisition.plan import build_plan
 from acquisition.recorder import verify_capture
 from acquisition.run_dir import Manifest
-from instruments.rotator import Rotator
 
 # one definition, in builders.py (the conftest fixtures small_config, data_bytes); re-exported
 # for the module that still imports them from here (test_monostatic_pipeline)
@@ -79,14 +78,7 @@ def test_a_move_polls_once_its_slew_is_over(
     # about once on arrival, once for the nearest equivalent of the move's target and once for
     # the capture's metadata; polled every 0.2 s through the slew it was asked 11.7 times a
     # capture
-    asked: list[str] = []
-    original = Rotator.azimuth_deg.fget
-
-    def counting(self: Rotator) -> float:
-        asked.append(self.name)
-        return original(self)
-
-    monkeypatch.setattr(Rotator, "azimuth_deg", property(counting))
+    asked = builders.count_rotator_queries(monkeypatch)
     run, outcome = session.start(small_config(tmp_path), tmp_path / "run", dry=True, live=False)
     assert outcome.faults == 0
     n_captures = len(run.manifest.read().completed_captures())
